@@ -1,0 +1,165 @@
+"""The one configuration file (``pipeline.toml``): load, validate, build each stage's Params.
+
+Unknown keys are errors (parameters feed the cache key, so a typo must not pass silently).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from pipeline.errors import ConfigError
+
+CONFIG_NAME = "pipeline.toml"
+TOP_LEVEL_KEYS = ("project", "stages", "layouts", "suites")
+PROJECT_KEYS = ("default_suite",)
+SUITE_KEYS = ("description", "activities")
+ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners")
+ACTIVITY_REQUIRED = ("name", "recording", "layout", "planners")
+
+
+def find_root(start: Path | None = None) -> Path:
+    """The nearest folder at or above ``start`` (default: cwd) holding ``pipeline.toml``."""
+    here = (start or Path.cwd()).resolve()
+    for d in (here, *here.parents):
+        if (d / CONFIG_NAME).is_file():
+            return d
+    raise ConfigError(f"{CONFIG_NAME} not found in {here} or any parent folder")
+
+
+def load(root: Path) -> dict[str, Any]:
+    """Parse and structurally validate ``<root>/pipeline.toml``."""
+    path = root / CONFIG_NAME
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    _check_keys(cfg, TOP_LEVEL_KEYS, f"{path}")
+    _check_keys(cfg.get("project", {}), PROJECT_KEYS, f"{path}: [project]")
+    for name, suite in cfg.get("suites", {}).items():
+        where = f"{path}: [suites.{name}]"
+        if not isinstance(suite, Mapping):
+            raise ConfigError(f"{where}: must be a table")
+        _check_keys(suite, SUITE_KEYS, where)
+        seen: set[str] = set()
+        for i, act in enumerate(suite.get("activities", [])):
+            aw = f"{where} activity {i}"
+            _check_keys(act, ACTIVITY_KEYS, aw)
+            for k in ACTIVITY_REQUIRED:
+                if k not in act:
+                    raise ConfigError(f"{aw}: missing key {k!r}")
+            if act["name"] in seen:
+                raise ConfigError(f"{aw}: duplicate activity name {act['name']!r}")
+            seen.add(act["name"])
+            if act["layout"] not in cfg.get("layouts", {}):
+                raise ConfigError(
+                    f"{aw} ({act['name']}): unknown layout {act['layout']!r}; "
+                    f"defined: {sorted(cfg.get('layouts', {}))}")
+            if not isinstance(act["planners"], list) or not act["planners"]:
+                raise ConfigError(f"{aw} ({act['name']}): 'planners' must be a non-empty list")
+    return cfg
+
+
+def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: must be a table")
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r}; allowed: {sorted(allowed)}")
+
+
+def select_suite(cfg: Mapping[str, Any], suite: str | None) -> tuple[str, tuple[dict, ...]]:
+    """The suite name and its activities (``suite=None`` takes ``project.default_suite``)."""
+    name = suite or cfg.get("project", {}).get("default_suite", "default")
+    suites = cfg.get("suites", {})
+    if name not in suites:
+        raise ConfigError(f"unknown suite {name!r}; defined: {sorted(suites)}")
+    return name, tuple(dict(a) for a in suites[name].get("activities", []))
+
+
+def build_params(params_cls: type, section: Mapping[str, Any] | None, where: str) -> Any:
+    """Instantiate a frozen Params dataclass from a config table, checking keys and types."""
+    section = dict(section or {})
+    if not dataclasses.is_dataclass(params_cls):
+        if section:
+            raise ConfigError(f"{where}: this stage takes no parameters")
+        return None
+    hints = typing.get_type_hints(params_cls)
+    fields = {f.name: f for f in dataclasses.fields(params_cls)}
+    unknown = sorted(set(section) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r}; allowed: {sorted(fields)}")
+    kwargs = {}
+    for key, value in section.items():
+        kwargs[key] = _coerce(value, hints[key], f"{where}.{key}")
+    try:
+        return params_cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for a in args:
+            if a is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if errors else f"{where}: invalid value {value!r}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise ConfigError(f"{where}: {value!r} is not one of {list(args)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], where) for v in value)
+        if args and len(args) != len(value):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, where) for v, a in zip(value, args or [Any] * len(value),
+                                                            strict=True))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a table")
+        return build_params(hint, value, where)
+    return value
+
+
+def params_dict(params: Any) -> dict[str, Any]:
+    """Params as a plain dict (for the cache key and metadata)."""
+    if params is None:
+        return {}
+    return dataclasses.asdict(params)

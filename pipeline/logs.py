@@ -1,0 +1,100 @@
+"""Logging: rich on stderr for people, JSON lines under ``outputs/logs/`` for afterwards.
+
+Every record of a run (driver and workers) is appended to ``outputs/logs/<run_id>.jsonl`` as
+one JSON object per line: ``time`` (ISO 8601 UTC), ``level``, ``stage``, ``unit``, ``logger``,
+``message`` and any extra ``fields``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+_STD_ATTRS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {"message", "asctime"}
+
+
+class JsonLinesHandler(logging.Handler):
+    """Appends one JSON object per record; each line is one ``write`` (safe across processes)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            fields = {k: v for k, v in vars(record).items()
+                      if k not in _STD_ATTRS and k not in ("stage", "unit")}
+            obj: dict[str, Any] = {
+                "time": _dt.datetime.fromtimestamp(record.created, _dt.UTC).isoformat(),
+                "level": record.levelname,
+                "stage": getattr(record, "stage", None),
+                "unit": getattr(record, "unit", None),
+                "logger": record.name,
+                "message": record.getMessage(),
+            }
+            if fields:
+                obj["fields"] = {k: _plain(v) for k, v in fields.items()}
+            if record.exc_info:
+                obj["traceback"] = logging.Formatter().formatException(record.exc_info)
+            os.write(self._fd, (json.dumps(obj, default=str) + "\n").encode())
+        except Exception:  # noqa: BLE001 - logging must never raise
+            self.handleError(record)
+
+    def close(self) -> None:
+        try:
+            os.close(self._fd)
+        except OSError:
+            pass
+        super().close()
+
+
+def _plain(v: Any) -> Any:
+    try:
+        json.dumps(v)
+        return v
+    except TypeError:
+        return str(v)
+
+
+def new_run_id() -> str:
+    """A sortable run id: UTC time and pid."""
+    return _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + f"-{os.getpid()}"
+
+
+def setup(log_file: Path | None, verbose: int, console: Any | None = None) -> None:
+    """Configure the ``pipeline`` and ``stages`` loggers (idempotent per process)."""
+    level = logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
+    for name in ("pipeline", "stages"):
+        lg = logging.getLogger(name)
+        for h in list(lg.handlers):
+            lg.removeHandler(h)
+            h.close()
+        lg.setLevel(logging.DEBUG)
+        lg.propagate = False
+        if console is not None:
+            from rich.logging import RichHandler
+
+            rh = RichHandler(console=console, show_path=False, rich_tracebacks=verbose > 0)
+            rh.setLevel(level)
+            lg.addHandler(rh)
+        else:
+            sh = logging.StreamHandler()
+            sh.setLevel(level)
+            sh.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+            lg.addHandler(sh)
+        if log_file is not None:
+            jh = JsonLinesHandler(log_file)
+            jh.setLevel(logging.DEBUG)
+            lg.addHandler(jh)
+
+
+def unit_logger(stage: str, unit: str) -> logging.LoggerAdapter:
+    """A logger whose records carry ``stage`` and ``unit``."""
+    return logging.LoggerAdapter(logging.getLogger(f"stages.{stage}"),
+                                 {"stage": stage, "unit": unit})

@@ -1,0 +1,470 @@
+"""The runner: unit graph, staleness, execution (local processes), atomic outputs, the lock.
+
+Order of events for one stale unit:
+    1. the old manifest is removed (a half-replaced unit must never look complete);
+    2. the stage writes every output to ``<out>.tmp-<pid>``;
+    3. the driver renames each temporary into place (``os.replace``, atomic per file);
+    4. the driver hashes the outputs and writes the manifest (temporary + rename), last.
+A SIGKILL at any point leaves the unit either complete with its manifest or without one;
+the next run cleans stray temporaries and redoes the unit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline import cache, config, logs
+from pipeline.errors import ConfigError, PipelineError, ProjectBusyError
+from pipeline.registry import load_stages
+from pipeline.stage import Project, Stage, Unit, UnitIO
+
+log = logging.getLogger("pipeline.runner")
+
+LOCK_NAME = ".pipeline.lock"
+HASHCACHE_NAME = ".hashcache.json"
+TMP_MARK = ".tmp-"
+
+
+# ----------------------------------------------------------------------------- graph
+@dataclass(frozen=True)
+class Node:
+    """A unit of one stage, with its parameters."""
+
+    stage: Stage
+    unit: Unit
+    params: Any
+
+    @property
+    def id(self) -> str:
+        return f"{self.stage.name}/{self.unit.unit_id}"
+
+
+@dataclass
+class Graph:
+    project: Project
+    nodes: dict[str, Node]
+    producer: dict[str, str]  # output path -> node id
+    code: dict[str, dict[str, str]]  # stage name -> per-file code hashes
+
+    def upstream_of(self, node_id: str) -> list[str]:
+        node = self.nodes[node_id]
+        return sorted({self.producer[d] for d in node.unit.deps if d in self.producer})
+
+    def closure(self, targets: Sequence[str]) -> list[str]:
+        """Target node ids plus everything upstream, in topological (registry) order."""
+        seen: set[str] = set()
+        stack = list(targets)
+        while stack:
+            n = stack.pop()
+            if n in seen:
+                continue
+            seen.add(n)
+            stack.extend(self.upstream_of(n))
+        return [n for n in self.nodes if n in seen]
+
+
+def load_project(root: Path, suite: str | None = None) -> tuple[Project, dict[str, Any]]:
+    """Parse the config and build each stage's Params (unknown stage sections are errors)."""
+    cfg = config.load(root)
+    suite_name, activities = config.select_suite(cfg, suite)
+    stages = load_stages()
+    names = {s.name for s in stages}
+    for sec in cfg.get("stages", {}):
+        if sec not in names:
+            raise ConfigError(f"{root / config.CONFIG_NAME}: [stages.{sec}] is not a stage; "
+                              f"stages: {sorted(names)}")
+    params = {
+        s.name: config.build_params(s.params_cls, cfg.get("stages", {}).get(s.name),
+                                    f"{config.CONFIG_NAME}: [stages.{s.name}]")
+        for s in stages
+    }
+    project = Project(root=root, config=cfg, suite=suite_name, activities=activities)
+    return project, params
+
+
+def build_graph(project: Project, params: Mapping[str, Any]) -> Graph:
+    nodes: dict[str, Node] = {}
+    producer: dict[str, str] = {}
+    code: dict[str, dict[str, str]] = {}
+    for st in load_stages():
+        code[st.name] = cache.code_hashes(st.code, project.root)
+        for u in st.units(project, params[st.name]):
+            n = Node(st, u, params[st.name])
+            leaf_deps = [d for d in u.deps if cache.is_leaf(d)]
+            if leaf_deps:
+                raise RuntimeError(f"{n.id}: {leaf_deps[0]} is a leaf artifact, never an input")
+            if n.id in nodes:
+                raise ConfigError(f"two units named {n.id!r}")
+            nodes[n.id] = n
+            for o in u.outs:
+                if o in producer:
+                    raise ConfigError(f"{o} is written by both {producer[o]} and {n.id}")
+                producer[o] = n.id
+    return Graph(project, nodes, producer, code)
+
+
+def select(graph: Graph, stages: Sequence[str]) -> list[str]:
+    """Node ids for ``all`` or a list of stage names, with their upstream closure."""
+    known = [s.name for s in load_stages()]
+    if not stages or list(stages) == ["all"]:
+        return list(graph.nodes)
+    for s in stages:
+        if s not in known:
+            raise ConfigError(f"unknown stage {s!r}; stages: {', '.join(known)} (or 'all')")
+    return graph.closure([nid for nid, n in graph.nodes.items() if n.stage.name in stages])
+
+
+# ----------------------------------------------------------------------------- staleness
+@dataclass
+class Status:
+    node_id: str
+    stale: bool
+    reasons: list[str] = field(default_factory=list)
+
+
+def key_parts(graph: Graph, node: Node, hashes: cache.HashCache) -> cache.KeyParts | None:
+    deps = {}
+    for d in node.unit.deps:
+        p = graph.project.path(d)
+        if not p.exists():
+            return None
+        deps[d] = hashes.sha(p)
+    return cache.KeyParts(
+        stage=node.stage.name, unit_id=node.unit.unit_id, code=graph.code[node.stage.name],
+        params=config.params_dict(node.params), spec=dict(node.unit.spec), deps=deps,
+        versions=cache.library_versions(),
+    )
+
+
+def evaluate(graph: Graph, node_ids: Sequence[str], hashes: cache.HashCache,
+             deep: bool = False) -> dict[str, Status]:
+    """Status of each node, propagating upstream staleness downstream."""
+    out: dict[str, Status] = {}
+    for nid in node_ids:
+        node = graph.nodes[nid]
+        ups = [u for u in graph.upstream_of(nid) if u in out and out[u].stale]
+        if ups:
+            out[nid] = Status(nid, True, [f"upstream {u} is stale" for u in ups])
+            continue
+        mpath = cache.manifest_path(graph.project.root, node.stage.name, node.unit.unit_id)
+        manifest = cache.read_manifest(mpath)
+        parts = key_parts(graph, node, hashes)
+        missing = [d for d in node.unit.deps if not graph.project.path(d).exists()]
+        if parts is None and manifest is not None:
+            reasons = [f"input {d} missing" for d in missing]
+        else:
+            reasons = cache.explain(manifest, parts, graph.project.root, node.unit.outs,
+                                    hashes, deep=deep)
+            if missing:
+                reasons += [f"input {d} missing" for d in missing]
+        out[nid] = Status(nid, bool(reasons), reasons)
+    return out
+
+
+# ----------------------------------------------------------------------------- lock
+@contextlib.contextmanager
+def project_lock(root: Path, wait_s: float = 0.0) -> Iterator[None]:
+    """Exclusive lock on the project: a second ``pipeline run`` waits up to ``wait_s`` then refuses."""
+    path = root / "outputs" / LOCK_NAME
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    deadline = time.monotonic() + wait_s
+    try:
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    try:
+                        holder = os.pread(fd, 64, 0).decode().strip() or "another process"
+                    except OSError:
+                        holder = "another process"
+                    raise ProjectBusyError(
+                        f"another pipeline run holds {path} (pid {holder}); wait for it to "
+                        "finish or pass --wait SECONDS") from None
+                time.sleep(0.2)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+
+def clean_temporaries(root: Path) -> int:
+    """Remove temporaries left by a killed run (outputs/ and manifests/)."""
+    n = 0
+    for top in ("outputs", "manifests"):
+        d = root / top
+        if not d.exists():
+            continue
+        for p in d.rglob(f"*{TMP_MARK}*"):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+                n += 1
+    return n
+
+
+# ----------------------------------------------------------------------------- execution
+@dataclass
+class UnitResult:
+    node_id: str
+    ok: bool
+    summary: dict[str, Any] = field(default_factory=dict)
+    error: str = ""
+    user_error: bool = False
+    duration_s: float = 0.0
+    tmp: dict[str, str] = field(default_factory=dict)
+
+
+def _tmp_name(root: Path, rel: str) -> Path:
+    final = root / rel
+    return final.with_name(final.name + f"{TMP_MARK}{os.getpid()}")
+
+
+def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,
+                  meta: Mapping[str, str], log_file: str | None, verbose: int) -> UnitResult:
+    """Run one unit's stage code, writing temporaries. Runs in a worker or in-process."""
+    if log_file is not None and not logging.getLogger("stages").handlers:
+        logs.setup(Path(log_file), verbose)
+    stage = next(s for s in load_stages() if s.name == stage_name)
+    nid = f"{stage_name}/{unit.unit_id}"
+    tmp = {rel: _tmp_name(project.root, rel) for rel in unit.outs}
+    for p in tmp.values():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    io = UnitIO(project, unit, meta, tmp, logs.unit_logger(stage_name, unit.unit_id))
+    t0 = time.perf_counter()
+    try:
+        summary = dict(stage.run(unit, params, io) or {})
+        missing = [rel for rel, p in tmp.items() if not p.exists()]
+        if missing:
+            raise RuntimeError(f"stage {stage_name} did not write declared outputs {missing}")
+        return UnitResult(nid, True, summary, duration_s=time.perf_counter() - t0,
+                          tmp={k: str(v) for k, v in tmp.items()})
+    except PipelineError as exc:
+        _discard(tmp)
+        io.log.error("%s", exc)
+        return UnitResult(nid, False, error=str(exc), user_error=True,
+                          duration_s=time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - a bug in a stage: report, keep the others going
+        _discard(tmp)
+        io.log.error("unit failed: %s", exc, exc_info=True)
+        return UnitResult(nid, False, error=f"{type(exc).__name__}: {exc}",
+                          duration_s=time.perf_counter() - t0,
+                          summary={"traceback": traceback.format_exc()})
+
+
+def _discard(tmp: Mapping[str, Path]) -> None:
+    for p in tmp.values():
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
+class Executor:
+    """Runs unit work; ``submit`` returns a Future. Local in-process or a process pool."""
+
+    def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
+        raise NotImplementedError
+
+    def shutdown(self) -> None:
+        pass
+
+
+class InlineExecutor(Executor):
+    def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args))
+        except BaseException as exc:  # noqa: BLE001
+            f.set_exception(exc)
+        return f
+
+
+class ProcessExecutor(Executor):
+    def __init__(self, jobs: int) -> None:
+        import multiprocessing as mp
+
+        self._pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+
+    def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
+        return self._pool.submit(fn, *args)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def make_executor(kind: str, jobs: int, address: str | None = None) -> Executor:
+    if kind == "local":
+        return InlineExecutor() if jobs <= 1 else ProcessExecutor(jobs)
+    if kind == "ray":
+        try:
+            from pipeline.ray_executor import RayExecutor
+        except ImportError as exc:
+            raise PipelineError(
+                f"--executor ray needs Ray: pip install -e '.[ray]' ({exc})") from None
+        return RayExecutor(address=address, jobs=jobs)
+    raise PipelineError(f"unknown executor {kind!r}; choose local or ray")
+
+
+@dataclass
+class RunReport:
+    ran: list[UnitResult] = field(default_factory=list)
+    skipped_fresh: list[str] = field(default_factory=list)
+    blocked: list[str] = field(default_factory=list)
+    cleaned: int = 0
+
+    @property
+    def failed(self) -> list[UnitResult]:
+        return [r for r in self.ran if not r.ok]
+
+
+def _load_hashcache(root: Path) -> cache.HashCache:
+    hc = cache.HashCache()
+    p = root / "outputs" / HASHCACHE_NAME
+    try:
+        for path, (size, mtime, sha) in json.loads(p.read_text()).items():
+            hc.remember(Path(path), size, mtime, sha)
+    except (OSError, ValueError, TypeError):
+        pass
+    return hc
+
+
+def _save_hashcache(root: Path, hc: cache.HashCache) -> None:
+    p = root / "outputs" / HASHCACHE_NAME
+    with contextlib.suppress(OSError):
+        cache.write_json_atomic(p, {k: list(v) for k, v in hc._known.items()})
+
+
+def run(root: Path, stages: Sequence[str], *, suite: str | None = None, force: bool = False,
+        dry_run: bool = False, jobs: int = 1, executor: str = "local", address: str | None = None,
+        verbose: int = 0, log_file: Path | None = None, progress: Any = None,
+        wait_s: float = 0.0) -> RunReport:
+    """Run the stale units of ``stages`` (and their upstream). See the module docstring."""
+    project, params = load_project(root, suite)
+    graph = build_graph(project, params)
+    targets = select(graph, stages)
+    report = RunReport()
+    hashes = _load_hashcache(root)
+    if dry_run:
+        st = evaluate(graph, targets, hashes)
+        report.skipped_fresh = [n for n in targets if not st[n].stale]
+        report.blocked = [n for n in targets if st[n].stale]
+        return report
+    with project_lock(root, wait_s):
+        report.cleaned = clean_temporaries(root)
+        ex = make_executor(executor, jobs, address)
+        try:
+            _execute(graph, targets, params, hashes, ex, force, report, log_file, verbose,
+                     progress)
+        finally:
+            ex.shutdown()
+            _save_hashcache(root, hashes)
+    return report
+
+
+def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
+             hashes: cache.HashCache, ex: Executor, force: bool, report: RunReport,
+             log_file: Path | None, verbose: int, progress: Any) -> None:
+    root = graph.project.root
+    pending = list(targets)
+    done: set[str] = set()
+    failed: set[str] = set()
+    running: dict[Future, tuple[str, cache.KeyParts]] = {}
+    tick = progress.add(len(targets)) if progress is not None else (lambda n=1: None)
+    while pending or running:
+        launched = False
+        for nid in list(pending):
+            ups = [u for u in graph.upstream_of(nid) if u in set(targets)]
+            if any(u in failed for u in ups):
+                pending.remove(nid)
+                failed.add(nid)
+                report.blocked.append(nid)
+                log.warning("%s skipped: an upstream unit failed", nid)
+                tick()
+                continue
+            if not all(u in done for u in ups):
+                continue
+            pending.remove(nid)
+            node = graph.nodes[nid]
+            parts = key_parts(graph, node, hashes)
+            if parts is None:
+                missing = [d for d in node.unit.deps if not graph.project.path(d).exists()]
+                res = UnitResult(nid, False, error=f"missing input(s): {', '.join(missing)}",
+                                 user_error=True)
+                report.ran.append(res)
+                failed.add(nid)
+                log.error("%s: %s", nid, res.error)
+                tick()
+                continue
+            mpath = cache.manifest_path(root, node.stage.name, node.unit.unit_id)
+            reasons = ["--force"] if force else cache.explain(
+                cache.read_manifest(mpath), parts, root, node.unit.outs, hashes)
+            if not reasons:
+                report.skipped_fresh.append(nid)
+                done.add(nid)
+                tick()
+                continue
+            log.info("running %s (%s)", nid, "; ".join(reasons))
+            mpath.unlink(missing_ok=True)
+            meta = {"stage": node.stage.name, "unit": node.unit.unit_id,
+                    "code_hash": cache.code_hash(parts.code),
+                    "params": json.dumps(config.params_dict(node.params), sort_keys=True,
+                                         default=str)}
+            fut = ex.submit(run_unit_work, node.stage.name, node.unit, node.params,
+                            graph.project, meta, str(log_file) if log_file else None, verbose)
+            running[fut] = (nid, parts)
+            launched = True
+        if not running:
+            if pending and not launched:
+                raise RuntimeError(f"cannot schedule {pending}: dependency cycle?")
+            continue
+        finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+        for fut in finished:
+            nid, parts = running.pop(fut)
+            try:
+                res = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died
+                res = UnitResult(nid, False, error=f"worker failed: {type(exc).__name__}: {exc}")
+            if res.ok:
+                _commit(graph, graph.nodes[nid], parts, res, hashes)
+                done.add(nid)
+            else:
+                failed.add(nid)
+                log.error("%s failed: %s", nid, res.error)
+            report.ran.append(res)
+            tick()
+
+
+def _commit(graph: Graph, node: Node, parts: cache.KeyParts, res: UnitResult,
+            hashes: cache.HashCache) -> None:
+    """Rename temporaries into place, then write the manifest (last)."""
+    root = graph.project.root
+    outs: dict[str, tuple[str, int]] = {}
+    for rel in node.unit.outs:
+        src = Path(res.tmp[rel])
+        sha = cache.sha256_file(src)
+        size = src.stat().st_size
+        final = root / rel
+        final.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, final)
+        st = final.stat()
+        hashes.remember(final, st.st_size, st.st_mtime_ns, sha)
+        outs[rel] = (sha, size)
+    summary = {k: v for k, v in res.summary.items() if k != "traceback"}
+    manifest = cache.build_manifest(parts, outs, summary, res.duration_s)
+    cache.write_json_atomic(cache.manifest_path(root, node.stage.name, node.unit.unit_id),
+                            manifest)

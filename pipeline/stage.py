@@ -1,0 +1,139 @@
+"""The stage protocol: what a stage declares and what the runner hands it.
+
+A stage is a package under ``stages/`` with a pure core and a thin I/O shell. The shell
+subclasses :class:`Stage` and is registered once in :mod:`pipeline.registry`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of work of a stage.
+
+    Attributes:
+        unit_id: e.g. ``"brick_demo_1"`` or ``"wall_l1_brick1/sclerp_sew"``.
+        deps: project-relative files the unit reads; their content hashes enter the cache key.
+        outs: project-relative files the unit writes (the runner renames them into place).
+        spec: JSON-able unit settings (part of the cache key), e.g. the activity definition.
+        recording_id: Rerun recording id; stages of one chain share it so views merge.
+    """
+
+    unit_id: str
+    deps: tuple[str, ...]
+    outs: tuple[str, ...]
+    spec: Mapping[str, Any] = field(default_factory=dict)
+    recording_id: str = ""
+
+
+@dataclass(frozen=True)
+class Project:
+    """The project a run works on.
+
+    Attributes:
+        root: project root (holds ``pipeline.toml``).
+        config: the parsed configuration (validated).
+        suite: name of the selected experiment suite.
+        activities: the selected suite's activities (list of dicts, validated).
+    """
+
+    root: Path
+    config: Mapping[str, Any]
+    suite: str
+    activities: tuple[Mapping[str, Any], ...]
+
+    def path(self, rel: str) -> Path:
+        """Absolute path of a project-relative path."""
+        return self.root / rel
+
+
+class Progress:
+    """A progress handle; ``advance()`` once per unit of work (not in inner loops)."""
+
+    def __init__(self, callback: Any = None) -> None:
+        self._callback = callback
+
+    def advance(self, n: int = 1) -> None:
+        if self._callback is not None:
+            self._callback(n)
+
+
+class UnitIO:
+    """What a stage's ``run`` gets to read and write files.
+
+    ``dep(rel)`` is the absolute path of a dependency; ``out(rel)`` a temporary path to write
+    an output to (renamed into place when ``run`` returns; the manifest is written last).
+    """
+
+    def __init__(
+        self,
+        project: Project,
+        unit: Unit,
+        meta: Mapping[str, str],
+        tmp_outs: Mapping[str, Path],
+        log: logging.Logger | logging.LoggerAdapter,
+        progress_factory: Any = None,
+    ) -> None:
+        self.project = project
+        self.unit = unit
+        self.meta = dict(meta)
+        self._tmp_outs = dict(tmp_outs)
+        self.log = log
+        self._progress_factory = progress_factory
+
+    def dep(self, rel: str) -> Path:
+        """Absolute path of a declared dependency."""
+        if rel not in self.unit.deps:
+            raise KeyError(f"{rel!r} is not a declared dependency of {self.unit.unit_id}")
+        return self.project.path(rel)
+
+    def out(self, rel: str) -> Path:
+        """Temporary path for a declared output."""
+        try:
+            return self._tmp_outs[rel]
+        except KeyError:
+            raise KeyError(
+                f"{rel!r} is not a declared output of {self.unit.unit_id}; "
+                f"declared: {sorted(self._tmp_outs)}"
+            ) from None
+
+    @contextlib.contextmanager
+    def progress(self, total: int, description: str) -> Iterator[Progress]:
+        """A progress bar for long work inside a unit (off without a terminal)."""
+        if self._progress_factory is None:
+            yield Progress()
+        else:
+            with self._progress_factory(total, description) as p:
+                yield p
+
+
+class Stage:
+    """Base class of a stage shell. Subclasses set the class attributes and two methods."""
+
+    #: Stage name, also the config section ``[stages.<name>]`` and ``outputs/<name>/``.
+    name: ClassVar[str] = ""
+    #: Frozen dataclass of the stage's parameters.
+    params_cls: ClassVar[type] = object
+    #: Importable packages/modules whose source files make the stage's code hash.
+    code: ClassVar[tuple[str, ...]] = ()
+    #: Names of the stages whose outputs this stage reads.
+    upstream: ClassVar[tuple[str, ...]] = ()
+
+    def units(self, project: Project, params: Any) -> list[Unit]:
+        """The units of work for this project (cheap: no heavy imports, no file reads)."""
+        raise NotImplementedError
+
+    def run(self, unit: Unit, params: Any, io: UnitIO) -> Mapping[str, Any]:
+        """Do the work of one unit; return a small JSON-able summary."""
+        raise NotImplementedError
+
+    def summarize(self, path: Path) -> Mapping[str, Any] | None:
+        """Optional stage-specific table for ``pipeline show`` (None = generic summary only)."""
+        return None
