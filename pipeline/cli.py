@@ -215,12 +215,15 @@ def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
 @click.argument("unit", required=False)
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
 @click.option("--print-only", is_flag=True, help="Print the command instead of running it.")
+@click.option("--timeline", default=None, help="Timeline to focus (e.g. sim_time, plan_step).")
+@click.option("--at", type=float, default=None, help="Position on --timeline to open at.")
 @click.pass_obj
-def view_cmd(obj: _Ctx, unit: str | None, web: bool, print_only: bool) -> None:
+def view_cmd(obj: _Ctx, unit: str | None, web: bool, print_only: bool, timeline: str | None,
+             at: float | None) -> None:
     """Open a unit's Rerun recordings together (all stages of its chain)."""
     from pipeline import view
 
-    cmd = view.command(obj.root, unit, web)
+    cmd = view.command(obj.root, unit, web, timeline, at)
     if print_only:
         click.echo(" ".join(cmd))
         return

@@ -18,8 +18,11 @@ from pipeline.errors import ConfigError
 CONFIG_NAME = "pipeline.toml"
 TOP_LEVEL_KEYS = ("project", "stages", "layouts", "suites")
 PROJECT_KEYS = ("default_suite",)
-SUITE_KEYS = ("description", "activities")
-ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners")
+SUITE_KEYS = ("description", "activities", "matrix")
+ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners", "table")
+MATRIX_KEYS = ("recordings", "layouts", "base", "planners", "name_format", "table_rows",
+               "table_columns")
+DEFAULT_NAME_FORMAT = "{layout}-{recording}"
 ACTIVITY_REQUIRED = ("name", "recording", "layout", "planners")
 
 
@@ -49,7 +52,7 @@ def load(root: Path) -> dict[str, Any]:
             raise ConfigError(f"{where}: must be a table")
         _check_keys(suite, SUITE_KEYS, where)
         seen: set[str] = set()
-        for i, act in enumerate(suite.get("activities", [])):
+        for i, act in enumerate(expand_suite(suite, where)):
             aw = f"{where} activity {i}"
             _check_keys(act, ACTIVITY_KEYS, aw)
             for k in ACTIVITY_REQUIRED:
@@ -75,13 +78,48 @@ def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) ->
         raise ConfigError(f"{where}: unknown key {unknown[0]!r}; allowed: {sorted(allowed)}")
 
 
+def expand_suite(suite: Mapping[str, Any], where: str) -> list[dict[str, Any]]:
+    """A suite's explicit activities followed by its ``matrix`` entries expanded.
+
+    A matrix entry is the product ``recordings x layouts``, each activity named by
+    ``name_format`` (default ``"{layout}-{recording}"``) with the entry's ``base`` and
+    ``planners``; ``table_rows`` / ``table_columns`` (parallel to recordings / layouts) tag the
+    activities with their cell of the paper's Table I.
+    """
+    acts = [dict(a) for a in suite.get("activities", [])]
+    for j, m in enumerate(suite.get("matrix", [])):
+        mw = f"{where} matrix {j}"
+        _check_keys(m, MATRIX_KEYS, mw)
+        for k in ("recordings", "layouts", "planners"):
+            if not isinstance(m.get(k), list) or not m[k]:
+                raise ConfigError(f"{mw}: {k!r} must be a non-empty list")
+        rows = m.get("table_rows")
+        cols = m.get("table_columns")
+        for key, lst, ref in (("table_rows", rows, "recordings"), ("table_columns", cols, "layouts")):
+            if lst is not None and len(lst) != len(m[ref]):
+                raise ConfigError(f"{mw}: {key!r} must have one entry per item of {ref!r}")
+        fmt = m.get("name_format", DEFAULT_NAME_FORMAT)
+        for ri, rec in enumerate(m["recordings"]):
+            for li, lay in enumerate(m["layouts"]):
+                a: dict[str, Any] = {"name": fmt.format(recording=rec, layout=lay),
+                                     "recording": rec, "layout": lay,
+                                     "planners": list(m["planners"])}
+                if "base" in m:
+                    a["base"] = dict(m["base"])
+                if rows is not None or cols is not None:
+                    a["table"] = {"row": rows[ri] if rows else rec,
+                                  "column": cols[li] if cols else lay}
+                acts.append(a)
+    return acts
+
+
 def select_suite(cfg: Mapping[str, Any], suite: str | None) -> tuple[str, tuple[dict, ...]]:
     """The suite name and its activities (``suite=None`` takes ``project.default_suite``)."""
     name = suite or cfg.get("project", {}).get("default_suite", "default")
     suites = cfg.get("suites", {})
     if name not in suites:
         raise ConfigError(f"unknown suite {name!r}; defined: {sorted(suites)}")
-    return name, tuple(dict(a) for a in suites[name].get("activities", []))
+    return name, tuple(expand_suite(suites[name], f"[suites.{name}]"))
 
 
 def build_params(params_cls: type, section: Mapping[str, Any] | None, where: str) -> Any:

@@ -94,7 +94,14 @@ def setup(log_file: Path | None, verbose: int, console: Any | None = None) -> No
             lg.addHandler(jh)
 
 
+class _UnitAdapter(logging.LoggerAdapter):
+    """Adds ``stage`` and ``unit`` to every record and keeps the caller's ``extra`` fields."""
+
+    def process(self, msg: Any, kwargs: Any) -> tuple[Any, Any]:
+        kwargs["extra"] = {**(kwargs.get("extra") or {}), **(self.extra or {})}
+        return msg, kwargs
+
+
 def unit_logger(stage: str, unit: str) -> logging.LoggerAdapter:
-    """A logger whose records carry ``stage`` and ``unit``."""
-    return logging.LoggerAdapter(logging.getLogger(f"stages.{stage}"),
-                                 {"stage": stage, "unit": unit})
+    """A logger whose records carry ``stage`` and ``unit`` (``extra=`` adds fields)."""
+    return _UnitAdapter(logging.getLogger(f"stages.{stage}"), {"stage": stage, "unit": unit})

@@ -35,10 +35,34 @@ def rrd_files(root: Path, unit: str | None) -> list[Path]:
     return files
 
 
-def command(root: Path, unit: str | None, web: bool) -> list[str]:
+def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.0) -> Path:
+    """A blueprint file that shows ``timeline`` with the window around ``at_s`` selected and
+    looping, so the viewer opens at the moment something went wrong."""
+    import rerun.blueprint as rrb
+    from rerun.encodings import AbsoluteTimeRange
+
+    from pipeline.artifacts import RERUN_APP_ID
+
+    out = root / "outputs" / "view" / f"focus_{timeline}_{at_s:.3f}.rbl"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lo, hi = max(0.0, at_s - window_s / 2), at_s + window_s / 2
+    is_seq = timeline.endswith("step") or timeline == "instance"
+    # sequence timelines count steps; duration timelines are integer nanoseconds
+    rng = (AbsoluteTimeRange(min=int(lo), max=int(hi) + 1) if is_seq else
+           AbsoluteTimeRange(min=int(lo * 1e9), max=int(hi * 1e9)))
+    bp = rrb.Blueprint(rrb.TimePanel(timeline=timeline, time_selection=rng,
+                                     loop_mode="selection", play_state="playing"))
+    bp.save(RERUN_APP_ID, str(out))
+    return out
+
+
+def command(root: Path, unit: str | None, web: bool, timeline: str | None = None,
+            at: float | None = None) -> list[str]:
     """The ``rerun`` command line that opens the files (web viewer bound to 127.0.0.1)."""
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     files = [str(f) for f in rrd_files(root, unit)]
+    if timeline is not None and at is not None:
+        files.append(str(focus_blueprint(root, timeline, at)))
     if web:
         return [exe, "--web-viewer", "--bind", "127.0.0.1", *files]
     return [exe, *files]
