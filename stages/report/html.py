@@ -1,0 +1,80 @@
+"""One self-contained HTML page with the whole report (figures embedded as data URIs)."""
+
+from __future__ import annotations
+
+import base64
+import html
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:1em 0}
+td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
+th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
+.note{background:#fff8e0;border-left:4px solid #e0b000;padding:0.5em 1em}
+code{background:#f3f3f3;padding:0 3px}
+img{max-width:100%;border:1px solid #eee}
+"""
+
+
+def _md_table_to_html(md: str) -> str:
+    out = []
+    rows = [ln for ln in md.splitlines() if ln.startswith("|")]
+    in_table = False
+    for ln in md.splitlines():
+        if ln.startswith("|"):
+            cells = [c.strip() for c in ln.strip("|").split("|")]
+            if all(set(c) <= set("-") for c in cells):
+                continue
+            if not in_table:
+                out.append("<table>")
+                in_table = True
+                out.append("<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cells) + "</tr>")
+            else:
+                out.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+        else:
+            if in_table:
+                out.append("</table>")
+                in_table = False
+            if ln.strip():
+                out.append(f"<p>{html.escape(ln)}</p>")
+    if in_table:
+        out.append("</table>")
+    del rows
+    return "\n".join(out)
+
+
+def page(title: str, table1_md: str, differences: Sequence[str], figures: Mapping[str, Path],
+         summary: pd.DataFrame, audit_rows: Sequence[Mapping[str, Any]]) -> str:
+    """The HTML text."""
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+             f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    parts.append("<h2>Table I: ours vs the paper</h2>")
+    parts.append(_md_table_to_html(table1_md))
+    parts.append("<div class='note'><b>What differs from the paper's setup</b><ul>"
+                 + "".join(f"<li>{html.escape(d)}</li>" for d in differences) + "</ul></div>")
+    parts.append("<h2>Activities</h2>")
+    parts.append(summary.to_html(index=False, na_rep="-", float_format=lambda v: f"{v:.4g}"))
+    parts.append("<h2>Figures</h2>")
+    for name, p in figures.items():
+        data = base64.b64encode(Path(p).read_bytes()).decode()
+        parts.append(f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' "
+                     f"src='data:image/png;base64,{data}'>")
+    parts.append(f"<h2>Failure audit ({len(audit_rows)})</h2>")
+    if audit_rows:
+        parts.append("<table><tr><th>activity</th><th>planner</th><th>instance</th><th>leg</th>"
+                     "<th>cause</th><th>see it</th></tr>")
+        for r in audit_rows:
+            parts.append("<tr>" + "".join(
+                f"<td>{html.escape(str(r.get(k) if r.get(k) is not None else '-'))}</td>"
+                for k in ("activity", "planner", "instance", "leg", "cause"))
+                + f"<td><code>{html.escape(str(r['view']))}</code></td></tr>")
+        parts.append("</table>")
+    else:
+        parts.append("<p>No failed or skipped placements.</p>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
