@@ -19,6 +19,9 @@ Array = NDArray[np.float64]
 
 #: Below this rotation angle [rad] series expansions replace the closed forms.
 SMALL_ANGLE_RAD = 1e-6
+#: Below this angle [rad] the SE(3) V / V^-1 coefficients use their Taylor series: their
+#: closed forms cancel catastrophically (``1 - cos``, ``th - sin``) well above 1e-6 rad.
+SERIES_ANGLE_RAD = 1e-2
 
 
 def hat(w: Array) -> Array:
@@ -196,10 +199,11 @@ def rotation_angle(R: Array) -> Array:
 
 # ----------------------------------------------------------------------------- SE(3)
 def _V_coeffs(th: Array) -> tuple[Array, Array]:
-    small = th < SMALL_ANGLE_RAD
+    small = th < SERIES_ANGLE_RAD
     ts = np.where(small, 1.0, th)
-    b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
-    c = np.where(small, 1.0 / 6.0 - th**2 / 120.0, (ts - np.sin(ts)) / ts**3)
+    t2 = th**2
+    b = np.where(small, 0.5 - t2 / 24.0 + t2**2 / 720.0, (1.0 - np.cos(ts)) / ts**2)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0, (ts - np.sin(ts)) / ts**3)
     return b, c
 
 
@@ -227,12 +231,12 @@ def log6(T: Array) -> Array:
     w = log_so3(T[..., :3, :3])
     th = np.linalg.norm(w, axis=-1)[..., None, None]
     W = hat(w)
-    small = th < SMALL_ANGLE_RAD
+    small = th < SERIES_ANGLE_RAD
     ts = np.where(small, 1.0, th)
     # V^-1 = I - W/2 + k W^2, k = (1 - th sin th / (2 (1 - cos th))) / th^2
     k = np.where(
         small,
-        1.0 / 12.0 + th**2 / 720.0,
+        1.0 / 12.0 + th**2 / 720.0 + th**4 / 30240.0,
         (1.0 - ts * np.sin(ts) / (2.0 * (1.0 - np.cos(ts)))) / ts**2,
     )
     Vinv = np.eye(3) - 0.5 * W + k * (W @ W)

@@ -1,0 +1,158 @@
+"""Readers of the text formats: generic CSV, Unity / Meta Quest logs, Unreal CSV, TUM."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import InputError
+from stages.ingest.frames import (
+    axis_map_matrix,
+    convert_positions,
+    convert_quat_wxyz,
+    unreal_rotator_to_quat_wxyz,
+)
+from stages.ingest.model import PoseStream
+from stages.ingest.readers.text import Table, count_fields, parse_columns, read_table
+from stages.ingest.sidecar import SourceSpec
+
+Array = NDArray[np.float64]
+
+#: Unity / Quest log (PoseCollector.cs): 16 comma-separated fields, no header.
+UNITY_LOG_COLUMNS = ("ticks_local", "ticks_utc", "year", "month", "day", "hour", "minute",
+                     "second", "millisecond", "px", "py", "pz", "qx", "qy", "qz", "qw")
+#: Default header names of an Unreal CSV export.
+UNREAL_DEFAULT_COLUMNS = {"t": "Time", "x": "LocX", "y": "LocY", "z": "LocZ", "pitch": "Pitch",
+                          "yaw": "Yaw", "roll": "Roll", "qx": "QuatX", "qy": "QuatY",
+                          "qz": "QuatZ", "qw": "QuatW"}
+#: Default header names of a generic CSV.
+CSV_DEFAULT_COLUMNS = {"t": "t", "x": "x", "y": "y", "z": "z",
+                       "qx": "qx", "qy": "qy", "qz": "qz", "qw": "qw"}
+POSE_ROLES = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
+
+
+def make_stream(source: SourceSpec, t_s: Array, p_source: Array, q_source_wxyz: Array,
+                line: NDArray[np.int64], warnings: tuple[str, ...] = (),
+                dropped: tuple[int, ...] = (), unit_label: str = "line") -> PoseStream:
+    """Convert source-frame samples (time already in seconds) to a canonical PoseStream."""
+    C = axis_map_matrix(source.frame)
+    return PoseStream(
+        t_s=np.asarray(t_s, dtype=float),
+        position_m=convert_positions(p_source, C, source.length_scale_m),
+        quat_wxyz=convert_quat_wxyz(q_source_wxyz, C),
+        line=np.asarray(line, dtype=np.int64), source_file=str(source.file),
+        source_format=source.format, warnings=warnings, dropped_lines=dropped,
+        unit_label=unit_label,
+    )
+
+
+def _resolve(source: SourceSpec, table: Table, roles: tuple[str, ...],
+             defaults: Mapping[str, str | int], delimiter: str | None) -> dict[str, int]:
+    """Role -> 0-based column index, from header names or positions."""
+    cols = {**defaults, **source.columns}
+    out: dict[str, int] = {}
+    for role in roles:
+        ref = cols.get(role)
+        if ref is None:
+            raise InputError(source.sidecar, "[source.columns]",
+                             f"no column given for role {role!r}")
+        if table.header:
+            if isinstance(ref, int):
+                idx = ref
+            elif ref in table.header:
+                idx = table.header.index(ref)
+            else:
+                raise InputError(source.file, "line 1 (header)",
+                                 f"missing column {ref!r} ({role}); the header has "
+                                 f"{list(table.header)}")
+        else:
+            if not isinstance(ref, int):
+                raise InputError(source.sidecar, "[source.columns]",
+                                 f"the file has no header: give column {role!r} as a 0-based "
+                                 f"index, not {ref!r}")
+            idx = ref
+        n = len(table.header) if table.header else count_fields(table.rows[0], delimiter)
+        if not 0 <= idx < n:
+            raise InputError(source.file, f"line {table.line[0]}",
+                             f"column index {idx} ({role}) out of range: rows have {n} fields")
+        out[role] = idx
+    return out
+
+
+def read_csv(source: SourceSpec) -> PoseStream:
+    """Generic CSV: time, position and quaternion columns, names/order/units from the sidecar."""
+    header = True if source.header is None else bool(source.header)
+    delim = source.delimiter or ","
+    table = read_table(source.file, delimiter=delim, comment=source.comment, header=header)
+    if header:
+        defaults: Mapping[str, str | int] = CSV_DEFAULT_COLUMNS
+    else:
+        qcols = ("qx", "qy", "qz", "qw") if source.quaternion_order == "xyzw" else (
+            "qw", "qx", "qy", "qz")
+        defaults = {r: i for i, r in enumerate(("t", "x", "y", "z", *qcols))}
+    idx = _resolve(source, table, POSE_ROLES, defaults, delim)
+    v = parse_columns(source.file, table, delim, idx)
+    p = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
+    return make_stream(source, v["t"] * source.time_scale_s, p, q, table.line, table.warnings,
+                       table.dropped_lines)
+
+
+def read_unity_log(source: SourceSpec) -> PoseStream:
+    """Unity / Meta Quest pose log (PoseCollector.cs layout, :data:`UNITY_LOG_COLUMNS`).
+
+    Time = the UTC .NET ticks column (100 ns); the logger ends every row with a line break,
+    so a last line without one is dropped with a warning (the real Quest logs end mid-row).
+    """
+    table = read_table(source.file, delimiter=source.delimiter or ",", comment=source.comment,
+                       header=bool(source.header), n_fields=len(UNITY_LOG_COLUMNS),
+                       drop_unterminated_last=True)
+    idx = {"ticks": 1, "x": 9, "y": 10, "z": 11, "qx": 12, "qy": 13, "qz": 14, "qw": 15}
+    v = parse_columns(source.file, table, source.delimiter or ",", idx, int_roles=("ticks",))
+    ticks = v["ticks"]
+    t_s = (ticks - ticks[0]).astype(float) * source.time_scale_s
+    p = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
+    return make_stream(source, t_s, p, q, table.line, table.warnings, table.dropped_lines)
+
+
+def read_unreal_csv(source: SourceSpec) -> PoseStream:
+    """Unreal Engine CSV export: ``Time`` [s], ``LocX/Y/Z`` [cm], rotator or quaternion.
+
+    Rotator columns ``Pitch, Yaw, Roll`` [deg] follow ``FRotator`` (see
+    :func:`stages.ingest.frames.unreal_rotator_to_quat_wxyz`); quaternion columns ``QuatX,
+    QuatY, QuatZ, QuatW`` are an ``FQuat``. ``rotation = "auto"`` picks the rotator when its
+    columns are present.
+    """
+    delim = source.delimiter or ","
+    table = read_table(source.file, delimiter=delim, comment=source.comment, header=True)
+    cols = {**UNREAL_DEFAULT_COLUMNS, **source.columns}
+    mode = source.rotation
+    if mode == "auto":
+        has_rot = all(cols[r] in table.header for r in ("pitch", "yaw", "roll"))
+        mode = "rotator" if has_rot else "quaternion"
+    rot_roles = ("pitch", "yaw", "roll") if mode == "rotator" else ("qw", "qx", "qy", "qz")
+    idx = _resolve(source, table, ("t", "x", "y", "z", *rot_roles), UNREAL_DEFAULT_COLUMNS,
+                   delim)
+    v = parse_columns(source.file, table, delim, idx)
+    p = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    if mode == "rotator":
+        q = unreal_rotator_to_quat_wxyz(v["pitch"], v["yaw"], v["roll"])
+    else:
+        q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
+    return make_stream(source, v["t"] * source.time_scale_s, p, q, table.line, table.warnings,
+                       table.dropped_lines)
+
+
+def read_tum(source: SourceSpec) -> PoseStream:
+    """TUM trajectory: ``timestamp tx ty tz qx qy qz qw``, whitespace-separated, ``#`` comments."""
+    table = read_table(source.file, delimiter=source.delimiter, comment=source.comment or "#",
+                       header=False, n_fields=8)
+    idx = {"t": 0, "x": 1, "y": 2, "z": 3, "qx": 4, "qy": 5, "qz": 6, "qw": 7}
+    v = parse_columns(source.file, table, source.delimiter, idx)
+    p = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
+    t = v["t"] * source.time_scale_s
+    return make_stream(source, t, p, q, table.line, table.warnings, table.dropped_lines)

@@ -1,0 +1,173 @@
+"""Line-accurate parsing of delimited text pose logs (CSV, Unity logs, TUM).
+
+The parser keeps the 1-based source line of every row so that every error names it. Rows are
+split and converted with pandas' C parser (fast), and only on failure does the code look at
+the offending line again to say what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import InputError
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """Rows of a text table with their source lines.
+
+    Attributes:
+        header: column names (empty when the file has no header).
+        rows: the raw data lines (without line breaks).
+        line: (N,) 1-based source line of each row.
+        warnings: notes for the report (e.g. the dropped truncated last line).
+        dropped_lines: lines read but discarded (the truncated last line).
+    """
+
+    header: tuple[str, ...]
+    rows: list[str]
+    line: NDArray[np.int64]
+    warnings: tuple[str, ...]
+    dropped_lines: tuple[int, ...]
+
+
+def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
+               n_fields: int | None = None, drop_unterminated_last: bool = False) -> Table:
+    """Split a text pose log into header and data rows, checking the field count of each row.
+
+    Args:
+        path: the file.
+        delimiter: field separator; ``None`` = runs of whitespace (TUM).
+        comment: lines starting with this (after spaces) are skipped; blank lines too.
+        header: whether the first non-comment line names the columns.
+        n_fields: expected fields per row (None: the header's count, else the first row's).
+        drop_unterminated_last: drop a last line without a line break even when it has the
+            right field count (loggers that always end rows with a newline: a missing one
+            means the file was cut).
+
+    Raises:
+        InputError: file missing, not UTF-8, empty (no data rows), or a row (other than a
+            truncated last one) with the wrong number of fields.
+    """
+    if not path.is_file():
+        raise InputError(path, None, "pose stream file not found")
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"byte {exc.start}", "not UTF-8 text") from None
+    terminated = text.endswith("\n")
+    lines = text.split("\n")
+    if terminated:
+        lines.pop()
+    kept: list[str] = []
+    kept_no: list[int] = []
+    for i, ln in enumerate(lines, start=1):
+        s = ln.rstrip("\r")
+        st = s.strip()
+        if not st or (comment and st.startswith(comment)):
+            continue
+        kept.append(s)
+        kept_no.append(i)
+    if not kept:
+        raise InputError(path, None, "empty file (no data rows)")
+    names: tuple[str, ...] = ()
+    if header:
+        names = tuple(c.strip() for c in _split(kept[0], delimiter))
+        kept, kept_no = kept[1:], kept_no[1:]
+        if not kept:
+            raise InputError(path, None, "empty file (a header but no data rows)")
+    if n_fields is None:
+        n_fields = len(names) if names else len(_split(kept[0], delimiter))
+    counts = np.fromiter((count_fields(r, delimiter) for r in kept), dtype=np.int64,
+                         count=len(kept))
+    warnings: list[str] = []
+    dropped: list[int] = []
+    last_cut = not terminated and kept_no[-1] == len(lines)
+    if last_cut and (counts[-1] != n_fields or drop_unterminated_last):
+        warnings.append(f"line {kept_no[-1]}: truncated last line dropped "
+                        f"({int(counts[-1])} of {n_fields} fields, no line break)")
+        dropped.append(kept_no[-1])
+        kept, kept_no, counts = kept[:-1], kept_no[:-1], counts[:-1]
+        if not kept:
+            raise InputError(path, None, "empty file (only a truncated line)")
+    bad = np.flatnonzero(counts != n_fields)
+    if bad.size:
+        k = int(bad[0])
+        raise InputError(path, f"line {kept_no[k]}",
+                         f"expected {n_fields} fields, got {int(counts[k])}")
+    return Table(names, kept, np.asarray(kept_no, dtype=np.int64), tuple(warnings), tuple(dropped))
+
+
+def _split(row: str, delimiter: str | None) -> list[str]:
+    return row.split() if delimiter is None else row.split(delimiter)
+
+
+def count_fields(row: str, delimiter: str | None) -> int:
+    return len(row.split()) if delimiter is None else row.count(delimiter) + 1
+
+
+def parse_columns(path: Path, table: Table, delimiter: str | None, wanted: dict[str, int],
+                  int_roles: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Convert the wanted columns (role -> 0-based index) to float64 (int64 for ``int_roles``).
+
+    Raises:
+        InputError: a non-numeric or non-finite value, naming the line, column and text.
+    """
+    import pandas as pd
+
+    sep = r"\s+" if delimiter is None else delimiter
+    usecols = sorted(set(wanted.values()))
+    df = pd.read_csv(io.StringIO("\n".join(table.rows)), sep=sep, header=None, usecols=usecols,
+                     engine="c", keep_default_na=False,
+                     na_filter=False, skip_blank_lines=False)
+    out: dict[str, np.ndarray] = {}
+    for role, idx in wanted.items():
+        col = df[idx]
+        name = table.header[idx] if table.header else f"{idx + 1}"
+        label = f"column {name!r} ({role})" if table.header else f"column {name} ({role})"
+        if role in int_roles:
+            if col.dtype.kind not in "iu":
+                _raise_bad(path, table, idx, delimiter, label, integer=True)
+            out[role] = col.to_numpy(dtype=np.int64)
+            continue
+        if col.dtype.kind not in "fiu":
+            _raise_bad(path, table, idx, delimiter, label, integer=False)
+        vals = col.to_numpy(dtype=np.float64)
+        bad = np.flatnonzero(~np.isfinite(vals))
+        if bad.size:
+            k = int(bad[0])
+            text = _split(table.rows[k], delimiter)[idx].strip()
+            raise InputError(path, f"line {table.line[k]}", f"non-finite value {text!r} in {label}")
+        out[role] = vals
+    return out
+
+
+def _raise_bad(path: Path, table: Table, idx: int, delimiter: str | None, label: str,
+               integer: bool) -> None:
+    """Find the first bad value of a column that pandas could not convert, and raise."""
+    for k, row in enumerate(table.rows):
+        text = _split(row, delimiter)[idx].strip()
+        if text == "":
+            what = "missing value"
+        else:
+            try:
+                v = float(text)
+            except ValueError:
+                what = f"non-numeric value {text!r}"
+            else:
+                if not np.isfinite(v):
+                    what = f"non-finite value {text!r}"
+                elif integer and not text.lstrip("+-").isdigit():
+                    what = f"non-integer value {text!r}"
+                else:
+                    continue
+        raise InputError(path, f"line {table.line[k]}", f"{what} in {label}")
+    raise InputError(path, None, f"unreadable values in {label}")

@@ -1,0 +1,251 @@
+"""Robot base policies: where the Panda stands for each task instance.
+
+* ``fixed``: one pose for every instance.
+* ``every_k``: the paper's gantry: after every ``k`` instances the base moves along a line,
+  following the work: to the projection of the group's goal centroid onto the line
+  (relative to group 0), snapped to multiples of ``step_m`` when given (so the courses of a
+  wall reuse the same stops: a long wall built course by course goes along and back).
+* ``auto``: candidate positions along the line; instances are taken in build order and a
+  group grows while some candidate reaches all of its instances with margin (IK success with
+  every joint at least ``eps_in`` inside its limits). Greedy maximal groups give the fewest
+  moves for a fixed order (any group boundary earlier than the greedy one cannot reduce the
+  count). The group's base is the candidate with the largest worst-case joint margin.
+  Instances no candidate reaches are reported with the reason and keep the current base.
+
+Reachability is a callable ``reach(T_base_tcp) -> Reach`` so the core stays free of the
+robot model; :func:`panda_reach` builds it from ``stages.common.robot.PandaModel``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import se3
+from stages.instances.params import BaseSpec
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Reach:
+    """Outcome of a reachability query.
+
+    Attributes:
+        ok: IK succeeded with every joint inside ``[lower + eps_in, upper - eps_in]``.
+        margin_rad: smallest distance of a joint to its limit at the best solution [rad]
+            (``-inf`` when IK failed).
+        reason: why not, empty when ``ok``.
+    """
+
+    ok: bool
+    margin_rad: float
+    reason: str = ""
+
+
+ReachFn = Callable[[Array], Reach]
+
+#: Two base stops closer than this along the line are the same stop [m].
+STOP_TOL_M = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class BaseAssignment:
+    """Base pose per instance.
+
+    Attributes:
+        T_world_base: (N, 4, 4) base pose of each instance.
+        stop: (N,) index of the base stop (into ``base_poses``) of each instance.
+        base_poses: (S, 4, 4) the stops in the order the base visits them.
+        unreachable: (index, reason) of instances no stop reaches with margin.
+    """
+
+    T_world_base: Array
+    stop: NDArray[np.int64]
+    base_poses: Array
+    unreachable: list[tuple[int, str]]
+
+
+def _assign(poses: list[Array], stop: list[int], unreachable: list[tuple[int, str]]
+            ) -> BaseAssignment:
+    P = np.stack(poses)
+    s = np.asarray(stop, dtype=np.int64)
+    return BaseAssignment(P[s], s, P, unreachable)
+
+
+def fixed_bases(spec: BaseSpec, count: int) -> BaseAssignment:
+    """Every instance at the one base pose.
+
+    Example:
+        >>> from stages.instances.params import BaseSpec
+        >>> a = fixed_bases(BaseSpec(x=0.1), 3)
+        >>> a.stop.tolist(), a.base_poses.shape
+        ([0, 0, 0], (1, 4, 4))
+    """
+    return _assign([spec.T_world_base0], [0] * count, [])
+
+
+def every_k_bases(spec: BaseSpec, T_world_O2: Array) -> BaseAssignment:
+    """Move along the gantry line after every ``k`` instances.
+
+    Group ``g`` stands at ``start + s_g dir`` with ``s_g = (c_g - c_0) . dir``, ``c_g`` the
+    centroid of group ``g``'s goal positions; with ``step_m``, ``s_g`` is rounded to a
+    multiple of ``step_m``.
+
+    Example:
+        >>> from stages.instances.params import BaseSpec
+        >>> goals = np.stack([se3.trans(0.5, y) for y in (0.0, 0.1, 0.3, 0.4)])
+        >>> a = every_k_bases(BaseSpec(policy="every_k", k=2, line_yaw_deg=90.0), goals)
+        >>> a.base_poses[:, 1, 3].round(3).tolist(), a.stop.tolist()
+        ([0.0, 0.3], [0, 0, 1, 1])
+    """
+    n = len(T_world_O2)
+    groups = np.arange(n) // spec.k
+    d = spec.line_dir
+    p = np.asarray(T_world_O2)[:, :3, 3]
+    poses: list[Array] = []
+    shifts: list[float] = []
+    stop_of_group: list[int] = []
+    c0 = p[groups == 0].mean(axis=0) if n else np.zeros(3)
+    for g in range(int(groups.max()) + 1 if n else 0):
+        shift = float((p[groups == g].mean(axis=0) - c0) @ d)
+        if spec.step_m:
+            shift = spec.step_m * round(shift / spec.step_m)
+        same = [s for s, v in enumerate(shifts) if abs(v - shift) <= STOP_TOL_M]
+        if same:
+            stop_of_group.append(same[0])
+            continue
+        shifts.append(shift)
+        stop_of_group.append(len(poses))
+        poses.append(se3.trans(*(shift * d)) @ spec.T_world_base0)
+    if not poses:
+        poses = [spec.T_world_base0]
+    return _assign(poses, [stop_of_group[g] for g in groups.tolist()], [])
+
+
+def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
+               ) -> BaseAssignment:
+    """Fewest base moves along the gantry line so every instance is reachable with margin.
+
+    Args:
+        spec: the base policy (start pose, line, ``range_m``, ``search_step_m``).
+        T_world_tcp: per instance, the tool poses that must be reachable (grasp at O1' when
+            the source does not move with the base, grasp at O2').
+        reach: reachability of a tool pose in the base frame.
+
+    Returns:
+        The assignment; ``unreachable`` lists instances no candidate reaches, with the
+        reason at the candidate that came closest.
+    """
+    lo, hi = spec.range_m
+    offsets = np.arange(lo, hi + 1e-9, spec.search_step_m)
+    cands = [se3.trans(*(o * spec.line_dir)) @ spec.T_world_base0 for o in offsets]
+    inv_cands = [se3.inv(T) for T in cands]
+    cache: dict[tuple[int, int], Reach] = {}
+
+    def at(c: int, idx: int) -> Reach:
+        """Reach of instance idx from candidate c: the worst over its tool poses."""
+        key = (c, idx)
+        if key not in cache:
+            results = []
+            for T in T_world_tcp[idx]:
+                results.append(reach(inv_cands[c] @ T))
+                if not results[-1].ok:
+                    break
+            cache[key] = min(results, key=lambda r: (r.ok, r.margin_rad))
+        return cache[key]
+
+    stops: list[int] = []
+    stop_of: list[int] = []
+    unreachable: list[tuple[int, str]] = []
+    members: list[int] = []
+    feasible: list[int] = []
+
+    def close_group() -> None:
+        if not members:
+            return
+        best = max(feasible, key=lambda c: min(at(c, i).margin_rad for i in members))
+        stops.append(best)
+
+    for idx in range(len(T_world_tcp)):
+        if members:
+            still = [c for c in feasible if at(c, idx).ok]
+            if still:
+                feasible = still
+                members.append(idx)
+                stop_of.append(len(stops))
+                continue
+        alone = [c for c in range(len(cands)) if at(c, idx).ok]
+        if not alone:
+            best = max(range(len(cands)), key=lambda c: at(c, idx).margin_rad)
+            r = at(best, idx)
+            unreachable.append((idx, f"no base position on the gantry line (offsets "
+                                     f"{lo:g}..{hi:g} m) reaches it with margin; closest at "
+                                     f"{offsets[best]:+.3f} m: {r.reason}"))
+            stop_of.append(len(stops) if members else -1)
+            continue
+        close_group()
+        members, feasible = [idx], alone
+        stop_of.append(len(stops))
+    close_group()
+    if not stops:
+        stops = [int(np.argmin(np.abs(offsets)))]
+    stop_of = [s if s >= 0 else 0 for s in stop_of]
+    stop_of = [min(s, len(stops) - 1) for s in stop_of]
+    return _assign([cands[c] for c in stops], stop_of, unreachable)
+
+
+def panda_reach(panda: object, margin_rad: float, restarts: int, seed: int = 0) -> ReachFn:
+    """Reachability with margin from a ``stages.common.robot.PandaModel``.
+
+    IK (``PandaModel.ik`` without its own restarts) is started from the ready configuration
+    with joint 1 turned towards the target, from the ready configuration, then from
+    ``restarts`` configurations drawn (seeded, the same for every query) inside the inner
+    bounds ``[lower + margin, upper - margin]``; the first solution with every joint inside
+    the inner bounds wins. The redundant Panda reaches many poses in several ways, and only
+    some keep the margin, hence the several starts. Poses further from the shoulder than the
+    sum of the link offsets are rejected without IK.
+    """
+    lower = np.asarray(panda.lower)  # type: ignore[attr-defined]
+    upper = np.asarray(panda.upper)  # type: ignore[attr-defined]
+    q_ready = np.asarray(panda.q_neutral)  # type: ignore[attr-defined]
+    random_starts = np.random.default_rng(seed).uniform(lower + margin_rad, upper - margin_rad,
+                                                        (restarts, len(lower)))
+    chain = panda.chain()  # type: ignore[attr-defined]
+    p_shoulder = (chain.placements[0] @ chain.placements[1])[:3, 3]
+    # Upper bound of the shoulder-to-tool distance: the sum of the link offsets beyond it.
+    reach_bound_m = float(sum(np.linalg.norm(P[:3, 3]) for P in chain.placements[2:])
+                          + np.linalg.norm(chain.T_last_tcp[:3, 3]))
+
+    def margin_of(q: Array) -> float:
+        return float(np.min(np.minimum(q - lower, upper - q)))
+
+    def reach(T_base_tcp: Array) -> Reach:
+        p = T_base_tcp[:3, 3]
+        dist = float(np.linalg.norm(p - p_shoulder))
+        if dist > reach_bound_m:
+            return Reach(False, -np.inf, f"out of reach: {dist:.3f} m from the shoulder "
+                                         f"(the arm reaches at most {reach_bound_m:.3f} m)")
+        q_towards = q_ready.copy()
+        q_towards[0] = np.clip(np.arctan2(p[1], p[0]), lower[0] + margin_rad,
+                               upper[0] - margin_rad)
+        best_margin, best_err = -np.inf, np.inf
+        for q0 in [q_towards, q_ready, *random_starts]:
+            r = panda.ik(T_base_tcp, q0, restarts=0)  # type: ignore[attr-defined]
+            if not r.ok:
+                best_err = min(best_err, r.pos_err_m)
+                continue
+            m = margin_of(r.q)
+            if m >= margin_rad:
+                return Reach(True, m)
+            best_margin = max(best_margin, m)
+        if np.isfinite(best_margin):
+            return Reach(False, best_margin,
+                         f"IK reaches the grasp only {best_margin:.3f} rad from a joint limit "
+                         f"(margin {margin_rad:g} rad)")
+        return Reach(False, -np.inf, f"IK fails: out of reach (position error {best_err:.3f} m)")
+
+    return reach

@@ -1,0 +1,249 @@
+"""Layout + base policy -> :class:`ActivityInstances` (pure: no files, no globals).
+
+:func:`build_instances` generates the goal poses (:mod:`stages.instances.layouts`), checks
+the layout before anything is written (bottom faces level, no two objects overlapping, every
+brick of course k > 1 resting on one below; tile fit and degenerate values are checked when
+the table is parsed), places the robot base (:mod:`stages.instances.base`), assigns each
+object its source pose O1' (:mod:`stages.instances.sources`) and collects the static scene:
+plinths under raised course-1 bricks (role ``table``), pile pallets, tile-station rails and
+the ceiling frame. Errors are ``InputError`` naming the layout and the offending index.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import InputError
+from stages.common import ceiling, se3
+from stages.instances import base as base_policies
+from stages.instances import checks, layouts, sources
+from stages.instances.model import ActivityInstances, Box, TaskInstance
+from stages.instances.params import CONFIG_FILE, BaseSpec, LayoutSpec, Params
+
+Array = NDArray[np.float64]
+
+
+def goals_of(spec: LayoutSpec) -> layouts.Goals:
+    """Goal poses of a parsed layout, in build order.
+
+    Raises:
+        InputError: the layout's geometry is degenerate (e.g. a polyline corner that is not
+            90 degrees, a run too short for one brick).
+    """
+    l, b, h = spec.object_size_m
+    B = spec.start.T
+    try:
+        if spec.shape == "straight":
+            return layouts.straight_wall(B, spec.courses, spec.bricks_per_course,
+                                         spec.object_size_m, spec.gap_l_m, spec.gap_h_m,
+                                         spec.stretcher_offset_m)
+        if spec.shape == "arc":
+            return layouts.arc_wall(B, spec.courses, spec.bricks_per_course, spec.object_size_m,
+                                    spec.radius_m, np.radians(spec.arc_deg), spec.gap_h_m,
+                                    spec.stretcher_offset_m)
+        if spec.shape == "corner":
+            return layouts.corner_wall(B, spec.courses, spec.bricks_per_course,
+                                       spec.before_corner, spec.object_size_m, spec.gap_l_m,
+                                       spec.gap_h_m, 1 if spec.turn == "left" else -1)
+        if spec.shape == "polyline":
+            return layouts.polyline_wall(np.asarray(spec.vertices_m), spec.z_m, spec.closed,
+                                         spec.courses, spec.object_size_m, spec.gap_l_m,
+                                         spec.gap_h_m, spec.stretcher_offset_m)
+        return layouts.ceiling_grid(spec.frame, spec.n, spec.m, spec.frame_pose.T,
+                                    spec.object_size_m)
+    except ValueError as exc:
+        raise InputError(CONFIG_FILE, spec.where, str(exc)) from None
+
+
+def _label(spec: LayoutSpec, ijk: NDArray[np.int64], idx: int) -> str:
+    i, j, k = (int(v) for v in ijk[idx])
+    return f"{spec.kind} {idx} (i={i}, j={j}, k={k})"
+
+
+def check_goals(spec: LayoutSpec, goals: layouts.Goals, params: Params) -> None:
+    """Level, overlap and support checks of the goal poses.
+
+    Raises:
+        InputError: ``[layouts.<name>] brick 12 (i=5, j=1, k=2)``: the problem.
+    """
+    T = goals.T_world_obj
+    n = len(T)
+    if n == 0:
+        raise InputError(CONFIG_FILE, spec.where, "the layout has no objects")
+    size = np.tile(np.asarray(spec.object_size_m, dtype=float), (n, 1))
+    bad = checks.non_level(T, params.level_tol_rad)
+    if len(bad):
+        raise InputError(CONFIG_FILE, f"{spec.where} {_label(spec, goals.ijk, int(bad[0]))}",
+                         "its bottom face is not parallel to the ground")
+    pairs = checks.find_overlaps(T, size, params.overlap_tol_m)
+    if len(pairs):
+        a, b = (int(v) for v in pairs[0])
+        pen = checks.footprint_penetration(T[[a]], size[[a]], T[[b]], size[[b]])[0]
+        raise InputError(CONFIG_FILE, f"{spec.where} {_label(spec, goals.ijk, b)}",
+                         f"overlaps {_label(spec, goals.ijk, a)} by {pen:.4f} m "
+                         f"({len(pairs)} overlapping pair(s) in all)")
+    if spec.kind == "brick":
+        needs = goals.ijk[:, 2] > 1
+        loose = checks.find_unsupported(T, size, needs, spec.gap_h_m,
+                                        params.support_min_overlap_m, params.support_tol_m)
+        if len(loose):
+            raise InputError(CONFIG_FILE, f"{spec.where} {_label(spec, goals.ijk, int(loose[0]))}",
+                             f"rests on no brick of the course below (needs a footprint "
+                             f"overlap of {params.support_min_overlap_m:g} m; {len(loose)} "
+                             f"such brick(s))")
+
+
+def _tool_targets(spec: LayoutSpec, T_world_O: Array) -> Array:
+    from stages.common import grasp
+
+    return np.einsum("nij,jk->nik", T_world_O, grasp.T_obj_tcp(spec.kind, spec.object_size_m))
+
+
+def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, params: Params
+             ) -> tuple[Array, list[str], list[Box], Array]:
+    """O1' per instance, source labels, the source's static boxes, and the distinct source
+    objects (for the overlap check: a magazine's coinciding tiles count once)."""
+    n = len(stops)
+    T_O1 = np.zeros((n, 4, 4))
+    labels = [""] * n
+    boxes: list[Box] = []
+    objects: list[Array] = []
+    src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
+    if src_frame == "world":
+        groups = [(np.arange(n), spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T)]
+    else:
+        local = spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T
+        groups = [(np.flatnonzero(stops == s), T_world_stop[s] @ local)
+                  for s in range(len(T_world_stop)) if np.any(stops == s)]
+    for g, (idx, T_world_src) in enumerate(groups):
+        name = f"pile{g}" if spec.kind == "brick" else f"stack{g}"
+        if spec.kind == "brick":
+            T_src_obj, lab = sources.pile_poses(spec.pile, len(idx), spec.object_size_m)
+            T = np.einsum("ij,njk->nik", T_world_src, T_src_obj)
+            boxes += sources.pile_pallet(spec.pile, T_world_src, spec.object_size_m,
+                                         f"{name}_pallet", params.plinth_min_height_m)
+            objects += list(T)
+        else:
+            T_src_obj, lab = sources.station_poses(spec.stack, len(idx))
+            T = np.einsum("ij,njk->nik", T_world_src, T_src_obj)
+            distinct = T[:1] if spec.stack.mode == "magazine" else T
+            for s, T_st in enumerate(distinct):
+                boxes += sources.station_rails(spec.stack, T_st, spec.object_size_m,
+                                               f"{name}_station{s}")
+            objects += list(distinct)
+        T_O1[idx] = T
+        for q, i in enumerate(idx.tolist()):
+            labels[i] = f"{'pile' if spec.kind == 'brick' else 'tile_stack'}:{name}:{lab[q]}"
+    return T_O1, labels, boxes, np.asarray(objects).reshape(-1, 4, 4)
+
+
+def _plinths(spec: LayoutSpec, goals: layouts.Goals, params: Params) -> list[Box]:
+    if spec.kind != "brick":
+        return []
+    h = spec.object_size_m[2]
+    out = []
+    for idx in np.flatnonzero(goals.ijk[:, 2] == 1):
+        T = goals.T_world_obj[idx]
+        height = float(T[2, 3]) - h / 2.0
+        if height > params.plinth_min_height_m:
+            T_box = T @ se3.trans(0.0, 0.0, -h / 2.0 - height / 2.0)
+            out.append(Box(f"table_{idx}", T_box, (spec.object_size_m[0],
+                                                   spec.object_size_m[1], height), "table"))
+    return out
+
+
+def _check_scene(spec: LayoutSpec, T_goal: Array, T_src: Array, boxes: list[Box],
+                 params: Params) -> None:
+    """No goal, source object (all piles / stations) or static box may overlap another."""
+    size = np.asarray(spec.object_size_m, dtype=float)
+    names = ([f"goal {i}" for i in range(len(T_goal))] + [f"source object {i}"
+                                                           for i in range(len(T_src))]
+             + [f"static box {b.id!r}" for b in boxes])
+    T = np.concatenate([T_goal, T_src] + [b.T_world_box[None] for b in boxes])
+    S = np.concatenate([np.tile(size, (len(T_goal) + len(T_src), 1)),
+                        np.asarray([b.size_m for b in boxes], dtype=float).reshape(-1, 3)])
+    kind = np.array([0] * len(T_goal) + [1] * len(T_src) + [2] * len(boxes))
+    bad = checks.non_level(T, params.level_tol_rad)
+    if len(bad):
+        raise InputError(CONFIG_FILE, spec.where, f"{names[bad[0]]} is not level")
+    pairs = checks.find_overlaps(T, S, params.overlap_tol_m)
+    if len(pairs):  # goal-goal pairs were checked (with indices) by check_goals
+        pairs = pairs[(kind[pairs[:, 0]] != 0) | (kind[pairs[:, 1]] != 0)]
+    if len(pairs):
+        a, b = (int(v) for v in pairs[0])
+        raise InputError(CONFIG_FILE, spec.where,
+                         f"{names[b]} overlaps {names[a]} ({len(pairs)} overlapping pair(s); "
+                         "move the pile / stack or the layout)")
+
+
+def build_instances(
+    spec: LayoutSpec,
+    base: BaseSpec,
+    params: Params,
+    reach: base_policies.ReachFn | None = None,
+) -> ActivityInstances:
+    """All task instances of an activity, checked.
+
+    Args:
+        spec: the parsed layout.
+        base: the activity's base policy.
+        params: stage parameters.
+        reach: reachability function (required for ``base.policy == "auto"``, see
+            :func:`stages.instances.base.panda_reach`).
+
+    Returns:
+        The instances in build order with their base poses, sources and the static scene.
+
+    Raises:
+        InputError: a layout problem (named layout and index) or ``auto`` without ``reach``.
+    """
+    goals = goals_of(spec)
+    check_goals(spec, goals, params)
+    T_O2 = goals.T_world_obj
+    n = len(T_O2)
+    src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
+    if base.policy == "fixed":
+        assignment = base_policies.fixed_bases(base, n)
+    elif base.policy == "every_k":
+        assignment = base_policies.every_k_bases(base, T_O2)
+    else:
+        if reach is None:
+            raise InputError(CONFIG_FILE, spec.where, "base policy 'auto' needs a robot model")
+        targets = _tool_targets(spec, T_O2)
+        if src_frame == "world":
+            T_O1_world, _, _, _ = _sources(spec, np.zeros(n, dtype=np.int64),
+                                           base.T_world_base0[None], params)
+            picks = _tool_targets(spec, T_O1_world)
+            per = [[picks[i], targets[i]] for i in range(n)]
+        else:
+            per = [[targets[i]] for i in range(n)]
+        assignment = base_policies.auto_bases(base, per, reach)
+    T_O1, labels, src_boxes, src_objects = _sources(spec, assignment.stop,
+                                                    assignment.base_poses, params)
+    unreachable = list(assignment.unreachable)
+    if reach is not None and base.policy == "auto" and src_frame == "base":
+        local = _tool_targets(spec, se3.inv(assignment.T_world_base) @ T_O1)
+        for i in range(n):
+            r = reach(local[i])
+            if not r.ok:
+                unreachable.append((i, f"the pick at the source: {r.reason}"))
+        unreachable.sort()
+    boxes = _plinths(spec, goals, params) + src_boxes
+    frame = None
+    if spec.kind == "tile":
+        boxes += ceiling.frame_boxes(spec.frame, spec.n, spec.m, spec.frame_pose.T)
+        frame = {**spec.frame.to_dict(), "n": spec.n, "m": spec.m,
+                 "T_world_frame": spec.frame_pose.T.tolist()}
+    _check_scene(spec, T_O2, src_objects, boxes, params)
+    size = tuple(float(v) for v in spec.object_size_m)
+    instances = [
+        TaskInstance(index=i, i=int(goals.ijk[i, 0]), j=int(goals.ijk[i, 1]),
+                     k=int(goals.ijk[i, 2]), T_world_O1=T_O1[i], T_world_O2=T_O2[i],
+                     T_world_base=assignment.T_world_base[i], object_size_m=size,
+                     source=labels[i])
+        for i in range(n)
+    ]
+    return ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
+                             unreachable=unreachable, layout=spec.name, frame=frame,
+                             base_poses=assignment.base_poses)

@@ -1,0 +1,220 @@
+"""Artifacts of the instances stage: the MCAP (read back by plan and simulate) and the .rrd.
+
+MCAP topics (log time = instance index in seconds, so Foxglove's timeline steps per object):
+
+* ``/instances`` - one JSON record per instance: index, i, j, k, ``T_world_O1``,
+  ``T_world_O2``, ``T_world_base`` (4x4 nested lists), ``object_size_m``, ``source``,
+  ``unreachable`` (reason or null) and, for reading at a glance, xyz + yaw of O1', O2'.
+* ``/activity_instances`` - one JSON message holding everything :func:`read_instances`
+  needs (the :class:`ActivityInstances` fields, the layout and base tables).
+* ``/scene/goals`` - ``foxglove.SceneUpdate``: the goal bricks / tiles (translucent).
+* ``/scene/sources`` - the objects at their sources (pile bricks, tile stations).
+* ``/scene/static`` - the static boxes (ceiling frame, pallets, rails, plinths).
+* ``/base`` - ``foxglove.PoseInFrame`` of the base at each stop (log time = first instance).
+
+The .rrd shows the same on an ``instance`` timeline that adds one goal object at a time and
+takes it off the pile; the base pose moves with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError
+from stages.common import se3
+from stages.instances.model import ActivityInstances, Box, TaskInstance
+
+TOPIC_INSTANCES = "/instances"
+TOPIC_ALL = "/activity_instances"
+TOPIC_GOALS = "/scene/goals"
+TOPIC_SOURCES = "/scene/sources"
+TOPIC_STATIC = "/scene/static"
+TOPIC_BASE = "/base"
+SCHEMA_INSTANCE = "construction_pipeline.TaskInstance"
+SCHEMA_ALL = "construction_pipeline.ActivityInstances"
+#: Rerun timeline.
+TIMELINE = "instance"
+NS_PER_INSTANCE = 1_000_000_000
+
+_MAT44 = {"type": "array", "items": {"type": "array", "items": {"type": "number"}}}
+INSTANCE_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "index": {"type": "integer"}, "i": {"type": "integer"}, "j": {"type": "integer"},
+        "k": {"type": "integer"}, "T_world_O1": _MAT44, "T_world_O2": _MAT44,
+        "T_world_base": _MAT44,
+        "object_size_m": {"type": "array", "items": {"type": "number"}},
+        "source": {"type": "string"}, "unreachable": {"type": ["string", "null"]},
+    },
+}
+
+GOAL_RGBA = {"brick": (0.80, 0.30, 0.20, 0.35), "tile": (0.85, 0.85, 0.80, 0.45)}
+SOURCE_RGBA = {"brick": (0.75, 0.15, 0.10, 1.0), "tile": (0.90, 0.90, 0.85, 1.0)}
+STATIC_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75, 1.0),
+               "pile": (0.45, 0.35, 0.25, 1.0), "tile_stack": (0.3, 0.3, 0.35, 1.0),
+               "table": (0.5, 0.45, 0.4, 1.0), "ground": (0.4, 0.4, 0.4, 1.0)}
+
+
+def _xyz_yaw(T: np.ndarray) -> list[float]:
+    return [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]),
+            float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))]
+
+
+def instance_record(inst: TaskInstance, unreachable: str | None) -> dict[str, Any]:
+    """The ``/instances`` record of one instance."""
+    return {
+        "index": inst.index, "i": inst.i, "j": inst.j, "k": inst.k,
+        "T_world_O1": np.asarray(inst.T_world_O1).tolist(),
+        "T_world_O2": np.asarray(inst.T_world_O2).tolist(),
+        "T_world_base": np.asarray(inst.T_world_base).tolist(),
+        "object_size_m": list(inst.object_size_m), "source": inst.source,
+        "unreachable": unreachable,
+        "O1_xyz_yaw_deg": _xyz_yaw(inst.T_world_O1), "O2_xyz_yaw_deg": _xyz_yaw(inst.T_world_O2),
+    }
+
+
+def to_dict(acts: ActivityInstances) -> dict[str, Any]:
+    """Everything in :class:`ActivityInstances` as JSON-able lists."""
+    reasons = dict(acts.unreachable)
+    return {
+        "kind": acts.kind, "layout": acts.layout, "frame": acts.frame,
+        "instances": [instance_record(i, reasons.get(i.index)) for i in acts.instances],
+        "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box).tolist(),
+                          "size_m": list(b.size_m), "role": b.role} for b in acts.static_boxes],
+        "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
+        "base_poses": np.asarray(acts.base_poses).tolist(),
+    }
+
+
+def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInstances:
+    """Inverse of :func:`to_dict` (raises ``InputError`` naming the missing field)."""
+    try:
+        instances = [TaskInstance(
+            index=int(r["index"]), i=int(r["i"]), j=int(r["j"]), k=int(r["k"]),
+            T_world_O1=se3.check_pose(np.asarray(r["T_world_O1"], dtype=float), "T_world_O1"),
+            T_world_O2=se3.check_pose(np.asarray(r["T_world_O2"], dtype=float), "T_world_O2"),
+            T_world_base=se3.check_pose(np.asarray(r["T_world_base"], dtype=float),
+                                        "T_world_base"),
+            object_size_m=tuple(float(v) for v in r["object_size_m"]), source=str(r["source"]),
+        ) for r in d["instances"]]
+        boxes = [Box(str(b["id"]), np.asarray(b["T_world_box"], dtype=float),
+                     tuple(float(v) for v in b["size_m"]), str(b["role"]))
+                 for b in d["static_boxes"]]
+        return ActivityInstances(
+            kind=str(d["kind"]), instances=instances, static_boxes=boxes,
+            unreachable=[(int(i), str(r)) for i, r in d["unreachable"]],
+            layout=str(d.get("layout", "")), frame=d.get("frame"),
+            base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, TOPIC_ALL, f"bad activity instances record: {exc!r}") from None
+
+
+def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str, Any],
+                         meta: Mapping[str, Any] | None) -> None:
+    """Write the instances MCAP (topics in the module docstring).
+
+    Args:
+        path: destination (the temporary path from ``UnitIO.out``).
+        acts: the instances.
+        extra: JSON-able context stored in the all-in-one message (layout and base tables).
+        meta: the ``pipeline`` metadata record.
+    """
+    from pipeline.artifacts import McapWriter
+
+    reasons = dict(acts.unreachable)
+    with McapWriter(path, meta=meta) as w:
+        w.metadata("instances", {"kind": acts.kind, "layout": acts.layout,
+                                 "count": str(len(acts.instances)),
+                                 "unreachable": str(len(acts.unreachable)),
+                                 "base_stops": str(len(acts.base_poses))})
+        w.json(TOPIC_ALL, {**to_dict(acts), "extra": dict(extra)}, 0, SCHEMA_ALL)
+        w.boxes(TOPIC_STATIC, 0, "world", [
+            {"id": b.id, "T": b.T_world_box, "size_m": b.size_m,
+             "rgba": STATIC_RGBA.get(b.role, (0.5, 0.5, 0.5, 1.0))} for b in acts.static_boxes])
+        w.boxes(TOPIC_SOURCES, 0, "world", [
+            {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
+             "rgba": SOURCE_RGBA[acts.kind]} for i in acts.instances])
+        seen: set[bytes] = set()
+        for inst in acts.instances:
+            t = inst.index * NS_PER_INSTANCE
+            w.json(TOPIC_INSTANCES, instance_record(inst, reasons.get(inst.index)), t,
+                   SCHEMA_INSTANCE, INSTANCE_SCHEMA)
+            key = np.round(np.asarray(inst.T_world_base), 9).tobytes()
+            if key not in seen:
+                seen.add(key)
+                w.pose(TOPIC_BASE, t, "world", inst.T_world_base)
+        last = max(len(acts.instances) - 1, 0) * NS_PER_INSTANCE
+        w.boxes(TOPIC_GOALS, last, "world", [
+            {"id": f"goal_{i.index}", "T": i.T_world_O2, "size_m": i.object_size_m,
+             "rgba": GOAL_RGBA[acts.kind]} for i in acts.instances])
+
+
+def read_instances(path: str | Path) -> ActivityInstances:
+    """Read an instances MCAP back into :class:`ActivityInstances`.
+
+    Raises:
+        InputError: missing / damaged file or a bad record.
+    """
+    from pipeline.artifacts import McapReader
+
+    return from_dict(McapReader(path).one_json(TOPIC_ALL), path)
+
+
+def _rr_boxes(rr: Any, T: np.ndarray, size: np.ndarray, rgba: tuple[float, ...]) -> Any:
+    q = se3.quat_xyzw_from_R(T[:, :3, :3])
+    color = [int(round(255 * c)) for c in rgba]
+    return rr.Boxes3D(centers=T[:, :3, 3], half_sizes=np.asarray(size) / 2.0,
+                      quaternions=[rr.Quaternion(xyzw=v) for v in q], colors=[color],
+                      fill_mode="solid")
+
+
+def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
+    """Write the .rrd: static scene, goals added one per ``instance`` step, pile, base."""
+    import rerun as rr
+
+    from pipeline.artifacts import open_rrd
+
+    n = len(acts.instances)
+    with open_rrd(path, recording_id) as rec:
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for role in sorted({b.role for b in acts.static_boxes}):
+            bs = [b for b in acts.static_boxes if b.role == role]
+            rec.log(f"world/instances/static/{role}",
+                    _rr_boxes(rr, np.stack([b.T_world_box for b in bs]),
+                              np.asarray([b.size_m for b in bs]), STATIC_RGBA.get(role, (.5,) * 4)),
+                    static=True)
+        if n == 0:
+            return
+        T_O1 = np.stack([i.T_world_O1 for i in acts.instances])
+        T_O2 = np.stack([i.T_world_O2 for i in acts.instances])
+        size = np.asarray([i.object_size_m for i in acts.instances])
+        reasons = dict(acts.unreachable)
+        rec.log("world/instances/base_stops", rr.Points3D(
+            np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
+            labels=[f"stop {s}" for s in range(len(acts.base_poses))]), static=True)
+        last_base: bytes | None = None
+        for inst in acts.instances:
+            rec.set_time(TIMELINE, sequence=inst.index)
+            rgba = GOAL_RGBA[acts.kind] if inst.index not in reasons else (1.0, 0.0, 0.0, 0.6)
+            rec.log(f"world/instances/goals/{inst.index:05d}",
+                    _rr_boxes(rr, T_O2[inst.index][None], size[[inst.index]], rgba))
+            rest = np.arange(inst.index + 1, n)
+            rec.log("world/instances/sources",
+                    _rr_boxes(rr, T_O1[rest], size[rest], SOURCE_RGBA[acts.kind]))
+            key = np.asarray(inst.T_world_base).round(9).tobytes()
+            if key != last_base:
+                last_base = key
+                T_b = np.asarray(inst.T_world_base)
+                rec.log("world/instances/base", rr.Transform3D(
+                    translation=T_b[:3, 3], quaternion=rr.Quaternion(
+                        xyzw=se3.quat_xyzw_from_R(T_b[:3, :3]))))
+                rec.log("world/instances/base/axes", rr.Arrows3D(
+                    vectors=np.eye(3) * 0.15, colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)]))
+            rec.log("world/instances/log", rr.TextLog(
+                f"instance {inst.index} (i={inst.i}, j={inst.j}, k={inst.k}) from "
+                f"{inst.source}" + (f": UNREACHABLE {reasons[inst.index]}"
+                                    if inst.index in reasons else "")))

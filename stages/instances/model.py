@@ -1,0 +1,90 @@
+"""Data contract of the instances stage (pure-core types, read by plan and simulate).
+
+A :class:`TaskInstance` is one brick (or tile) to move: from its source pose ``T_world_O1``
+(top of the pile / tile stack) to its goal pose ``T_world_O2`` (in the wall / seated in the
+frame), with the robot base at ``T_world_base``. Indices follow the paper: ``i`` is the
+position along the course (1-based), ``j`` the run of a polyline / corner wall (1-based; 1 for
+a single straight run or arc), ``k`` the course (layer, 1-based). For a ceiling ``i`` and ``j``
+are the 1-based cell indices along the frame's x and y and ``k = 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+#: Roles a static box can have (the simulate stage builds its collision world from them).
+BOX_ROLES = ("frame_runner", "frame_tee", "pile", "tile_stack", "ground", "table")
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """A static, axis-aligned-in-its-own-frame box of the scene.
+
+    Attributes:
+        id: unique name, e.g. ``"runner_y0_flange"``.
+        T_world_box: (4, 4) pose of the box centre in the world frame.
+        size_m: full extents (x, y, z) along the box frame's axes [m].
+        role: one of :data:`BOX_ROLES`.
+    """
+
+    id: str
+    T_world_box: Array
+    size_m: tuple[float, float, float]
+    role: str
+
+
+@dataclass(frozen=True, eq=False)
+class TaskInstance:
+    """One object to move.
+
+    Attributes:
+        index: 0-based position in the build order.
+        i: 1-based position along the course (ceiling: cell index along the frame's x).
+        j: 1-based run index (corner / polyline walls; ceiling: cell index along y).
+        k: 1-based course (layer); 1 for a ceiling.
+        T_world_O1: (4, 4) pose of the object at its source (pile top / stack top).
+        T_world_O2: (4, 4) goal pose (in the wall / seated in the frame).
+        T_world_base: (4, 4) pose of the Panda base (link0) for this instance.
+        object_size_m: (l, b, h) of the object [m].
+        source: where the object comes from, e.g. ``"pile:slot=3"`` or ``"tile_stack:level=0"``.
+    """
+
+    index: int
+    i: int
+    j: int
+    k: int
+    T_world_O1: Array
+    T_world_O2: Array
+    T_world_base: Array
+    object_size_m: tuple[float, float, float]
+    source: str
+
+
+@dataclass(frozen=True, eq=False)
+class ActivityInstances:
+    """All task instances of one activity, in build order, and the static scene.
+
+    Attributes:
+        kind: ``"brick"`` or ``"tile"``.
+        instances: the task instances in build order.
+        static_boxes: frame geometry, pile / stack and support boxes.
+        unreachable: ``(index, reason)`` for instances no base pose reaches with margin.
+        layout: name of the ``[layouts.*]`` table the instances came from.
+        frame: for ceilings, the frame description (``CeilingFrameSpec`` fields plus ``n``,
+            ``m`` and ``T_world_frame`` as nested lists); ``None`` for walls.
+        base_poses: (B, 4, 4) the distinct base poses in the order the base visits them.
+    """
+
+    kind: str
+    instances: list[TaskInstance]
+    static_boxes: list[Box]
+    unreachable: list[tuple[int, str]] = field(default_factory=list)
+    layout: str = ""
+    frame: dict[str, Any] | None = None
+    base_poses: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))

@@ -1,0 +1,104 @@
+"""Where each object comes from: the brick pile and the tile station (O1'), pure geometry.
+
+Pile pattern (:class:`stages.instances.params.PileSpec`): layers of ``rows x cols`` level
+bricks, columns aligned (each brick rests squarely on the one below), slot ``s = r * cols +
+c`` with row ``r`` along the pile's x and column ``c`` along its y, centred on the pile
+origin; the pile holds exactly the bricks it serves, so only its top layer may be partial.
+Bricks are picked top first: the top layer's slots in order, then the layer below, ...
+
+Example (5 bricks, 2 x 2 per layer: the top layer holds one brick, picked first):
+    >>> from stages.instances.params import PileSpec, PlanarPose
+    >>> T, labels = pile_poses(PileSpec(PlanarPose(0, 0, 0.0254), 2, 2, 0.0, 0.0), 5,
+    ...                        (0.1016, 0.0508, 0.0508))
+    >>> labels[:3], T[0, :3, 3].round(4).tolist()
+    (['layer=1,slot=0', 'layer=0,slot=0', 'layer=0,slot=1'], [-0.0508, -0.0254, 0.0508])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import se3
+from stages.instances.model import Box
+from stages.instances.params import PileSpec, TileStackSpec
+
+Array = NDArray[np.float64]
+
+
+def pile_slots(count: int, per_layer: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(layer, slot) of the bricks of a pile of ``count`` in pick order (top first).
+
+    Example:
+        >>> [a.tolist() for a in pile_slots(5, 2)]
+        [[2, 1, 1, 0, 0], [0, 0, 1, 0, 1]]
+    """
+    layers = -(-count // per_layer)
+    top = count - (layers - 1) * per_layer
+    p = np.arange(count)
+    rest = p - top
+    layer = np.where(p < top, layers - 1, layers - 2 - rest // per_layer)
+    slot = np.where(p < top, p, rest % per_layer)
+    return layer.astype(np.int64), slot.astype(np.int64)
+
+
+def pile_poses(spec: PileSpec, count: int, size_m: tuple[float, float, float]
+               ) -> tuple[Array, list[str]]:
+    """Poses ``T_pile_obj`` (count, 4, 4) in the pile frame, in pick order, and their labels."""
+    l, b, h = size_m
+    layer, slot = pile_slots(count, spec.rows * spec.cols)
+    r, c = slot // spec.cols, slot % spec.cols
+    p = np.stack([(r - (spec.rows - 1) / 2.0) * (l + spec.gap_l_m),
+                  (c - (spec.cols - 1) / 2.0) * (b + spec.gap_b_m),
+                  layer * h], axis=1)
+    T = np.broadcast_to(np.eye(4), (count, 4, 4)).copy()
+    T[:, :3, 3] = p
+    return T, [f"layer={q},slot={s}" for q, s in zip(layer.tolist(), slot.tolist(), strict=True)]
+
+
+def pile_pallet(spec: PileSpec, T_world_pile: Array, size_m: tuple[float, float, float],
+                box_id: str, min_height_m: float) -> list[Box]:
+    """The box the pile stands on when its bottom is above the ground (else nothing)."""
+    l, b, h = size_m
+    height = float(T_world_pile[2, 3]) - h / 2.0
+    if height <= min_height_m:
+        return []
+    sx = spec.rows * (l + spec.gap_l_m) - spec.gap_l_m
+    sy = spec.cols * (b + spec.gap_b_m) - spec.gap_b_m
+    T = T_world_pile @ se3.trans(0.0, 0.0, -h / 2.0 - height / 2.0)
+    return [Box(box_id, T, (sx, sy, height), "pile")]
+
+
+def station_poses(spec: TileStackSpec, count: int) -> tuple[Array, list[str]]:
+    """Poses ``T_stack_obj`` (count, 4, 4) of the tiles at pick time, in pick order, labels.
+
+    Magazine: all at the station (identity), labels ``level=q`` with ``q = count - 1`` first
+    (top first). Row: station ``s`` at ``X(s spacing)``.
+
+    Example:
+        >>> from stages.instances.params import TileStackSpec
+        >>> T, labels = station_poses(TileStackSpec(mode="row", spacing_m=0.4), 2)
+        >>> T[:, 0, 3].tolist(), labels
+        ([0.0, 0.4], ['station=0', 'station=1'])
+    """
+    T = np.broadcast_to(np.eye(4), (count, 4, 4)).copy()
+    if spec.mode == "row":
+        T[:, 0, 3] = np.arange(count) * spec.spacing_m
+        return T, [f"station={s}" for s in range(count)]
+    return T, [f"level={count - 1 - q}" for q in range(count)]
+
+
+def station_rails(spec: TileStackSpec, T_world_tile: Array, size_m: tuple[float, float, float],
+                  box_id: str) -> list[Box]:
+    """The two rails under a station's tile (along its y, under its +-x edges): the bottom
+    face between them stays free for the vacuum pad and the hand."""
+    l, b, h = size_m
+    height = float(T_world_tile[2, 3]) - h / 2.0
+    if height <= 0.0:
+        return []
+    w = spec.rail_width_m
+    out = []
+    for name, sx in (("a", -1.0), ("b", 1.0)):
+        T = T_world_tile @ se3.trans(sx * (l / 2.0 - w / 2.0), 0.0, -h / 2.0 - height / 2.0)
+        out.append(Box(f"{box_id}_rail_{name}", T, (w, b, height), "tile_stack"))
+    return out

@@ -1,0 +1,134 @@
+"""Reading and writing plan artifacts: the MCAP (records + foxglove channels) and the CSV.
+
+MCAP topics (log times: activity time, instances back to back, in integer nanoseconds):
+
+* ``/plan/activity`` (one JSON record): planner, kind, grasp, policy, counts.
+* ``/plan/instance`` (one JSON record per instance): :meth:`InstancePlan.to_dict` - status,
+  failure, every leg (joint path, status, failure record, errors, iterations, time, Mode 2
+  episodes) and the timed trajectory (t, q, qd, qdd, gripper events).
+* ``/plan/failure`` (one JSON record per failure).
+* ``/plan/tool`` (foxglove FrameTransforms ``world -> panda_link0 -> panda_hand_tcp``) and
+  ``/plan/joint_states`` (foxglove JointStates), every ``stride``-th trajectory sample.
+
+The CSV (one row per trajectory sample, instances back to back on one clock) has the columns
+``t_s, q1..q7, qd1..qd7, gripper, instance``: ``gripper`` is 1 while closed; a controller
+replays it at the sample period (the robot is at rest where instances meet; the base pose of
+each instance is in the MCAP).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from stages.plan.model import ActivityPlan, InstancePlan
+
+TOPIC_ACTIVITY = "/plan/activity"
+TOPIC_INSTANCE = "/plan/instance"
+TOPIC_FAILURE = "/plan/failure"
+TOPIC_TOOL = "/plan/tool"
+TOPIC_JOINTS = "/plan/joint_states"
+CSV_COLUMNS = (
+    ["t_s"] + [f"q{i}" for i in range(1, 8)] + [f"qd{i}" for i in range(1, 8)]
+    + ["gripper", "instance"]
+)
+
+
+def instance_offsets_s(plan: ActivityPlan) -> list[float]:
+    """Start time [s] of each instance on the activity clock (failed ones take no time)."""
+    out = []
+    t = 0.0
+    for p in plan.instances:
+        out.append(t)
+        if p.trajectory is not None:
+            t += p.trajectory.duration_s
+    return out
+
+
+def _ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))
+
+
+def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_names,
+                    stride: int = 5) -> None:
+    """Write the plan MCAP.
+
+    Args:
+        path: output path (the temporary path from ``UnitIO.out``).
+        plan: the activity plan.
+        meta: the ``pipeline`` metadata record (``io.meta``).
+        fk: ``fk(Q (N, 7)) -> T_base_tcp (N, 4, 4)`` (the compiled batch FK).
+        joint_names: the 7 arm joint names.
+        stride: write every ``stride``-th trajectory sample to the foxglove channels.
+    """
+    from pipeline.artifacts import McapWriter
+
+    offsets = instance_offsets_s(plan)
+    with McapWriter(path, meta=meta) as w:
+        w.json(TOPIC_ACTIVITY, plan.header_dict(), 0, "plan.Activity")
+        for p, t0 in zip(plan.instances, offsets, strict=True):
+            w.json(TOPIC_INSTANCE, p.to_dict(), _ns(t0), "plan.Instance")
+            if p.failure is not None:
+                w.json(TOPIC_FAILURE, p.failure.to_dict(), _ns(t0), "plan.Failure")
+            tr = p.trajectory
+            if tr is None:
+                continue
+            idx = np.unique(np.r_[np.arange(0, len(tr.t_s), stride), len(tr.t_s) - 1])
+            T_tcp = fk(tr.q[idx])
+            for k, T in zip(idx, T_tcp, strict=True):
+                tn = _ns(t0 + float(tr.t_s[k]))
+                w.frame_transforms(TOPIC_TOOL, tn, [("world", "panda_link0", p.T_world_base),
+                                                    ("panda_link0", "panda_hand_tcp", T)])
+                w.joint_states(TOPIC_JOINTS, tn, list(joint_names), tr.q[k].tolist())
+
+
+def read_plan(path: str | Path) -> ActivityPlan:
+    """The :class:`ActivityPlan` stored in a plan MCAP.
+
+    Raises:
+        pipeline.errors.InputError: missing or damaged file, or no plan records in it.
+    """
+    from pipeline.artifacts import McapReader
+    from pipeline.errors import InputError
+
+    r = McapReader(path)
+    head = r.one_json(TOPIC_ACTIVITY)
+    recs = r.json(TOPIC_INSTANCE)
+    try:
+        instances = [InstancePlan.from_dict(d) for _t, d in recs]
+        plan = ActivityPlan(
+            head["activity"], head["planner"], head["kind"],
+            tuple(float(x) for x in head["object_size_m"]),
+            np.asarray(head["T_obj_tcp"], dtype=float), head["failure_policy"], instances,
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, TOPIC_INSTANCE, f"malformed plan record: {exc}") from None
+    if len(instances) != int(head["n_instances"]):
+        raise InputError(path, TOPIC_INSTANCE,
+                         f"{len(instances)} instance records, header says {head['n_instances']}")
+    return plan
+
+
+def csv_table(plan: ActivityPlan) -> np.ndarray:
+    """(K, 17) rows ``t_s, q1..q7, qd1..qd7, gripper, instance`` of the whole activity."""
+    rows = []
+    t_off = 0.0
+    for p in plan.instances:
+        tr = p.trajectory
+        if tr is None:
+            continue
+        first = 1 if rows else 0  # instances meet at rest: drop the repeated sample
+        g = tr.gripper_state()
+        rows.append(np.c_[t_off + tr.t_s[first:], tr.q[first:], tr.qd[first:], g[first:],
+                          np.full(len(tr.t_s) - first, p.index)])
+        t_off += tr.duration_s
+    return np.concatenate(rows) if rows else np.zeros((0, len(CSV_COLUMNS)))
+
+
+def write_csv(path: str | Path, plan: ActivityPlan) -> int:
+    """Write :func:`csv_table` with a header; returns the number of rows."""
+    table = csv_table(plan)
+    fmt = ["%.4f"] + ["%.9f"] * 14 + ["%d", "%d"]
+    np.savetxt(path, table, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt=fmt)
+    return len(table)

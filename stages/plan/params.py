@@ -1,0 +1,133 @@
+"""Parameters of the plan stage: the ``[stages.plan]`` section of pipeline.toml.
+
+Defaults are METHOD.md section 5's (kinlib's ScLERP + RMRC, the paper's eps_in / eps_out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+#: Planner names: the paper's planner and its baseline (Mode 2 off).
+PLANNERS = ("sclerp_sew", "sclerp")
+#: Activity policies after a failed instance.
+FAILURE_POLICIES = ("stop", "skip")
+
+
+@dataclass(frozen=True)
+class RmrcParams:
+    """ScLERP + RMRC (Mode 1) and SEW self-motion (Mode 2) settings for one leg.
+
+    METHOD.md section 5's defaults, except how a step is aimed: by default each step follows
+    the leg's own screw (``track_screw``) with steps of at most 1 cm / 0.03 rad, which keeps
+    the tool within ~0.2 mm and ~0.1 degree of the screw; kinlib's ScLERP-from-the-current-pose
+    steps drift by millimetres on long, strongly rotating legs. :meth:`kinlib` gives kinlib's
+    step (used by the benchmark against the C++ peer).
+
+    Attributes:
+        beta: RMRC gain on the pseudo-inverse step.
+        tau: ScLERP fraction toward the goal per iteration.
+        pos_tol_m: stop when the tool position error is below this [m].
+        rot_tol_chordal: ... and the chordal quaternion distance below this.
+        max_iterations: iteration cap (Mode 1 and Mode 2 steps together).
+        step_divisor: a step that would cross a limit is divided by this and retried.
+        min_step_rad: joint-limit failure when the largest joint step is at most this [rad].
+        pivot_tol: relative pivot below which ``J J^T`` (or ``J_a``) is declared singular.
+        max_step_m: largest tool-point displacement of one Mode 1 step [m] (inf = kinlib).
+        max_step_rad: largest tool rotation of one Mode 1 step [rad] (inf = kinlib).
+        track_screw: False (kinlib, the benchmark): each step goes to ScLERP(current, goal,
+            tau). True: each step goes to the next point of the leg's own screw
+            ``T_start exp(s xi)``, ``s`` advanced by ``beta tau (1 - s)`` (capped by the step
+            limits), so a deviation from the screw is corrected instead of carried along.
+        use_sew: Mode 2 on (``sclerp_sew``) or off (``sclerp``, the baseline).
+        eps_in_rad: inner-bound margin (Mode 2 moves the joints inside it) [rad].
+        eps_out_rad: outer-bound margin (Mode 2 starts when a step would leave it) [rad].
+        sew_gain: fraction of the remaining SEW change commanded per Mode 2 step.
+        sew_max_step_rad: largest SEW change per Mode 2 step [rad].
+        psi_tol_rad: Mode 2 ends when the SEW angle is this close to its target [rad].
+        max_dpsi_rad: largest SEW change one Mode 2 episode may ask for [rad].
+        min_margin_gain_rad: Mode 2 is declared impossible when it cannot raise the smallest
+            joint margin by at least this much [rad].
+        max_sew_iterations: Mode 2 steps per episode at most.
+        max_episodes: Mode 2 episodes recorded per leg (more are counted, not stored).
+        sew_normal: arm-plane normal of the SEW angle, ``"elbow_axis"`` or ``"cross"``.
+    """
+
+    beta: float = 0.5
+    tau: float = 0.1
+    pos_tol_m: float = 1e-4
+    rot_tol_chordal: float = 1e-3
+    max_iterations: int = 10000
+    step_divisor: float = 10.0
+    min_step_rad: float = 1e-4
+    pivot_tol: float = 1e-12
+    max_step_m: float = 0.01
+    max_step_rad: float = 0.03
+    track_screw: bool = True
+    use_sew: bool = True
+    eps_in_rad: float = 0.2
+    eps_out_rad: float = 0.01
+    sew_gain: float = 0.5
+    sew_max_step_rad: float = 0.05
+    psi_tol_rad: float = 1e-3
+    max_dpsi_rad: float = 1.5
+    min_margin_gain_rad: float = 1e-3
+    max_sew_iterations: int = 500
+    max_episodes: int = 256
+    sew_normal: str = "elbow_axis"
+
+    @classmethod
+    def kinlib(cls, **overrides: object) -> RmrcParams:
+        """kinlib's (and the C++ peer's) step: ScLERP from the current pose, no step caps."""
+        kw: dict = dict(track_screw=False, max_step_m=float("inf"), max_step_rad=float("inf"))
+        kw.update(overrides)
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class Params:
+    """``[stages.plan]``: how every instance of an activity is planned and time-scaled.
+
+    Attributes:
+        rmrc: leg planner settings (``use_sew`` is set per planner name).
+        failure_policy: ``"stop"`` at the first failed instance (the paper's Table I count)
+            or ``"skip"`` it and go on from where the robot stands.
+        approach_distance_m: pre-grasp / retreat distance along the tool's -z [m].
+        min_leg_length_m: a ScLERP leg shorter than this and this rotation is skipped [m].
+        min_leg_angle_rad: see ``min_leg_length_m`` [rad].
+        ik_pos_tol_m: IK tolerance for free-motion goals [m].
+        ik_rot_tol_rad: IK tolerance for free-motion goals [rad].
+        free_step_rad: joint-space interpolation step of free motions [rad].
+        velocity_scale: fraction of the URDF velocity limits used by time scaling.
+        accel_scale: fraction of the datasheet acceleration limits used by time scaling.
+        sample_dt_s: sampling period of the timed trajectory [s].
+        gripper_dwell_s: the robot holds still this long at each gripper event [s].
+        toppra_gridpoints: toppra grid size per timed segment (at most).
+        q_start: start configuration of an activity (None: the Panda's ready pose).
+    """
+
+    rmrc: RmrcParams = field(default_factory=RmrcParams)
+    failure_policy: str = "stop"
+    approach_distance_m: float = 0.10
+    min_leg_length_m: float = 1e-4
+    min_leg_angle_rad: float = 1e-3
+    ik_pos_tol_m: float = 1e-6
+    ik_rot_tol_rad: float = 1e-5
+    free_step_rad: float = 0.05
+    velocity_scale: float = 0.9
+    accel_scale: float = 0.9
+    sample_dt_s: float = 0.01
+    gripper_dwell_s: float = 0.5
+    toppra_gridpoints: int = 400
+    q_start: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.rmrc, dict):  # filled from TOML
+            object.__setattr__(self, "rmrc", RmrcParams(**self.rmrc))
+        if self.failure_policy not in FAILURE_POLICIES:
+            raise ValueError(
+                f"failure_policy {self.failure_policy!r} not in {FAILURE_POLICIES}"
+            )
+        if not 0 < self.velocity_scale <= 1 or not 0 < self.accel_scale <= 1:
+            raise ValueError("velocity_scale and accel_scale must be in (0, 1]")
+        if self.q_start is not None and len(self.q_start) != 7:
+            raise ValueError(f"q_start must have 7 values, got {len(self.q_start)}")

@@ -1,0 +1,553 @@
+"""Compiled kernels of the constant-screw segmentation (numba; pure functions on arrays).
+
+The method (METHOD.md section 2, kinlib ``getNearestPoseOnScrew`` / ``getScrewSegments``):
+
+* ``nearest(G_s, G_e, G_k)``: sample ScLERP(G_s, G_e, t) at ``t = 0, 1/n, ..., 1``, take the
+  ``t`` of least cost (position distance, or position + chordal), and when that cost is above
+  ``tol_m`` refine a bracket of +-1/n around it (three probes per step, the bracket halves)
+  until the cost is at or below ``tol_m`` or the bracket is shorter than ``bracket_tol``.
+  Returns ``t`` and the position / chordal distances of ScLERP(t) to ``G_k``.
+* predicate ``P(s, e)``: every ``k`` in ``(s, e]`` is within ``max_pos_m`` and
+  ``max_rot_chordal`` of the screw ``s -> e`` and its ``t`` advances by ``min_dt_step`` over
+  the previous ``k`` (``t_{s} := -1``).
+* greedy: from ``s``, the segment ends at the first ``e`` with ``not P(s, e)`` (or one before).
+
+Both search strategies call the same ``_nearest`` so they can only differ in *which*
+``(s, e)`` they evaluate, never in a number:
+
+* ``faithful``: every ``e = s+1, s+2, ...`` is evaluated over all its ``k`` (kinlib's loops;
+  ``sum L_i^2`` nearest calls for segments of ``L_i`` samples, quadratic in N for one long
+  segment, i.e. the O(N^3) of the issue when one counts the per-call ScLERP samples over a
+  screw whose cost grows with N as kinlib's does).
+* ``fast``: exponential probing ``e = s+1, s+2, s+4, ...`` until ``P`` fails, bisection
+  between the last passing and the first failing probe, then a confirmation sweep over every
+  ``e`` before that boundary that checks, for that ``e``, the newest samples and the
+  ``watch`` samples with the smallest margins seen in the passing probes (plus every sample
+  that made a probe fail). A failure found this way is a real failure of ``P`` (a failing
+  ``k`` fails the whole predicate), so the sweep can only move the boundary earlier, to where
+  the faithful loop stops. Cost: ``O(L log L + L * watch)`` per segment. It equals the
+  faithful result whenever ``P(s, .)`` first fails at a sample the sweep watches; the tests
+  check equality on every bundled recording and on the synthetic trajectories.
+
+Screw of ``(s, e)``: body twist ``[v; w] = log(G_s^-1 G_e)`` (short way); along it the origin
+moves as ``p(t) = p_s + R_s (t v + B(t) [w] v + C(t) [w]^2 v)`` with
+``B = (1 - cos t|w|) / |w|^2``, ``C = (t|w| - sin t|w|) / |w|^3`` (series near 0), and the
+orientation is ``q(t) = q_s (cos(t|w|/2), w_hat sin(t|w|/2))``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+#: Below this body rotation angle [rad] the screw coefficients use their series
+#: (se3.SERIES_ANGLE_RAD: the closed forms cancel catastrophically below it).
+_SERIES_RAD = 1e-2
+#: Size of the packed screw coefficient vector.
+_NC = 21
+#: ``t_prev`` sentinel meaning "no stagnation test for this sample".
+_NO_TEST = 2.0
+#: Cost modes.
+COST_POSITION = 0
+COST_POSITION_PLUS_CHORDAL = 1
+
+
+@nb.njit(cache=True)
+def _screw_coeffs(P, Q, R, s, e, out):
+    """Pack the screw ``s -> e``: p_s(3) Rv(3) Ru1(3) Ru2(3) theta(1) qa(4) qb(4)."""
+    qs0, qs1, qs2, qs3 = Q[s, 0], Q[s, 1], Q[s, 2], Q[s, 3]
+    qe0, qe1, qe2, qe3 = Q[e, 0], Q[e, 1], Q[e, 2], Q[e, 3]
+    # q_rel = conj(q_s) * q_e
+    r0 = qs0 * qe0 + qs1 * qe1 + qs2 * qe2 + qs3 * qe3
+    r1 = qs0 * qe1 - qs1 * qe0 - qs2 * qe3 + qs3 * qe2
+    r2 = qs0 * qe2 + qs1 * qe3 - qs2 * qe0 - qs3 * qe1
+    r3 = qs0 * qe3 - qs1 * qe2 + qs2 * qe1 - qs3 * qe0
+    if r0 < 0.0:
+        r0, r1, r2, r3 = -r0, -r1, -r2, -r3
+    nv = math.sqrt(r1 * r1 + r2 * r2 + r3 * r3)
+    th = 2.0 * math.atan2(nv, r0)
+    if nv > 0.0:
+        a0, a1, a2 = r1 / nv, r2 / nv, r3 / nv
+    else:
+        a0, a1, a2 = 0.0, 0.0, 0.0
+    w0, w1, w2 = th * a0, th * a1, th * a2
+    # body translation p_rel = R_s^T (p_e - p_s)
+    d0 = P[e, 0] - P[s, 0]
+    d1 = P[e, 1] - P[s, 1]
+    d2 = P[e, 2] - P[s, 2]
+    p0 = R[s, 0, 0] * d0 + R[s, 1, 0] * d1 + R[s, 2, 0] * d2
+    p1 = R[s, 0, 1] * d0 + R[s, 1, 1] * d1 + R[s, 2, 1] * d2
+    p2 = R[s, 0, 2] * d0 + R[s, 1, 2] * d1 + R[s, 2, 2] * d2
+    # v = V^-1 p, V^-1 = I - [w]/2 + k [w]^2
+    if th < _SERIES_RAD:
+        k = 1.0 / 12.0 + th * th / 720.0 + th ** 4 / 30240.0
+    else:
+        k = (1.0 - th * math.sin(th) / (2.0 * (1.0 - math.cos(th)))) / (th * th)
+    c0 = w1 * p2 - w2 * p1
+    c1 = w2 * p0 - w0 * p2
+    c2 = w0 * p1 - w1 * p0
+    cc0 = w1 * c2 - w2 * c1
+    cc1 = w2 * c0 - w0 * c2
+    cc2 = w0 * c1 - w1 * c0
+    v0 = p0 - 0.5 * c0 + k * cc0
+    v1 = p1 - 0.5 * c1 + k * cc1
+    v2 = p2 - 0.5 * c2 + k * cc2
+    u10 = w1 * v2 - w2 * v1
+    u11 = w2 * v0 - w0 * v2
+    u12 = w0 * v1 - w1 * v0
+    u20 = w1 * u12 - w2 * u11
+    u21 = w2 * u10 - w0 * u12
+    u22 = w0 * u11 - w1 * u10
+    out[0], out[1], out[2] = P[s, 0], P[s, 1], P[s, 2]
+    for i in range(3):
+        out[3 + i] = R[s, i, 0] * v0 + R[s, i, 1] * v1 + R[s, i, 2] * v2
+        out[6 + i] = R[s, i, 0] * u10 + R[s, i, 1] * u11 + R[s, i, 2] * u12
+        out[9 + i] = R[s, i, 0] * u20 + R[s, i, 1] * u21 + R[s, i, 2] * u22
+    out[12] = th
+    out[13], out[14], out[15], out[16] = qs0, qs1, qs2, qs3
+    # q_s * (0, a)
+    out[17] = -qs1 * a0 - qs2 * a1 - qs3 * a2
+    out[18] = qs0 * a0 + qs2 * a2 - qs3 * a1
+    out[19] = qs0 * a1 - qs1 * a2 + qs3 * a0
+    out[20] = qs0 * a2 + qs1 * a1 - qs2 * a0
+
+
+@nb.njit(cache=True)
+def _pose_at(c, t, pq):
+    """Position (pq[0:3]) and quaternion wxyz (pq[3:7]) of ScLERP at ``t``."""
+    th = c[12]
+    phi = t * th
+    if th < _SERIES_RAD:
+        th2 = th * th
+        f2 = t * t * th2
+        B = t * t * (0.5 - f2 / 24.0 + f2 * f2 / 720.0)
+        C = t * t * t * (1.0 / 6.0 - f2 / 120.0 + f2 * f2 / 5040.0)
+    else:
+        B = (1.0 - math.cos(phi)) / (th * th)
+        C = (phi - math.sin(phi)) / (th * th * th)
+    for i in range(3):
+        pq[i] = c[i] + t * c[3 + i] + B * c[6 + i] + C * c[9 + i]
+    ch = math.cos(0.5 * phi)
+    sh = math.sin(0.5 * phi)
+    for i in range(4):
+        pq[3 + i] = ch * c[13 + i] + sh * c[17 + i]
+
+
+@nb.njit(cache=True)
+def _dists(pq, pk, qk):
+    dp = math.sqrt((pq[0] - pk[0]) ** 2 + (pq[1] - pk[1]) ** 2 + (pq[2] - pk[2]) ** 2)
+    dot = abs(pq[3] * qk[0] + pq[4] * qk[1] + pq[5] * qk[2] + pq[6] * qk[3])
+    dr = math.sqrt(max(0.0, 2.0 - 2.0 * dot))
+    return dp, dr
+
+
+@nb.njit(cache=True)
+def _cost(c, t, pk, qk, cost_mode, pq):
+    """Cost of ScLERP(t) against sample k (fills pq with the position, and the quaternion
+    only when the cost needs it)."""
+    th = c[12]
+    phi = t * th
+    if th < _SERIES_RAD:
+        th2 = th * th
+        f2 = t * t * th2
+        B = t * t * (0.5 - f2 / 24.0 + f2 * f2 / 720.0)
+        C = t * t * t * (1.0 / 6.0 - f2 / 120.0 + f2 * f2 / 5040.0)
+    else:
+        B = (1.0 - math.cos(phi)) / (th * th)
+        C = (phi - math.sin(phi)) / (th * th * th)
+    d2 = 0.0
+    for i in range(3):
+        x = c[i] + t * c[3 + i] + B * c[6 + i] + C * c[9 + i] - pk[i]
+        d2 += x * x
+    dp = math.sqrt(d2)
+    if cost_mode == COST_POSITION:
+        return dp
+    ch = math.cos(0.5 * phi)
+    sh = math.sin(0.5 * phi)
+    dot = 0.0
+    for i in range(4):
+        dot += (ch * c[13 + i] + sh * c[17 + i]) * qk[i]
+    return dp + math.sqrt(max(0.0, 2.0 - 2.0 * abs(dot)))
+
+
+@nb.njit(cache=True)
+def _nearest(c, grid, pk, qk, cost_mode, n_coarse, tol_m, bracket_tol, pq):
+    """kinlib's nearest pose on the screw: returns (t, d_pos, d_rot)."""
+    step = 1.0 / n_coarse
+    min_d = 1.0e300
+    idx = 0
+    for i in range(n_coarse + 1):
+        dp = math.sqrt((grid[i, 0] - pk[0]) ** 2 + (grid[i, 1] - pk[1]) ** 2
+                       + (grid[i, 2] - pk[2]) ** 2)
+        if cost_mode == COST_POSITION:
+            d = dp
+        else:
+            dot = abs(grid[i, 3] * qk[0] + grid[i, 4] * qk[1] + grid[i, 5] * qk[2]
+                      + grid[i, 6] * qk[3])
+            d = dp + math.sqrt(max(0.0, 2.0 - 2.0 * dot))
+        if d < min_d:
+            min_d = d
+            idx = i
+    t = idx * step
+    if min_d >= tol_m:
+        if idx == 0:
+            ti, tf = 0.0, step
+        elif idx == n_coarse:
+            ti, tf = 1.0 - step, 1.0
+        else:
+            ti, tf = t - step, t + step
+        # the new bracket's midpoint is always one of the last three probes: reuse its cost
+        d1 = _cost(c, 0.5 * (ti + tf), pk, qk, cost_mode, pq)
+        while min_d > tol_m:
+            L = tf - ti
+            if L < bracket_tol:
+                t = 0.5 * (ti + tf)
+                break
+            t0 = ti + 0.25 * L
+            t1 = ti + 0.5 * L
+            t2 = tf - 0.25 * L
+            d0 = _cost(c, t0, pk, qk, cost_mode, pq)
+            d2 = _cost(c, t2, pk, qk, cost_mode, pq)
+            if d0 < d1:
+                tf = t1
+                t = t0
+                min_d = d0
+                d1 = d0
+            elif d2 < d1:
+                ti = t1
+                t = t2
+                min_d = d2
+                d1 = d2
+            else:
+                ti = t0
+                tf = t2
+                t = t1
+                min_d = d1
+    _pose_at(c, t, pq)
+    dp, dr = _dists(pq, pk, qk)
+    return t, dp, dr
+
+
+@nb.njit(cache=True)
+def _prepare(P, Q, R, s, e, n_coarse, c, grid, pq):
+    _screw_coeffs(P, Q, R, s, e, c)
+    for i in range(n_coarse + 1):
+        _pose_at(c, i / n_coarse, pq)
+        for j in range(7):
+            grid[i, j] = pq[j]
+
+
+@nb.njit(cache=True)
+def _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
+    if dp > max_p or dr > max_r:
+        return True
+    if t_prev > 1.0:  # sentinel: no stagnation test for this sample
+        return False
+    dt = t - t_prev
+    if incr:
+        return dt < min_dt
+    return abs(dt) < min_dt
+
+
+@nb.njit(cache=True)
+def _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr, calls):
+    """Evaluate P(s, e) over all k (stops at the first failure); returns failing k or -1."""
+    max_p, max_r, min_dt, tol_m, btol = prm[0], prm[1], prm[2], prm[3], prm[4]
+    cost_mode, n_coarse, incr, skip_end = iprm[0], iprm[1], iprm[2] != 0, iprm[4] != 0
+    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
+    t_prev = -1.0
+    for k in range(s + 1, e + 1):
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
+        calls[0] += 1
+        t_arr[k], dp_arr[k], dr_arr[k] = t, dp, dr
+        if _fails(t, dp, dr, _NO_TEST if (skip_end and k == e) else t_prev, max_p, max_r,
+                  min_dt, incr):
+            return k
+        t_prev = t
+    return -1
+
+
+@nb.njit(cache=True)
+def _check_subset(P, Q, R, s, e, ks, nks, prm, iprm, c, grid, pq, calls):
+    """Evaluate the conditions of P(s, e) for the samples ``ks[:nks]`` (<= e) and for e."""
+    max_p, max_r, min_dt, tol_m, btol = prm[0], prm[1], prm[2], prm[3], prm[4]
+    cost_mode, n_coarse, incr, skip_end = iprm[0], iprm[1], iprm[2] != 0, iprm[4] != 0
+    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
+    for j in range(nks + 1):
+        k = e if j == nks else ks[j]
+        if k > e or k <= s:
+            continue
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
+        calls[0] += 1
+        if skip_end and k == e:
+            t_prev = _NO_TEST
+        elif k - 1 > s:
+            t_prev, _, _ = _nearest(c, grid, P[k - 1], Q[k - 1], cost_mode, n_coarse, tol_m,
+                                    btol, pq)
+            calls[0] += 1
+        else:
+            t_prev = -1.0
+        if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
+            return True
+    return False
+
+
+@nb.njit(cache=True)
+def _close(s, e_fail, n, last_passing):
+    if last_passing and e_fail - 1 > s:
+        return e_fail - 1
+    return e_fail
+
+
+@nb.njit(cache=True)
+def segment_faithful(P, Q, R, prm, iprm):
+    """kinlib's greedy loops. Returns (end indices, nearest-call count)."""
+    n = P.shape[0]
+    n_coarse = iprm[1]
+    last_passing = iprm[3] != 0
+    c = np.empty(_NC)
+    grid = np.empty((n_coarse + 1, 7))
+    pq = np.empty(7)
+    t_arr = np.empty(n)
+    dp_arr = np.empty(n)
+    dr_arr = np.empty(n)
+    calls = np.zeros(1, dtype=np.int64)
+    ends = np.empty(n, dtype=np.int64)
+    n_ends = 0
+    s = 0
+    while True:
+        e = s + 1
+        failed = False
+        while True:
+            failed = _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
+                                 calls) >= 0
+            if failed or e == n - 1:
+                break
+            e += 1
+        if not failed:
+            ends[n_ends] = n - 1
+            n_ends += 1
+            break
+        end = _close(s, e, n, last_passing)
+        ends[n_ends] = end
+        n_ends += 1
+        if end == n - 1:
+            break
+        s = end
+    return ends[:n_ends].copy(), calls[0]
+
+
+@nb.njit(cache=True)
+def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max):
+    """Probe, bisect and confirm (see module docstring). Returns (ends, nearest-call count)."""
+    n = P.shape[0]
+    n_coarse = iprm[1]
+    last_passing = iprm[3] != 0
+    max_p, max_r, min_dt = prm[0], prm[1], prm[2]
+    incr = iprm[2] != 0
+    c = np.empty(_NC)
+    grid = np.empty((n_coarse + 1, 7))
+    pq = np.empty(7)
+    t_arr = np.empty(n)
+    dp_arr = np.empty(n)
+    dr_arr = np.empty(n)
+    risk = np.empty(n)
+    sgn = np.zeros(n, dtype=np.int64)
+    probed = np.zeros(n, dtype=np.bool_)
+    watch_max = max(watch_max, watch)
+    ks = np.empty(watch_max + 64, dtype=np.int64)
+    calls = np.zeros(1, dtype=np.int64)
+    ends = np.empty(n, dtype=np.int64)
+    n_ends = 0
+    s = 0
+    while True:
+        lo = s
+        hi = -1
+        step = 1
+        n_fail_k = 0
+        fail_ks = np.empty(64, dtype=np.int64)
+        probed_list = np.empty(128, dtype=np.int64)
+        n_probed = 0
+
+        # -- exponential probing, then bisection
+        while True:
+            e = min(s + step, n - 1)
+            kf = _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr, calls)
+            probed[e] = True
+            probed_list[n_probed] = e
+            n_probed += 1
+            if kf >= 0:
+                hi = e
+                if n_fail_k < 64:
+                    fail_ks[n_fail_k] = kf
+                    n_fail_k += 1
+                break
+            _update_risk(s, e, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt, incr)
+            lo = e
+            if e == n - 1:
+                break
+            step *= 2
+        if hi >= 0:
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                kf = _check_full(P, Q, R, s, mid, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
+                                 calls)
+                probed[mid] = True
+                probed_list[n_probed] = mid
+                n_probed += 1
+                if kf >= 0:
+                    hi = mid
+                    if n_fail_k < 64:
+                        fail_ks[n_fail_k] = kf
+                        n_fail_k += 1
+                else:
+                    _update_risk(s, mid, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r,
+                                 min_dt, incr)
+                    lo = mid
+            e_b = hi
+        else:
+            e_b = n  # no failure up to the last sample
+
+        # -- confirmation sweep over the end indices that were not probed
+        if e_b - 1 > s + 1:
+            nk = 0
+            m_all = e_b - 1 - s
+            if m_all > 0:
+                order = np.argsort(risk[s + 1:e_b])
+                for j in range(min(m_all, watch_max)):
+                    k = s + 1 + order[j]
+                    if j >= watch and risk[k] >= watch_margin:
+                        break
+                    ks[nk] = k
+                    nk += 1
+            for j in range(n_fail_k):
+                ks[nk] = fail_ks[j]
+                nk += 1
+            for e in range(s + 2, e_b):
+                if probed[e]:
+                    continue
+                if _check_subset(P, Q, R, s, e, ks, nk, prm, iprm, c, grid, pq, calls):
+                    e_b = e
+                    break
+        for j in range(n_probed):
+            probed[probed_list[j]] = False
+
+        if e_b >= n:
+            ends[n_ends] = n - 1
+            n_ends += 1
+            break
+        end = _close(s, e_b, n, last_passing)
+        ends[n_ends] = end
+        n_ends += 1
+        if end == n - 1:
+            break
+        s = end
+    return ends[:n_ends].copy(), calls[0]
+
+
+@nb.njit(cache=True)
+def _update_risk(s, e, lo_prev, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt, incr):
+    """Smallest normalised margin of each k over the passing probes.
+
+    Passing probes come in increasing ``e``; samples beyond the previous passing probe
+    ``lo_prev`` are seen for the first time. Margins: position and rotation as fractions of
+    their thresholds, stagnation as the ``t`` advance beyond ``min_dt`` in units of the mean
+    advance ``1 / (e - s)``. A sample whose ``t`` advance changed sign between two probes
+    must have passed near zero in between: it gets the lowest risk (-1).
+    """
+    scale_t = float(e - s)
+    t_prev = -1.0
+    for k in range(s + 1, e + 1):
+        dt = t_arr[k] - t_prev
+        sg = 1 if dt >= 0.0 else -1
+        if not incr:
+            dt = abs(dt)
+        r = min((max_p - dp_arr[k]) / max_p, (max_r - dr_arr[k]) / max_r)
+        r = min(r, (dt - min_dt) * scale_t)
+        t_prev = t_arr[k]
+        if k > lo_prev:
+            risk[k] = r
+            sgn[k] = sg
+        else:
+            if sg != sgn[k]:
+                r = -1.0
+            if r < risk[k]:
+                risk[k] = r
+
+
+@nb.njit(cache=True)
+def nearest_many(P, Q, R, s, e, ks, cost_mode, n_coarse, tol_m, bracket_tol):
+    """Nearest-pose results (t, d_pos, d_rot) of samples ``ks`` on the screw ``s -> e``."""
+    c = np.empty(_NC)
+    grid = np.empty((n_coarse + 1, 7))
+    pq = np.empty(7)
+    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
+    out = np.empty((ks.shape[0], 3))
+    for j in range(ks.shape[0]):
+        k = ks[j]
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, bracket_tol, pq)
+        out[j, 0], out[j, 1], out[j, 2] = t, dp, dr
+    return out
+
+
+@nb.njit(cache=True)
+def sclerp_many(P, Q, R, s, e, ts):
+    """Positions (M, 3) and quaternions wxyz (M, 4) of ScLERP(G_s, G_e, t) at ``ts``."""
+    c = np.empty(_NC)
+    pq = np.empty(7)
+    _screw_coeffs(P, Q, R, s, e, c)
+    out = np.empty((ts.shape[0], 7))
+    for j in range(ts.shape[0]):
+        _pose_at(c, ts[j], pq)
+        for i in range(7):
+            out[j, i] = pq[i]
+    return out[:, :3].copy(), out[:, 3:].copy()
+
+
+@nb.njit(cache=True)
+def prefilter(P, Q, pos_m, chordal):
+    """Indices of the poses kept by the pre-filter (first and last always kept).
+
+    A pose is kept when it is at least ``pos_m`` or ``chordal`` away from the last kept pose.
+    """
+    n = P.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    nk = 0
+    if n == 0:
+        return keep[:0].copy()
+    keep[0] = 0
+    nk = 1
+    last = 0
+    for k in range(1, n):
+        dp = math.sqrt((P[k, 0] - P[last, 0]) ** 2 + (P[k, 1] - P[last, 1]) ** 2
+                       + (P[k, 2] - P[last, 2]) ** 2)
+        dot = abs(Q[k, 0] * Q[last, 0] + Q[k, 1] * Q[last, 1] + Q[k, 2] * Q[last, 2]
+                  + Q[k, 3] * Q[last, 3])
+        dr = math.sqrt(max(0.0, 2.0 - 2.0 * dot))
+        if dp >= pos_m or dr >= chordal:
+            keep[nk] = k
+            nk += 1
+            last = k
+    if keep[nk - 1] != n - 1:
+        keep[nk] = n - 1
+        nk += 1
+    return keep[:nk].copy()
+
+
+@nb.njit(cache=True)
+def fit_many(P, Q, R, starts, ends, cost_mode, n_coarse, bracket_tol):
+    """Largest (d_pos, d_rot) of the samples of each segment from its ScLERP (exact search)."""
+    c = np.empty(_NC)
+    grid = np.empty((n_coarse + 1, 7))
+    pq = np.empty(7)
+    out = np.zeros((starts.shape[0], 2))
+    for i in range(starts.shape[0]):
+        s, e = starts[i], ends[i]
+        _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
+        for k in range(s, e + 1):
+            _, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, 0.0, bracket_tol, pq)
+            out[i, 0] = max(out[i, 0], dp)
+            out[i, 1] = max(out[i, 1], dr)
+    return out

@@ -1,0 +1,206 @@
+"""Simulating a whole activity in one world: every placement in build order, then judged.
+
+Inputs are plain (duck-typed) objects so the core does not depend on the plan stage's types:
+task instances with ``index, T_world_O1, T_world_O2, T_world_base, object_size_m``; static
+boxes with ``id, T_world_box, size_m, role``; one :class:`PlannedMotion` (arrays) per planned
+instance and a reason per unplanned one. The world persists across placements: placed bricks
+stay where physics leaves them and later bricks are laid on them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common.grasp import TILE_PAD_EXTENSION_M
+from stages.common.robot import Q_NEUTRAL
+from stages.simulate import metrics
+from stages.simulate.execute import execute
+from stages.simulate.model import ExecutionTrace, ObjectSpec, PlacementResult, StaticBox, WorldSpec
+from stages.simulate.params import Params
+from stages.simulate.world import SimWorld, deferred_objects
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class PlannedMotion:
+    """The time-parameterized motion of one task instance (from the plan stage).
+
+    Attributes:
+        index: task instance index.
+        t_s: (N,) times [s] (any origin; the simulation starts it at the current sim time).
+        q: (N, 7) joint positions [rad].
+        qd: (N, 7) joint velocities [rad/s] or None.
+        gripper: ``(t_s, "close" | "open")`` events on the same time axis.
+    """
+
+    index: int
+    t_s: Array
+    q: Array
+    qd: Array | None = None
+    gripper: tuple[tuple[float, str], ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class ActivityRun:
+    """Everything a simulated activity produced.
+
+    Attributes:
+        kind: ``"brick"`` or ``"tile"``.
+        results: one record per task instance, in build order.
+        traces: index -> the execution traces of that placement (main, and the support hold
+            for tiles).
+        object_ids: instance index -> object id.
+        object_sizes: object id -> (l, b, h).
+        goals: object id -> (4, 4) goal pose.
+        static_boxes: the static boxes of the world.
+        base_poses: instance index -> (4, 4) robot base pose used.
+        sim_time_s: total sim time [s]; wall_time_s: wall-clock time stepping [s].
+    """
+
+    kind: str
+    results: list[PlacementResult]
+    traces: dict[int, list[ExecutionTrace]]
+    object_ids: dict[int, str]
+    object_sizes: dict[str, tuple[float, float, float]]
+    goals: dict[str, Array]
+    static_boxes: tuple[StaticBox, ...]
+    base_poses: dict[int, Array] = field(default_factory=dict)
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+
+
+def object_id(kind: str, index: int) -> str:
+    """Id of the object of task instance ``index``, e.g. ``brick_003``."""
+    return f"{kind}_{int(index):03d}"
+
+
+def _static(boxes: Sequence[Any]) -> tuple[StaticBox, ...]:
+    return tuple(StaticBox(str(b.id), np.asarray(b.T_world_box, dtype=float),
+                           tuple(float(s) for s in b.size_m), str(b.role))  # type: ignore[arg-type]
+                 for b in boxes)
+
+
+def simulate_activity(
+    kind: str,
+    instances: Sequence[Any],
+    static_boxes: Sequence[Any],
+    motions: Mapping[int, PlannedMotion],
+    not_planned: Mapping[int, str],
+    params: Params,
+    on_result: Callable[[PlacementResult], None] | None = None,
+) -> ActivityRun:
+    """Run every planned placement of an activity in one PyBullet world and judge each.
+
+    Args:
+        kind: ``"brick"`` or ``"tile"``.
+        instances: task instances in build order (``index, T_world_O1, T_world_O2,
+            T_world_base, object_size_m``).
+        static_boxes: fixed boxes (``id, T_world_box, size_m, role``).
+        motions: instance index -> planned motion.
+        not_planned: instance index -> why there is no motion (recorded as not attempted).
+        params: simulation parameters.
+        on_result: called with each placement record as soon as it is judged (progress,
+            logging); it must not touch the world.
+
+    Returns:
+        The :class:`ActivityRun`.
+
+    Raises:
+        ValueError: unknown kind, duplicate indices, or a malformed trajectory.
+    """
+    if kind not in ("brick", "tile"):
+        raise ValueError(f"kind must be 'brick' or 'tile', got {kind!r}")
+    idx = [int(i.index) for i in instances]
+    if len(set(idx)) != len(idx):
+        raise ValueError(f"duplicate task instance indices in {idx}")
+    mass = params.brick_mass_kg if kind == "brick" else params.tile_mass_kg
+    friction = params.brick_friction if kind == "brick" else params.tile_friction
+    objects = tuple(
+        ObjectSpec(object_id(kind, i.index), kind, tuple(float(s) for s in i.object_size_m),
+                   np.asarray(i.T_world_O1, dtype=float), mass, friction)  # type: ignore[arg-type]
+        for i in instances)
+    first = next((motions[i] for i in idx if i in motions), None)
+    q_init = np.asarray(first.q[0], dtype=float) if first is not None else Q_NEUTRAL.copy()
+    T_base0 = (np.asarray(instances[0].T_world_base, dtype=float) if instances
+               else np.eye(4))
+    statics = _static(static_boxes)
+    spec = WorldSpec(statics, objects, T_base0, q_init, deferred_objects(objects))
+    ids = {int(i.index): object_id(kind, i.index) for i in instances}
+    goals = {ids[int(i.index)]: np.asarray(i.T_world_O2, dtype=float) for i in instances}
+    sizes = {o.id: o.size_m for o in objects}
+    results: list[PlacementResult] = []
+    traces: dict[int, list[ExecutionTrace]] = {}
+    bases: dict[int, Array] = {}
+    placed: list[str] = []
+    wall = 0.0
+    with SimWorld(spec, params, with_pad_extension=(kind == "tile"),
+                  pad_extension_m=TILE_PAD_EXTENSION_M) as world:
+        for inst in instances:
+            i = int(inst.index)
+            oid = ids[i]
+            if i not in motions:
+                reason = not_planned.get(i, "no motion plan for this task instance")
+                results.append(metrics.not_attempted(i, kind, reason, world.time_s))
+                if on_result is not None:
+                    on_result(results[-1])
+                continue
+            m = motions[i]
+            T_base = np.asarray(inst.T_world_base, dtype=float)
+            if np.max(np.abs(T_base - world.T_world_base)) > 1e-9:
+                world.set_base(T_base)
+            bases[i] = T_base
+            world.spawn(oid)
+            t_start = world.time_s
+            prev = list(placed)
+            T_prev_before = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
+                np.zeros((0, 4, 4))
+            w0 = time.perf_counter()
+            trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid,
+                            hold="fingers" if kind == "brick" else "vacuum",
+                            settle_after_release_s=params.settle_s,
+                            pad_extension_m=TILE_PAD_EXTENSION_M)
+            T_final = world.T_world_obj(oid)
+            if kind == "brick":
+                T_prev_after = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
+                    np.zeros((0, 4, 4))
+                res = metrics.brick_result(i, oid, goals[oid], T_final, trace, prev,
+                                           T_prev_before, T_prev_after, params, t_start)
+                traces[i] = [trace]
+            else:
+                q_hold = trace.q_target[-1] if len(trace.q_target) else m.q[-1]
+                hold = execute(world, np.array([0.0, params.tile_support_hold_s]),
+                               np.stack([q_hold, q_hold]), (), handled=oid, hold="vacuum",
+                               pad_extension_m=TILE_PAD_EXTENSION_M)
+                T_after = world.T_world_obj(oid)
+                res = metrics.tile_result(i, oid, goals[oid], T_final, T_after, trace, hold,
+                                          params, t_start)
+                traces[i] = [trace, hold]
+            wall += time.perf_counter() - w0
+            results.append(res)
+            placed.append(oid)
+            if on_result is not None:
+                on_result(res)
+        sim_time = world.time_s
+    return ActivityRun(kind=kind, results=results, traces=traces, object_ids=ids,
+                       object_sizes=sizes, goals=goals, static_boxes=statics, base_poses=bases,
+                       sim_time_s=sim_time, wall_time_s=wall)
+
+
+def motion_from_arrays(index: int, t_s: Any, q: Any, gripper: Sequence[Sequence[Any]],
+                       qd: Any = None) -> PlannedMotion:
+    """Build a :class:`PlannedMotion` from lists (e.g. decoded JSON)."""
+    return PlannedMotion(
+        index=int(index), t_s=np.asarray(t_s, dtype=float), q=np.asarray(q, dtype=float),
+        qd=None if qd is None else np.asarray(qd, dtype=float),
+        gripper=tuple((float(t), str(a)) for t, a in gripper))
+
+
+__all__ = ["ActivityRun", "PlannedMotion", "motion_from_arrays", "object_id",
+           "simulate_activity"]

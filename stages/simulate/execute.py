@@ -1,0 +1,381 @@
+"""Tracking a time-parameterized joint trajectory in a :class:`~stages.simulate.world.SimWorld`.
+
+Inputs are plain arrays, so this module does not depend on the plan stage's types:
+``t_s`` (N,) trajectory times [s], ``q`` (N, 7) joint positions [rad], optional ``qd`` (N, 7)
+[rad/s], and gripper events ``[(t_s, "close" | "open"), ...]`` on the same time axis.
+
+Every control tick (``1 / physics_hz``) the arm's position motors get the linearly
+interpolated target ``q(t)`` (and ``qd(t)``) under the URDF effort limits (87 N m for joints
+1-4, 12 N m for 5-7), then PyBullet steps (``num_substeps`` sub-steps). Gripper events:
+
+* brick (``hold="fingers"``): ``close`` drives both fingers toward ``finger_closed_m`` with at
+  most ``finger_force_n`` each; the brick is then held only by finger contact and friction.
+  ``open`` drives them back to ``finger_open_m``.
+* tile (``hold="vacuum"``): ``close`` switches the vacuum on: if the pad face
+  (``pad_extension_m`` beyond the TCP along tool z) touches the tile's bottom face, a fixed
+  constraint is created at the *current* relative pose (no snapping); it breaks (is removed)
+  as soon as its force exceeds ``vacuum_max_force_n`` or its moment ``vacuum_max_moment_nm``.
+  ``open`` switches the vacuum off.
+
+After the trajectory the last target is held until ``hold_until_s`` (sim time), e.g. release
+time + settling time. Contacts of the robot (and pad extension) and of the handled object
+with anything are checked every ``contact_check_every`` ticks and merged into
+:class:`~stages.simulate.model.ContactEpisode` records; joint states and object poses are
+recorded at ``record_hz``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import se3
+from stages.simulate.model import GRIPPER_ACTIONS, ContactEpisode, ExecutionTrace, GripEvent
+from stages.simulate.world import PAD_ID, ROBOT_ID, SimWorld, pose_from_pq, pq_from_pose
+
+Array = NDArray[np.float64]
+
+
+def check_trajectory(t_s: Array, q: Array, qd: Array | None,
+                     gripper: Sequence[tuple[float, str]]) -> tuple[Array, Array, Array]:
+    """Validate a trajectory; return float arrays ``(t_s, q, qd)`` (qd by finite differences).
+
+    Raises:
+        ValueError: wrong shapes, non-finite values, times not increasing, unknown gripper
+            action or an event outside the trajectory's time span.
+
+    Example:
+        >>> t, q, qd = check_trajectory(np.array([0.0, 1.0]), np.zeros((2, 7)), None, [])
+        >>> qd.shape
+        (2, 7)
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if t_s.ndim != 1 or len(t_s) < 1:
+        raise ValueError(f"t_s must be a non-empty 1-D array, got shape {t_s.shape}")
+    if q.shape != (len(t_s), 7):
+        raise ValueError(f"q must have shape ({len(t_s)}, 7), got {q.shape}")
+    if not (np.all(np.isfinite(t_s)) and np.all(np.isfinite(q))):
+        raise ValueError("t_s and q must be finite")
+    if len(t_s) > 1 and np.any(np.diff(t_s) <= 0.0):
+        k = int(np.argmax(np.diff(t_s) <= 0.0))
+        raise ValueError(f"t_s must increase strictly; sample {k + 1} ({t_s[k + 1]}) "
+                         f"<= sample {k} ({t_s[k]})")
+    if qd is None:
+        qd = np.gradient(q, t_s, axis=0) if len(t_s) > 1 else np.zeros_like(q)
+    else:
+        qd = np.asarray(qd, dtype=float)
+        if qd.shape != q.shape or not np.all(np.isfinite(qd)):
+            raise ValueError(f"qd must be finite with shape {q.shape}, got {qd.shape}")
+    for t_e, action in gripper:
+        if action not in GRIPPER_ACTIONS:
+            raise ValueError(f"gripper action must be one of {GRIPPER_ACTIONS}, got {action!r}")
+        if not t_s[0] - 1e-9 <= float(t_e) <= t_s[-1] + 1e-9:
+            raise ValueError(f"gripper event at {t_e} s is outside the trajectory "
+                             f"[{t_s[0]}, {t_s[-1]}] s")
+    return t_s, q, qd
+
+
+@dataclass
+class _ContactLog:
+    """Merges contact points of consecutive checks into episodes."""
+
+    open: dict[tuple[str, str, str], dict] = field(default_factory=dict)
+    closed: list[ContactEpisode] = field(default_factory=list)
+
+    def update(self, t_s: float, seen: dict[tuple[str, str, str], tuple]) -> None:
+        for key in list(self.open):
+            if key not in seen:
+                self.closed.append(self._episode(key, self.open.pop(key)))
+        for key, (role, depth, force, point) in seen.items():
+            ep = self.open.get(key)
+            if ep is None:
+                self.open[key] = dict(t0=t_s, t1=t_s, role=role, depth=depth, force=force,
+                                      point=point, t_force=t_s, n=1)
+            else:
+                ep["t1"] = t_s
+                ep["n"] += 1
+                ep["depth"] = max(ep["depth"], depth)
+                if force > ep["force"]:
+                    ep["force"], ep["point"], ep["t_force"] = force, point, t_s
+
+    def finish(self) -> tuple[ContactEpisode, ...]:
+        for key in list(self.open):
+            self.closed.append(self._episode(key, self.open.pop(key)))
+        return tuple(sorted(self.closed, key=lambda e: (e.t_start_s, e.body_a, e.link_a,
+                                                         e.body_b)))
+
+    @staticmethod
+    def _episode(key: tuple[str, str, str], ep: dict) -> ContactEpisode:
+        return ContactEpisode(
+            t_start_s=float(ep["t0"]), t_end_s=float(ep["t1"]), body_a=key[0], link_a=key[1],
+            body_b=key[2], role_b=ep["role"], max_depth_m=float(ep["depth"]),
+            max_force_n=float(ep["force"]),
+            point_world=tuple(float(v) for v in ep["point"]),  # type: ignore[arg-type]
+            t_max_force_s=float(ep["t_force"]), n_checks=int(ep["n"]),
+        )
+
+
+class _Vacuum:
+    """The tile pad: a fixed constraint that breaks above a force / moment limit."""
+
+    def __init__(self, world: SimWorld, obj_id: str, pad_extension_m: float) -> None:
+        self.world = world
+        self.obj_id = obj_id
+        self.pad_extension_m = pad_extension_m
+        self.cid: int | None = None
+        self.over_s = 0.0
+
+    def on(self, t_s: float) -> GripEvent:
+        w, p = self.world, self.world.params
+        T_world_pad = w.T_world_tcp() @ se3.trans(0.0, 0.0, self.pad_extension_m)
+        T_world_obj = w.T_world_obj(self.obj_id)
+        l, b, h = w.sizes[self.obj_id]
+        p_obj = (se3.inv(T_world_obj) @ T_world_pad)[:3, 3]
+        cos_angle = float(T_world_pad[:3, 2] @ T_world_obj[:3, 2])
+        gap = abs(p_obj[2] + h / 2.0)
+        inside = abs(p_obj[0]) <= l / 2.0 and abs(p_obj[1]) <= b / 2.0
+        if not (inside and gap <= p.vacuum_attach_distance_m
+                and cos_angle >= math.cos(p.vacuum_attach_angle_rad)):
+            return GripEvent(t_s, "vacuum_miss",
+                             f"pad {gap:.4f} m from the bottom face, inside={inside}, "
+                             f"angle={math.degrees(math.acos(min(1.0, cos_angle))):.1f} deg")
+        pb = w.pb
+        # constraint frames are relative to the hand's inertial (COM) frame
+        T_handcom_obj = se3.inv(w.T_world_link_com(w.hand_link)) @ T_world_obj
+        pos, quat = pq_from_pose(T_handcom_obj)
+        self.cid = pb.createConstraint(w.robot, w.hand_link, w.bodies[self.obj_id], -1,
+                                       pb.JOINT_FIXED, [0, 0, 0], pos, [0, 0, 0], quat,
+                                       [0, 0, 0, 1], physicsClientId=w.cid)
+        pb.changeConstraint(self.cid, maxForce=10.0 * p.vacuum_max_force_n,
+                            physicsClientId=w.cid)
+        return GripEvent(t_s, "vacuum_on", f"pad gap {gap:.4f} m")
+
+    def off(self, t_s: float, action: str = "vacuum_off", detail: str = "") -> GripEvent:
+        if self.cid is not None:
+            self.world.pb.removeConstraint(self.cid, physicsClientId=self.world.cid)
+            self.cid = None
+        self.over_s = 0.0
+        return GripEvent(t_s, action, detail)
+
+    def check(self, t_s: float) -> GripEvent | None:
+        """Break the pad when its force or moment is above the limit."""
+        if self.cid is None:
+            return None
+        p = self.world.params
+        f = np.asarray(self.world.pb.getConstraintState(self.cid, physicsClientId=self.world.cid))
+        force, moment = float(np.linalg.norm(f[:3])), float(np.linalg.norm(f[3:6]))
+        if force > p.vacuum_max_force_n or moment > p.vacuum_max_moment_nm:
+            self.over_s += p.dt_s
+            if self.over_s >= p.vacuum_break_after_s - 1e-12:
+                return self.off(t_s, "vacuum_break",
+                                f"force {force:.1f} N, moment {moment:.2f} N m for "
+                                f"{self.over_s:.3f} s")
+        else:
+            self.over_s = 0.0
+        return None
+
+
+def _contacts(world: SimWorld, handled: str | None) -> dict[tuple[str, str, str], tuple]:
+    """Contacts of the robot, the pad and the handled object: key (a, link_a, b) -> data."""
+    pb, c = world.pb, world.cid
+    seen: dict[tuple[str, str, str], tuple] = {}
+    sources = [world.robot]
+    if world.pad is not None:
+        sources.append(world.pad)
+    if handled is not None:
+        sources.append(world.bodies[handled])
+    fingers = set(world.finger_joints)
+    for body_a in sources:
+        for pt in pb.getContactPoints(bodyA=body_a, physicsClientId=c):
+            b_body, link_a, link_b = pt[2], pt[3], pt[4]
+            distance, force = float(pt[8]), float(pt[9])
+            if distance > 0.0 and force <= 0.0:
+                continue
+            a_id, a_link, _ = world.name_of(body_a, link_a)
+            b_id, _, b_role = world.name_of(b_body, link_b)
+            if body_a == world.robot:
+                if link_a == -1 and b_role in ("ground", "table"):
+                    continue  # the base stands on its support
+                if handled is not None and b_id == handled and link_a in fingers:
+                    continue  # the grasp itself
+            if handled is not None and body_a == world.bodies[handled] and b_id in (
+                    ROBOT_ID, PAD_ID):
+                continue  # seen from the robot's side already
+            key = (a_id, a_link, b_id)
+            depth = max(0.0, -distance)
+            prev = seen.get(key)
+            if prev is None or force > prev[2]:
+                depth = max(depth, prev[1]) if prev else depth
+                seen[key] = (b_role, depth, force, tuple(pt[6]))
+            else:
+                seen[key] = (prev[0], max(prev[1], depth), prev[2], prev[3])
+    return seen
+
+
+def execute(
+    world: SimWorld,
+    t_s: Array,
+    q: Array,
+    gripper: Sequence[tuple[float, str]],
+    *,
+    qd: Array | None = None,
+    handled: str | None = None,
+    hold: str = "fingers",
+    hold_until_s: float = float("nan"),
+    settle_after_release_s: float = 0.0,
+    pad_extension_m: float = 0.05,
+) -> ExecutionTrace:
+    """Track one trajectory in the world, then hold its last target and settle.
+
+    Args:
+        world: the simulated world (advanced in place; its sim time goes on).
+        t_s: (N,) trajectory times [s]; the trajectory starts at the world's current time.
+        q: (N, 7) joint targets [rad].
+        gripper: ``(t_s, "close" | "open")`` events on the trajectory's time axis.
+        qd: (N, 7) joint velocity targets [rad/s]; finite differences of ``q`` if None.
+        handled: id of the object this trajectory moves (grasp contacts with it are not
+            contact events; its slip in the grasp is recorded), or None.
+        hold: ``"fingers"`` (brick) or ``"vacuum"`` (tile), see the module docstring.
+        hold_until_s: keep holding the last target until this sim time (NaN: no extra).
+        settle_after_release_s: at least this long after the last release is simulated.
+        pad_extension_m: TCP-to-pad distance for the vacuum [m].
+
+    Returns:
+        The :class:`~stages.simulate.model.ExecutionTrace`.
+
+    Raises:
+        ValueError: a malformed trajectory (see :func:`check_trajectory`) or unknown hold.
+    """
+    if hold not in ("fingers", "vacuum"):
+        raise ValueError(f"hold must be 'fingers' or 'vacuum', got {hold!r}")
+    t_s, q, qd = check_trajectory(t_s, q, qd, gripper)
+    p = world.params
+    pb, c, dt = world.pb, world.cid, p.dt_s
+    wall0 = time.perf_counter()
+
+    q_now = world.joint_positions()
+    jump = float(np.max(np.abs(q_now[:7] - q[0])))
+    if jump > p.reset_tolerance_rad:
+        world.reset_arm(q[0], float(np.mean(q_now[7:])))
+    else:
+        jump = 0.0
+
+    t0_sim = world.time_s
+    n_traj = int(math.ceil((t_s[-1] - t_s[0]) / dt - 1e-9))
+    events = sorted(((float(te), a) for te, a in gripper), key=lambda e: e[0])
+    release_traj = [te for te, a in events if a == "open"]
+    end_sim = t0_sim + n_traj * dt
+    if release_traj:
+        end_sim = max(end_sim, t0_sim + (release_traj[-1] - t_s[0]) + settle_after_release_s)
+    if np.isfinite(hold_until_s):
+        end_sim = max(end_sim, float(hold_until_s))
+    n_ticks = max(n_traj, int(math.ceil((end_sim - t0_sim) / dt - 1e-9)))
+
+    tau = t_s[0] + dt * np.arange(1, n_ticks + 1)
+    tau_c = np.minimum(tau, t_s[-1])
+    q_tgt = np.stack([np.interp(tau_c, t_s, q[:, j]) for j in range(7)], axis=1)
+    qd_tgt = np.stack([np.interp(tau_c, t_s, qd[:, j]) for j in range(7)], axis=1)
+    qd_tgt[tau > t_s[-1]] = 0.0
+    # tick at which each event fires: the first tick whose trajectory time reaches it
+    ev_tick = [(max(0, int(math.ceil((te - t_s[0]) / dt - 1e-9)) - 1), a) for te, a in events]
+
+    forces = world.effort_limits.tolist()
+    kp = [float(p.position_gain)] * 7
+    kv = [float(p.velocity_gain)] * 7
+    record_every = max(1, int(round(p.physics_hz / p.record_hz)))
+    obj_ids = world.object_ids()
+    bodies = [world.bodies[o] for o in obj_ids]
+    held_body = world.bodies[handled] if handled is not None else None
+    vacuum = _Vacuum(world, handled, pad_extension_m) if (hold == "vacuum" and handled) else None
+    if vacuum is not None and world.pad is not None:
+        pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 0, physicsClientId=c)
+
+    grip_events: list[GripEvent] = []
+    contacts = _ContactLog()
+    rec_t: list[float] = []
+    rec_q: list[Array] = []
+    rec_qt: list[Array] = []
+    rec_T: list[Array] = []
+    rec_held: list[Array] = []
+    t_release = float("nan")
+    t_grip_ref = float("nan")
+    grip_ref_tick = -1
+    holding = False
+    nan44 = np.full((4, 4), np.nan)
+    T_tcp_ref = nan44
+    ev_i = 0
+
+    for k in range(n_ticks):
+        t_now = t0_sim + (k + 1) * dt
+        while ev_i < len(ev_tick) and ev_tick[ev_i][0] <= k:
+            action = ev_tick[ev_i][1]
+            ev_i += 1
+            if hold == "fingers":
+                target = p.finger_closed_m if action == "close" else p.finger_open_m
+                for j in world.finger_joints:
+                    pb.setJointMotorControl2(world.robot, j, pb.POSITION_CONTROL,
+                                             targetPosition=float(target),
+                                             force=float(p.finger_force_n),
+                                             maxVelocity=float(p.finger_speed_mps),
+                                             physicsClientId=c)
+                grip_events.append(GripEvent(t_now - dt, action))
+                if action == "close":
+                    grip_ref_tick = k + int(round(p.grip_settle_s / dt))
+                else:
+                    holding = False
+                    t_release = t_now - dt
+            elif vacuum is not None:
+                if action == "close":
+                    ev = vacuum.on(t_now - dt)
+                    if ev.action == "vacuum_on":
+                        grip_ref_tick = k + int(round(p.grip_settle_s / dt))
+                else:
+                    ev = vacuum.off(t_now - dt)
+                    holding = False
+                    t_release = t_now - dt
+                grip_events.append(ev)
+        pb.setJointMotorControlArray(
+            world.robot, world.arm_joints, pb.POSITION_CONTROL,
+            targetPositions=q_tgt[k].tolist(), targetVelocities=qd_tgt[k].tolist(),
+            forces=forces, positionGains=kp, velocityGains=kv, physicsClientId=c)
+        world.step()
+        if vacuum is not None:
+            ev = vacuum.check(t_now)
+            if ev is not None:
+                grip_events.append(ev)
+                holding = False
+        if k == grip_ref_tick and held_body is not None:
+            T_tcp_ref = se3.inv(world.T_world_tcp()) @ world.T_world_obj(handled)
+            t_grip_ref = t_now
+            holding = True
+        if (k + 1) % p.contact_check_every == 0 or k == n_ticks - 1:
+            contacts.update(t_now, _contacts(world, handled))
+        if (k + 1) % record_every == 0 or k == n_ticks - 1:
+            rec_t.append(t_now)
+            rec_q.append(world.joint_positions())
+            rec_qt.append(q_tgt[k])
+            rec_T.append(np.stack([
+                pose_from_pq(*pb.getBasePositionAndOrientation(b, physicsClientId=c))
+                for b in bodies]) if bodies else np.zeros((0, 4, 4)))
+            if holding and held_body is not None:
+                rec_held.append(se3.inv(world.T_world_tcp()) @ world.T_world_obj(handled))
+            else:
+                rec_held.append(nan44)
+
+    if vacuum is not None and world.pad is not None:
+        pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 1, physicsClientId=c)
+    return ExecutionTrace(
+        t_s=np.asarray(rec_t), q=np.asarray(rec_q), q_target=np.asarray(rec_qt),
+        object_ids=tuple(obj_ids),
+        T_world_objs=np.asarray(rec_T).reshape(len(rec_t), len(obj_ids), 4, 4),
+        T_tcp_held=np.asarray(rec_held).reshape(len(rec_t), 4, 4), T_tcp_ref=T_tcp_ref,
+        contacts=contacts.finish(), grip_events=tuple(grip_events),
+        t_release_s=t_release, t_grip_ref_s=t_grip_ref, t_end_s=world.time_s,
+        reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0, n_steps=n_ticks,
+    )

@@ -1,0 +1,286 @@
+"""Artifacts of the simulate stage: the MCAP (read by report) and the Rerun ``.rrd``.
+
+MCAP topics (log time = sim time in integer nanoseconds):
+
+* ``/placement_results`` - one JSON record per task instance (:class:`PlacementResult`
+  fields), logged at the placement's end; :func:`read_results` reads them back.
+* ``/sim/placements`` - one JSON message per placement with its arrays: sample times, joint
+  states (7 arm + 2 fingers), commanded joints, and the poses of the objects that moved.
+* ``/sim/contacts`` - one JSON message per placement: its contact episodes.
+* ``/sim/joint_states`` - ``foxglove.JointStates`` at ``record_hz`` (decimated).
+* ``/sim/tf`` - ``foxglove.FrameTransforms``: ``world -> panda_link0`` (base) and
+  ``world -> <object id>`` for every object that moved since its last message.
+* ``/scene/objects`` (boxes in their own frames), ``/scene/goals`` (translucent goal ghosts),
+  ``/scene/static`` (frame, pile supports): ``foxglove.SceneUpdate`` at t = 0.
+* metadata ``simulate``: kind, planner, sim / wall time, the physics parameters.
+
+The ``.rrd`` uses the ``sim_time`` timeline and puts everything under ``/<planner>/sim``:
+the robot (Rerun's URDF loader, joint transforms per sample), every object's pose, contact
+points, goal ghosts, and one ``TextLog`` per placement (WARN for a failure, at the moment it
+went wrong, so the viewer can jump to it).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError
+from stages.common import se3
+from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS
+from stages.simulate.activity import ActivityRun
+from stages.simulate.model import PlacementResult
+
+TOPIC_RESULTS = "/placement_results"
+TOPIC_PLACEMENTS = "/sim/placements"
+TOPIC_CONTACTS = "/sim/contacts"
+TOPIC_JOINTS = "/sim/joint_states"
+TOPIC_TF = "/sim/tf"
+TOPIC_OBJECTS = "/scene/objects"
+TOPIC_GOALS = "/scene/goals"
+TOPIC_STATIC = "/scene/static"
+SCHEMA_RESULT = "construction_pipeline.PlacementResult"
+SCHEMA_PLACEMENT = "construction_pipeline.SimPlacement"
+SCHEMA_CONTACTS = "construction_pipeline.SimContacts"
+WORLD_FRAME = "world"
+BASE_FRAME = "panda_link0"
+TIMELINE = "sim_time"
+#: An object is re-published when it moved more than this since its last message [m, rad].
+MOVE_EPS_M = 1e-5
+MOVE_EPS_RAD = 1e-4
+JOINT_NAMES = ARM_JOINTS + FINGER_JOINTS
+
+RESULT_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "index": {"type": "integer"}, "kind": {"type": "string"},
+        "object_id": {"type": "string"},
+        "status": {"type": "string", "enum": ["success", "failure", "not_attempted"]},
+        "reason": {"type": "string"}, "t_start_s": {"type": ["number", "null"]},
+        "t_end_s": {"type": ["number", "null"]}, "t_event_s": {"type": ["number", "null"]},
+        "metrics": {"type": "object"},
+    },
+    "required": ["index", "kind", "status", "reason", "metrics"],
+}
+OBJECT_RGBA = {"brick": (0.75, 0.2, 0.12, 1.0), "tile": (0.92, 0.92, 0.88, 1.0)}
+GOAL_RGBA = {"brick": (0.2, 0.8, 0.3, 0.25), "tile": (0.2, 0.8, 0.3, 0.25)}
+STATIC_RGBA = (0.6, 0.6, 0.65, 1.0)
+
+
+def ns(t_s: float) -> int:
+    """Sim time [s] -> integer nanoseconds (the MCAP log time).
+
+    Example:
+        >>> ns(1.5)
+        1500000000
+    """
+    return int(round(float(t_s) * 1e9))
+
+
+def _moved_mask(T: np.ndarray) -> np.ndarray:
+    """(K, n) True where an object moved since the last True sample (first sample True)."""
+    K, n = T.shape[:2]
+    out = np.zeros((K, n), dtype=bool)
+    if K == 0:
+        return out
+    out[0] = True
+    last = T[0].copy()
+    for k in range(1, K):
+        d = np.linalg.norm(T[k, :, :3, 3] - last[:, :3, 3], axis=1)
+        r = np.atleast_1d(se3.angle_distance(last, T[k]))
+        m = (d > MOVE_EPS_M) | (r > MOVE_EPS_RAD)
+        out[k] = m
+        last[m] = T[k, m]
+    return out
+
+
+def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
+                        meta: Mapping[str, Any], params: Mapping[str, Any]) -> None:
+    """Write the simulate MCAP (see the module docstring for the topics).
+
+    Args:
+        path: output path (the temporary path from ``UnitIO.out``).
+        run: the simulated activity.
+        planner: planner name (for metadata).
+        meta: the runner's ``io.meta``.
+        params: the stage parameters as a dict (metadata).
+    """
+    from pipeline.artifacts import McapWriter
+
+    with McapWriter(path, meta=meta) as w:
+        n_ok = sum(r.status == "success" for r in run.results)
+        w.metadata("simulate", {
+            "kind": run.kind, "planner": planner, "placements": str(len(run.results)),
+            "successes": str(n_ok), "sim_time_s": f"{run.sim_time_s:.6f}",
+            "params": dict(params),
+        })
+        # static scene at t = 0
+        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, [
+            dict(id=b.id, T=b.T_world_box, size_m=b.size_m, rgba=STATIC_RGBA)
+            for b in run.static_boxes])
+        w.boxes(TOPIC_GOALS, 0, WORLD_FRAME, [
+            dict(id=f"goal_{oid}", T=run.goals[oid], size_m=run.object_sizes[oid],
+                 rgba=GOAL_RGBA[run.kind]) for oid in run.goals])
+        for oid in run.goals:  # each box in its object's own frame (moved by /sim/tf)
+            w.boxes(TOPIC_OBJECTS, 0, oid, [dict(id=oid, T=np.eye(4),
+                                                 size_m=run.object_sizes[oid],
+                                                 rgba=OBJECT_RGBA[run.kind])])
+        for index in sorted(run.traces):
+            base = run.base_poses.get(index, np.eye(4))
+            for part, tr in enumerate(run.traces[index]):
+                moved = _moved_mask(tr.T_world_objs)
+                cols = [c for c in range(len(tr.object_ids)) if moved[1:, c].any()] \
+                    if len(tr.t_s) > 1 else []
+                w.json(TOPIC_PLACEMENTS, {
+                    "index": index, "part": "hold" if part else "main",
+                    "t_s": tr.t_s, "q": tr.q, "q_target": tr.q_target,
+                    "joint_names": list(JOINT_NAMES), "T_world_base": base,
+                    "object_ids": [tr.object_ids[c] for c in cols],
+                    "T_world_objs": tr.T_world_objs[:, cols] if cols else [],
+                    "grip_events": [[g.t_s, g.action, g.detail] for g in tr.grip_events],
+                    "reset_jump_rad": tr.reset_jump_rad, "n_steps": tr.n_steps,
+                }, ns(tr.t_s[0]) if len(tr.t_s) else 0, SCHEMA_PLACEMENT)
+                w.json(TOPIC_CONTACTS, {
+                    "index": index, "part": "hold" if part else "main",
+                    "contacts": [c.to_dict() for c in tr.contacts],
+                }, ns(tr.t_s[0]) if len(tr.t_s) else 0, SCHEMA_CONTACTS)
+                for k in range(len(tr.t_s)):
+                    t = ns(tr.t_s[k])
+                    w.joint_states(TOPIC_JOINTS, t, JOINT_NAMES, tr.q[k].tolist())
+                    tfs = [(WORLD_FRAME, BASE_FRAME, base)] if k == 0 else []
+                    tfs += [(WORLD_FRAME, tr.object_ids[c], tr.T_world_objs[k, c])
+                            for c in np.flatnonzero(moved[k])]
+                    if tfs:
+                        w.frame_transforms(TOPIC_TF, t, tfs)
+        for r in sorted(run.results, key=lambda r: (_t(r.t_end_s), r.index)):
+            w.json(TOPIC_RESULTS, r.to_dict(), ns(_t(r.t_end_s)), SCHEMA_RESULT, RESULT_SCHEMA)
+
+
+def _t(v: float) -> float:
+    return 0.0 if v is None or not np.isfinite(v) else float(v)
+
+
+def read_results(path: str | Path) -> list[PlacementResult]:
+    """The placement records of a simulate MCAP, ordered by task instance index.
+
+    Raises:
+        InputError: the file is missing or damaged, or a record is malformed.
+    """
+    from pipeline.artifacts import McapReader
+
+    out = []
+    for k, (_t_ns, rec) in enumerate(McapReader(path).json(TOPIC_RESULTS)):
+        try:
+            out.append(PlacementResult.from_dict(rec))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(path, f"{TOPIC_RESULTS} message {k}",
+                             f"malformed placement record ({exc})") from exc
+    return sorted(out, key=lambda r: r.index)
+
+
+# ------------------------------------------------------------------------------ Rerun
+@functools.cache
+def _rerun_urdf() -> Path:
+    """The Panda URDF with its robot renamed ``panda_sim`` (so its Rerun entities do not
+    collide with other stages' robot), written once to the temp dir by content hash."""
+    from stages.common.panda_assets import urdf_path
+
+    text = urdf_path().read_text().replace('<robot name="panda"', '<robot name="panda_sim"', 1)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    out = Path(tempfile.gettempdir()) / f"panda_sim_{digest}.urdf"
+    if not out.exists():
+        fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".urdf.tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, out)
+    return out
+
+
+def _quat_xyzw(T: np.ndarray) -> np.ndarray:
+    return se3.quat_xyzw_from_R(np.asarray(T)[..., :3, :3])
+
+
+def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRun) -> None:
+    """Write the ``.rrd`` of a simulated activity (see the module docstring)."""
+    import rerun as rr
+    import rerun.urdf as ru
+
+    from pipeline.artifacts import open_rrd
+    from stages.common.panda_assets import ros_package_path
+
+    os.environ.setdefault("ROS_PACKAGE_PATH", ros_package_path())
+    root = f"/{planner}/sim"
+    frame_prefix = f"{planner}/sim/"
+    with open_rrd(path, recording_id) as rec:
+        rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        tree = ru.UrdfTree.from_file_path(
+            _rerun_urdf(), entity_path_prefix=planner, frame_prefix=frame_prefix,
+            static_transform_entity_path=f"{root}/robot_tf_static")
+        tree.log_urdf_to_recording(rec)
+        if run.static_boxes:
+            T = np.stack([b.T_world_box for b in run.static_boxes])
+            rec.log(f"{root}/static", rr.Boxes3D(
+                centers=T[:, :3, 3], half_sizes=[np.asarray(b.size_m) / 2 for b in
+                                                 run.static_boxes],
+                quaternions=[rr.Quaternion(xyzw=q) for q in _quat_xyzw(T)],
+                colors=[STATIC_RGBA] * len(T), labels=[b.id for b in run.static_boxes],
+                fill_mode=rr.components.FillMode.Solid), static=True)
+        if run.goals:
+            ids = list(run.goals)
+            T = np.stack([run.goals[o] for o in ids])
+            rec.log(f"{root}/goals", rr.Boxes3D(
+                centers=T[:, :3, 3], half_sizes=[np.asarray(run.object_sizes[o]) / 2
+                                                 for o in ids],
+                quaternions=[rr.Quaternion(xyzw=q) for q in _quat_xyzw(T)],
+                colors=[GOAL_RGBA[run.kind]] * len(T), labels=[f"goal {o}" for o in ids]),
+                static=True)
+        for oid, size in run.object_sizes.items():
+            rec.log(f"{root}/objects/{oid}", rr.Boxes3D(
+                half_sizes=[np.asarray(size) / 2], colors=[OBJECT_RGBA[run.kind]],
+                fill_mode=rr.components.FillMode.Solid), static=True)
+        joints = {j.name: j for j in tree.joints()}
+        for index in sorted(run.traces):
+            base = run.base_poses.get(index, np.eye(4))
+            for tr in run.traces[index]:
+                if len(tr.t_s) == 0:
+                    continue
+                times = rr.TimeColumn(TIMELINE, duration=tr.t_s)
+                rec.send_columns(f"{root}/robot_base", indexes=[times], columns=rr.Transform3D.columns(
+                    translation=np.repeat(base[None, :3, 3], len(tr.t_s), axis=0),
+                    quaternion=np.repeat(_quat_xyzw(base)[None], len(tr.t_s), axis=0),
+                    parent_frame=["tf#/"] * len(tr.t_s),
+                    child_frame=[f"{frame_prefix}panda_link0"] * len(tr.t_s)))
+                for c, name in enumerate(JOINT_NAMES):
+                    rec.send_columns(f"{root}/robot_tf/{name}", indexes=[times],
+                                     columns=joints[name].compute_transform_columns(
+                                         tr.q[:, c].tolist(), clamp=False))
+                moved = _moved_mask(tr.T_world_objs)
+                for c, oid in enumerate(tr.object_ids):
+                    k = np.flatnonzero(moved[:, c])
+                    T = tr.T_world_objs[k, c]
+                    rec.send_columns(
+                        f"{root}/objects/{oid}",
+                        indexes=[rr.TimeColumn(TIMELINE, duration=tr.t_s[k])],
+                        columns=rr.Transform3D.columns(translation=T[:, :3, 3],
+                                                       quaternion=_quat_xyzw(T)))
+                for ep in tr.contacts:
+                    rec.set_time(TIMELINE, duration=ep.t_start_s)
+                    rec.log(f"{root}/contacts", rr.Points3D(
+                        [ep.point_world], radii=[0.004], colors=[(1.0, 0.2, 0.2)],
+                        labels=[f"{ep.body_a}/{ep.link_a} - {ep.body_b}: "
+                                f"{ep.max_force_n:.1f} N, {ep.max_depth_m * 1e3:.2f} mm"]))
+        for r in run.results:
+            t = _t(r.t_event_s) if r.status != "success" else _t(r.t_end_s)
+            rec.set_time(TIMELINE, duration=t)
+            level = rr.TextLogLevel.INFO if r.status == "success" else rr.TextLogLevel.WARN
+            text = f"instance {r.index} ({r.object_id or '-'}): {r.status}"
+            if r.reason:
+                text += f": {r.reason}"
+            rec.log(f"{root}/events", rr.TextLog(text, level=level))

@@ -1,0 +1,161 @@
+"""Parameters of the simulate stage: the ``[stages.simulate]`` section of ``pipeline.toml``.
+
+Every physical constant the simulation uses is here, with its unit in the name and the reason
+for its value in the comment; the code has no other literals. Defaults are documented in
+``stages/simulate/README.md`` and ``docs/config/simulate.toml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Params:
+    """Physics, gripper, object, settling and success parameters.
+
+    Attributes:
+        physics_hz: control rate [Hz]: one ``stepSimulation`` per control tick, the joint
+            targets are updated every tick.
+        num_substeps: PyBullet sub-steps per control tick (solver rate = physics_hz * this).
+        num_solver_iterations: constraint-solver iterations per sub-step.
+        gravity_mps2: gravity along -z [m/s^2].
+        position_gain: PyBullet POSITION_CONTROL position gain (``Kp`` of its velocity motor).
+        velocity_gain: PyBullet POSITION_CONTROL velocity gain.
+        joint_force_scale: multiplier on the URDF effort limits (87 / 12 N m); 1 = the URDF's.
+        finger_force_n: force limit of each finger motor [N] (Franka Hand: 70 N continuous).
+        finger_open_m: finger joint target when open [m] (URDF upper limit 0.04).
+        finger_closed_m: finger joint target when closing [m] (0 = fully closed; on a brick
+            the fingers stop on its faces and press with ``finger_force_n``).
+        finger_speed_mps: finger joint speed limit [m/s] (URDF velocity 0.2; Franka 0.05 per
+            finger would be slower and more realistic, see README).
+        finger_friction: lateral friction coefficient of the finger pads (rubber).
+            Bullet multiplies the coefficients of the two bodies in contact: pad on brick =
+            finger_friction * brick_friction.
+        finger_spinning_friction: torsional friction of the pads (Bullet's
+            ``spinningFriction``, a length [m] times the normal force), combined by
+            product with the object's ``spinning_friction``; it keeps the brick from
+            pivoting about the finger axis.
+        brick_mass_kg: brick mass [kg]: 0.0508 x 0.0508 x 0.1016 m of clay at ~1900 kg/m^3
+            gives 0.50 kg.
+        brick_friction: lateral friction of bricks (with each other, the ground, the pile).
+        tile_mass_kg: tile mass [kg]: 0.302 x 0.302 x 0.014 m of mineral fibre (~300 kg/m^3).
+        tile_friction: lateral friction of tiles.
+        static_friction: lateral friction of ground, pile, frame boxes.
+        spinning_friction: torsional friction (PyBullet ``spinningFriction``) of all objects;
+            holds a brick against turning about the finger axis.
+        friction_anchor: Bullet friction anchors on fingers and objects (positional friction
+            correction: without it a held brick creeps about its long axis, ~2 deg per
+            placement; with it, see README).
+        rolling_friction: PyBullet ``rollingFriction`` of all objects.
+        restitution: restitution of all objects (0 = no bounce).
+        ground_z_m: height of the ground plane [m].
+        vacuum_attach_distance_m: the pad attaches only if the tool point lies within this
+            distance of the tile's bottom face (and inside its footprint).
+        vacuum_attach_angle_rad: ... and the tool z axis within this angle of the tile's +z.
+        vacuum_max_force_n: holding force of the vacuum pad [N]; the constraint breaks (the
+            tile drops) when its force exceeds this.
+        vacuum_max_moment_nm: holding moment of the pad [N m]; breaks above it.
+        vacuum_break_after_s: the force / moment must stay above its limit this long before
+            the seal breaks (air has to flow in; a one-tick solver spike does not detach a
+            pad, e.g. the arm settling under gravity at the first tick).
+        grip_settle_s: after a close event, the grasp reference ``T_tcp_obj`` is taken this
+            much later (the fingers have stopped).
+        grasp_lost_m: a slip of the brick in the grasp beyond this means it was lost [m]
+            (reported as a reason; success itself is judged on the final pose).
+        settle_s: after release the object settles this long before it is measured.
+        tile_support_hold_s: a tile must stay put this long after it is measured.
+        record_hz: rate of the recorded joint states / object poses [Hz] (decimated).
+        contact_check_every: check contacts every this many control ticks.
+        contact_force_threshold_n: a contact with a normal force at or above this counts as a
+            collision (tile-frame, arm-wall, arm-pile) [N].
+        contact_depth_threshold_m: ... or with a penetration deeper than this [m].
+        reset_tolerance_rad: a trajectory whose first q differs from the robot's current q by
+            more than this is started by resetting the joints (recorded as a jump).
+        pos_tol_m: brick success: position error below this (paper: 0.0075 m).
+        yaw_tol_rad: brick success: yaw error below this (paper: 2 degrees).
+        disturb_pos_tol_m: a previously placed brick moved more than this = disturbed.
+        disturb_rot_tol_rad: ... or turned more than this.
+        brick_yaw_symmetric: a brick turned by 180 degrees about z occupies the same space;
+            when True the yaw error is taken modulo pi.
+        tile_pos_tol_m: tile: centre within this of the seat [m].
+        tile_level_tol_rad: tile: its z axis within this of the seat's z (levelness).
+        tile_support_move_tol_m: tile: moves less than this during the support hold [m].
+        seat_zone_pos_m: tile-frame contacts with the tile within this of its seat (and within
+            ``seat_zone_angle_rad``) are seating contacts, not insertion collisions.
+        seat_zone_angle_rad: see ``seat_zone_pos_m``.
+        deterministic_overlapping_pairs: PyBullet flag for reproducible contact order.
+    """
+
+    physics_hz: float = 240.0
+    num_substeps: int = 1
+    num_solver_iterations: int = 50
+    gravity_mps2: float = 9.81
+    position_gain: float = 0.3
+    velocity_gain: float = 1.0
+    joint_force_scale: float = 1.0
+    finger_force_n: float = 70.0
+    finger_open_m: float = 0.04
+    finger_closed_m: float = 0.0
+    finger_speed_mps: float = 0.2
+    finger_friction: float = 1.0
+    finger_spinning_friction: float = 0.5
+    brick_mass_kg: float = 0.5
+    brick_friction: float = 0.7
+    tile_mass_kg: float = 0.4
+    tile_friction: float = 0.5
+    static_friction: float = 0.7
+    spinning_friction: float = 0.01
+    rolling_friction: float = 0.0
+    friction_anchor: bool = True
+    restitution: float = 0.0
+    ground_z_m: float = 0.0
+    vacuum_attach_distance_m: float = 0.005
+    vacuum_attach_angle_rad: float = 0.175
+    vacuum_max_force_n: float = 100.0
+    vacuum_max_moment_nm: float = 10.0
+    vacuum_break_after_s: float = 0.05
+    grip_settle_s: float = 0.3
+    grasp_lost_m: float = 0.02
+    settle_s: float = 1.0
+    tile_support_hold_s: float = 2.0
+    record_hz: float = 30.0
+    contact_check_every: int = 2
+    contact_force_threshold_n: float = 1.0
+    contact_depth_threshold_m: float = 0.001
+    reset_tolerance_rad: float = 1e-3
+    pos_tol_m: float = 0.0075
+    yaw_tol_rad: float = 0.03490658503988659
+    disturb_pos_tol_m: float = 0.0075
+    disturb_rot_tol_rad: float = 0.03490658503988659
+    brick_yaw_symmetric: bool = True
+    tile_pos_tol_m: float = 0.01
+    tile_level_tol_rad: float = 0.03490658503988659
+    tile_support_move_tol_m: float = 0.002
+    seat_zone_pos_m: float = 0.01
+    seat_zone_angle_rad: float = 0.0873
+    deterministic_overlapping_pairs: bool = True
+
+    def __post_init__(self) -> None:
+        positive = ("physics_hz", "gravity_mps2", "finger_force_n", "brick_mass_kg",
+                    "tile_mass_kg", "record_hz", "pos_tol_m", "yaw_tol_rad",
+                    "vacuum_max_force_n", "vacuum_max_moment_nm")
+        for name in positive:
+            if not float(getattr(self, name)) > 0.0:
+                raise ValueError(f"[stages.simulate] {name} must be > 0, got {getattr(self, name)}")
+        for name in ("num_substeps", "num_solver_iterations", "contact_check_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"[stages.simulate] {name} must be >= 1, got {getattr(self, name)}")
+        for name in ("settle_s", "grip_settle_s", "tile_support_hold_s"):
+            if float(getattr(self, name)) < 0.0:
+                raise ValueError(f"[stages.simulate] {name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.finger_closed_m < self.finger_open_m <= 0.04:
+            raise ValueError(
+                "[stages.simulate] need 0 <= finger_closed_m < finger_open_m <= 0.04 (URDF "
+                f"finger range), got {self.finger_closed_m}, {self.finger_open_m}"
+            )
+
+    @property
+    def dt_s(self) -> float:
+        """Control tick [s]."""
+        return 1.0 / float(self.physics_hz)

@@ -1,0 +1,155 @@
+"""Base policies (fixed, every_k, auto with the real pinocchio Panda) and the sources."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stages.common import grasp, se3
+from stages.common.robot import load_panda
+from stages.instances import checks
+from stages.instances.base import auto_bases, panda_reach
+from stages.instances.core import build_instances
+from stages.instances.params import BaseSpec, Params, parse_base, parse_layout
+
+CONFIG = Path(__file__).resolve().parents[1] / "docs" / "config" / "instances.toml"
+LONG_WALL_BASE = {"policy": "every_k", "k": 3, "x": 0.0, "y": -0.4662, "line_yaw_deg": 90.0,
+                  "step_m": 0.3108}
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return tomllib.loads(CONFIG.read_text())
+
+
+@pytest.fixture(scope="module")
+def reach():
+    return panda_reach(load_panda(), 0.2, 24)
+
+
+def _build(cfg, name, base=None, reach=None):
+    spec = parse_layout(name, cfg["layouts"][name], Params())
+    return build_instances(spec, parse_base(name, base), Params(), reach)
+
+
+def test_fixed_base_and_pile_top_first(cfg):
+    acts = _build(cfg, "wall_l3_straight_y", {"policy": "fixed", "x": 0.05, "yaw_deg": 10.0})
+    assert len(acts.base_poses) == 1
+    assert all(np.allclose(i.T_world_base, acts.base_poses[0]) for i in acts.instances)
+    np.testing.assert_allclose(acts.base_poses[0][:3, 3], [0.05, 0.0, 0.0])
+    # 21 bricks in a 2 x 3 pile: 4 layers, the top (partial) layer of 3 is picked first
+    z = np.array([i.T_world_O1[2, 3] for i in acts.instances])
+    assert np.all(np.diff(z) <= 1e-12)  # never picks a brick below one still to be picked
+    np.testing.assert_allclose(z[:3], 0.0254 + 3 * 0.0508)
+    np.testing.assert_allclose(z[-6:], 0.0254)
+    assert acts.instances[0].source == "pile:pile0:layer=3,slot=0"
+    # the pile is sound: level, no overlaps, every brick above the first layer supported
+    T = np.stack([i.T_world_O1 for i in acts.instances])
+    size = np.tile(acts.instances[0].object_size_m, (len(T), 1))
+    assert len(checks.find_overlaps(T, size, 1e-9)) == 0
+    assert len(checks.find_unsupported(T, size, T[:, 2, 3] > 0.03, 0.0, 0.04, 1e-9)) == 0
+
+
+def test_build_order_course_by_course_along_the_wall(cfg):
+    acts = _build(cfg, "wall_l1_straight_x")
+    ik = [(i.k, i.i) for i in acts.instances]
+    assert ik == sorted(ik)
+    assert [i.index for i in acts.instances] == list(range(21))
+
+
+def test_every_k_long_wall_gantry(cfg):
+    """The paper's long wall: 36 bricks, the base moves along y after every 3 bricks."""
+    acts = _build(cfg, "wall_long_36", LONG_WALL_BASE)
+    assert len(acts.instances) == 36
+    ys = np.array([i.T_world_base[1, 3] for i in acts.instances])
+    stops = np.round((ys + 0.4662) / 0.3108).astype(int)
+    np.testing.assert_allclose(ys, -0.4662 + 0.3108 * stops, atol=1e-12)
+    assert stops.tolist() == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3] * 3
+    assert len(acts.base_poses) == 4
+    # the base moves after every 3 bricks (and back for the next course)
+    moves = np.flatnonzero(np.diff(ys) != 0) + 1
+    assert moves.tolist() == [3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33]
+    # a pile of 9 bricks per stop, fixed relative to the base
+    for s in range(4):
+        mine = [i for i in acts.instances if stops[i.index] == s]
+        rel = np.stack([se3.inv(i.T_world_base) @ i.T_world_O1 for i in mine])
+        assert len(mine) == 9
+        assert len({i.source.split(":")[1] for i in mine}) == 1
+        np.testing.assert_allclose(rel[:, 0, 3], 0.25, atol=1e-12)
+        np.testing.assert_allclose(np.sort(rel[:, 2, 3])[::3], [0.0254, 0.0762, 0.1270])
+
+
+def test_every_k_ceiling_moves_after_each_tile(cfg):
+    acts = _build(cfg, "ceiling_2x2", {"policy": "every_k", "k": 1, "line_yaw_deg": 90.0,
+                                       "step_m": 0.31})
+    ys = [round(i.T_world_base[1, 3], 6) for i in acts.instances]
+    assert ys == [0.0, 0.31, 0.0, 0.31]
+    # the station moves with the base: one station per stop, O1' fixed relative to the base
+    rel = [se3.inv(i.T_world_base) @ i.T_world_O1 for i in acts.instances]
+    for r in rel:
+        np.testing.assert_allclose(r[:3, 3], [0.30, -0.50, 0.40], atol=1e-12)
+    rails = [b for b in acts.static_boxes if b.role == "tile_stack"]
+    assert len(rails) == 4  # two rails per station, two stations
+
+
+def test_auto_needs_a_robot(cfg):
+    with pytest.raises(Exception, match="needs a robot model"):
+        _build(cfg, "wall_l3_straight_y", {"policy": "auto"})
+
+
+def test_reach_with_margin_uses_the_real_panda(reach):
+    panda = load_panda()
+    T_obj_tcp = grasp.T_obj_tcp("brick", (0.1016, 0.0508, 0.0508))
+    ok = reach(se3.trans(0.5, 0.0, 0.0254) @ T_obj_tcp)
+    assert ok.ok and ok.margin_rad >= 0.2
+    far = reach(se3.trans(1.6, 0.0, 0.0254) @ T_obj_tcp)
+    assert not far.ok and "out of reach" in far.reason
+    # a pose the arm reaches only near a joint limit: at the base, straight down
+    close = reach(se3.trans(0.12, 0.0, 0.0254) @ T_obj_tcp)
+    assert not close.ok
+    # the margin reported is the real distance to the limits of an IK solution
+    r = panda.ik(se3.trans(0.5, 0.0, 0.0254) @ T_obj_tcp, panda.q_neutral)
+    assert r.ok
+
+
+@pytest.mark.slow
+def test_auto_base_fewest_moves_and_everything_reachable(cfg, reach):
+    """A 1.66 m wall along y is too long for one base pose: auto places the base along the
+    y gantry so that every brick is reachable with margin, with as few stops as greedy gives,
+    and each stop really reaches its bricks (checked again with the real IK)."""
+    table = dict(cfg["layouts"]["wall_long_36"])
+    table.update(courses=1, bricks_per_course=16,
+                 start={"x": 0.55, "y": -0.777, "z": 0.0254, "yaw_deg": 90.0})
+    spec = parse_layout("long_auto", table, Params())
+    base = parse_base("a", {"policy": "auto", "x": 0.0, "y": 0.0, "line_yaw_deg": 90.0,
+                            "range_m": [-0.75, 0.75], "search_step_m": 0.15})
+    acts = build_instances(spec, base, Params(), reach)
+    assert acts.unreachable == []
+    n_stops = len(acts.base_poses)
+    assert 2 <= n_stops <= 4
+    T_obj_tcp = grasp.T_obj_tcp("brick", spec.object_size_m)
+    for inst in acts.instances:
+        for T in (inst.T_world_O1, inst.T_world_O2):
+            assert reach(se3.inv(inst.T_world_base) @ T @ T_obj_tcp).ok
+    # stops are visited in order: the base only moves forward along this wall
+    ys = [i.T_world_base[1, 3] for i in acts.instances]
+    assert all(b >= a for a, b in zip(ys, ys[1:], strict=False))
+    # no single candidate reaches every brick: at least two stops are needed
+    cands = np.arange(-0.75, 0.75 + 1e-9, 0.15)
+    single = [all(reach(se3.inv(se3.trans(0, y, 0)) @ i.T_world_O2 @ T_obj_tcp).ok
+                  for i in acts.instances) for y in cands]
+    assert not any(single)
+
+
+def test_auto_reports_unreachable_instances_with_reason(reach):
+    goals = [[se3.trans(0.5, 0.0, 0.0254) @ grasp.T_obj_tcp("brick", (0.1016, 0.0508, 0.0508))],
+             [se3.trans(2.5, 0.0, 0.0254)],
+             [se3.trans(0.5, 0.1, 0.0254) @ grasp.T_obj_tcp("brick", (0.1016, 0.0508, 0.0508))]]
+    spec = BaseSpec(policy="auto", range_m=(-0.1, 0.1), search_step_m=0.1)
+    a = auto_bases(spec, goals, reach)
+    assert [i for i, _ in a.unreachable] == [1]
+    assert "out of reach" in a.unreachable[0][1]
+    assert len(a.base_poses) == 1 and a.stop.tolist() == [0, 0, 0]

@@ -1,0 +1,96 @@
+"""Brick placements in PyBullet: exact plan succeeds, 1 cm offset fails, drops land by physics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_simulate_support import BRICK_SIZE_M, brick_pick_place
+
+from stages.common import se3
+from stages.instances.model import TaskInstance
+from stages.simulate.activity import PlannedMotion, simulate_activity
+from stages.simulate.params import Params
+
+H = BRICK_SIZE_M[2]
+T_BASE = se3.trans(0.02, -0.01, 0.0) @ se3.rot_z(0.05)  # not the identity on purpose
+PILE = [se3.trans(0.45, -0.30, H / 2), se3.trans(0.45, -0.20, H / 2), se3.trans(0.55, -0.25, H / 2),
+        se3.trans(0.55, -0.35, H / 2)]
+GOAL_0 = se3.trans(0.50, 0.25, H / 2) @ se3.rot_z(0.3)
+GOAL_1 = GOAL_0 @ se3.trans(0.0, 0.0, H)          # on top of brick 0
+GOAL_2 = se3.trans(0.40, 0.15, H / 2)             # on the ground, planned 1 cm off
+RELEASE_ABOVE_M = 0.03
+
+
+def _instances() -> list[TaskInstance]:
+    goals = [GOAL_0, GOAL_1, GOAL_2, GOAL_2 @ se3.trans(0, 0, H)]
+    return [TaskInstance(k, 1, 1, 1, PILE[k], goals[k], T_BASE, BRICK_SIZE_M, f"pile:slot={k}")
+            for k in range(4)]
+
+
+@pytest.fixture(scope="module")
+def wall_run():
+    insts = _instances()
+    motions = {}
+    for inst, kw in zip(insts[:3], [{}, {"release_above_m": RELEASE_ABOVE_M},
+                                    {"goal_offset_m": (0.01, 0.0, 0.0)}], strict=True):
+        t, q, g = brick_pick_place(T_BASE, inst.T_world_O1, inst.T_world_O2, **kw)
+        motions[inst.index] = PlannedMotion(inst.index, t, q, None, tuple(g))
+    return simulate_activity("brick", insts, [], motions, {3: "leg 2: joint limit (joint 4)"},
+                             Params())
+
+
+def test_exact_plan_places_brick_within_paper_tolerance(wall_run):
+    r = wall_run.results[0]
+    assert r.status == "success", r.reason
+    m = r.metrics
+    assert m["pos_err_m"] < 0.0075 / 3  # well inside the paper's 7.5 mm
+    assert m["yaw_err_deg"] < 2.0 / 3
+    assert m["tilt_rad"] < math.radians(1.0)
+    assert m["slip_pos_m"] < 0.002  # held by friction, firmly
+    assert m["slip_rot_rad"] < math.radians(1.0)
+    assert math.isnan(r.t_event_s)
+
+
+def test_plan_offset_by_1cm_is_a_failure(wall_run):
+    r = wall_run.results[2]
+    assert r.status == "failure"
+    assert "position error" in r.reason
+    assert 0.0075 < r.metrics["pos_err_m"] < 0.0125
+    assert r.t_event_s == pytest.approx(r.metrics["t_release_s"])
+
+
+def test_brick_released_above_the_wall_falls_and_lands_by_physics(wall_run):
+    r = wall_run.results[1]
+    trace = wall_run.traces[1][0]
+    col = trace.object_ids.index(r.object_id)
+    z = trace.T_world_objs[:, col, 2, 3]
+    k_rel = int(np.searchsorted(trace.t_s, r.metrics["t_release_s"]))
+    goal_z = GOAL_1[2, 3]
+    # at release the brick is still in the hand, 3 cm above its goal ...
+    assert z[k_rel - 1] == pytest.approx(goal_z + RELEASE_ABOVE_M, abs=0.003)
+    # ... then it falls (not teleported: intermediate heights are seen) and lands on brick 0
+    after = z[k_rel:]
+    assert np.any((after > goal_z + 0.005) & (after < goal_z + RELEASE_ABOVE_M - 0.005))
+    assert z[-1] == pytest.approx(goal_z, abs=0.002)
+    assert r.status == "success", r.reason
+    # the brick underneath stayed put
+    assert r.metrics["n_prev"] == 1
+    assert r.metrics["max_prev_disp_m"] < 0.0075
+    assert r.metrics["disturbed_ids"] == []
+
+
+def test_unplanned_instance_is_recorded_as_not_attempted(wall_run):
+    r = wall_run.results[3]
+    assert r.status == "not_attempted"
+    assert r.reason == "leg 2: joint limit (joint 4)"
+    assert [x.index for x in wall_run.results] == [0, 1, 2, 3]
+
+
+def test_world_is_shared_between_placements(wall_run):
+    # brick 0 is still where it was laid, after bricks 1 and 2 were placed
+    trace = wall_run.traces[2][0]
+    col = trace.object_ids.index("brick_000")
+    assert np.linalg.norm(trace.T_world_objs[-1, col, :3, 3] - GOAL_0[:3, 3]) < 0.003
+    assert wall_run.sim_time_s == pytest.approx(wall_run.results[2].t_end_s)

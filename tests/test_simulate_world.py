@@ -1,0 +1,95 @@
+"""The PyBullet world and the trajectory tracker: frames, validation, tracking, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.common import se3
+from stages.common.robot import load_panda
+from stages.simulate.execute import check_trajectory, execute
+from stages.simulate.model import ObjectSpec, WorldSpec
+from stages.simulate.params import Params
+from stages.simulate.world import SimWorld, boxes_overlap, deferred_objects
+
+T_BASE = se3.trans(0.3, -0.2, 0.1) @ se3.rot_z(0.7)
+
+
+def test_boxes_overlap_separating_axes():
+    a = np.eye(4)
+    assert boxes_overlap(a, (0.1, 0.05, 0.05), se3.trans(0.09, 0, 0), (0.1, 0.05, 0.05))
+    assert not boxes_overlap(a, (0.1, 0.05, 0.05), se3.trans(0.11, 0, 0), (0.1, 0.05, 0.05))
+    # rotated 45 deg: the corner reaches 0.05 * sqrt(2) / 2 + ... along x
+    b = se3.trans(0.085, 0, 0) @ se3.rot_z(np.pi / 4)
+    assert boxes_overlap(a, (0.1, 0.1, 0.1), b, (0.1, 0.1, 0.1))
+    assert not boxes_overlap(a, (0.1, 0.1, 0.1), se3.trans(0.125, 0, 0) @ se3.rot_z(np.pi / 4),
+                             (0.1, 0.1, 0.1))
+    # touching faces are not an overlap once shrunk by the margin
+    assert not boxes_overlap(a, (0.1, 0.1, 0.1), se3.trans(0.1, 0, 0), (0.1, 0.1, 0.1), 1e-4)
+
+
+def test_same_pile_slot_objects_are_deferred():
+    mk = lambda i, T: ObjectSpec(f"b{i}", "brick", (0.1016, 0.0508, 0.0508), T, 0.5, 0.7)  # noqa: E731
+    objs = [mk(0, se3.trans(0.4, 0, 0.0254)), mk(1, se3.trans(0.4, 0, 0.0254)),
+            mk(2, se3.trans(0.4, 0, 0.0762)), mk(3, se3.trans(0.4, 0.01, 0.0254))]
+    assert deferred_objects(objs) == ("b1", "b3")
+
+
+def test_pybullet_tool_pose_matches_pinocchio_with_a_moved_base():
+    panda = load_panda()
+    rng = np.random.default_rng(3)
+    q = panda.q_neutral + rng.uniform(-0.4, 0.4, 7)
+    spec = WorldSpec((), (), T_BASE, q)
+    with SimWorld(spec, Params()) as w:
+        T_world_tcp = w.T_world_tcp()
+        np.testing.assert_allclose(T_world_tcp, T_BASE @ panda.fk(q), atol=1e-6)
+        q2 = panda.q_neutral - 0.2
+        w.reset_arm(q2, 0.02)
+        np.testing.assert_allclose(w.T_world_tcp(), T_BASE @ panda.fk(q2), atol=1e-6)
+        np.testing.assert_allclose(w.joint_positions(), np.r_[q2, 0.02, 0.02], atol=1e-9)
+
+
+def test_pad_extension_stays_rigidly_on_the_tool():
+    panda = load_panda()
+    spec = WorldSpec((), (), np.eye(4), panda.q_neutral)
+    with SimWorld(spec, Params(), with_pad_extension=True, pad_extension_m=0.05) as w:
+        t = np.array([0.0, 1.0])
+        q = np.stack([panda.q_neutral, panda.q_neutral + 0.3])
+        execute(w, t, q, [])
+        T_tcp_pad = se3.inv(w.T_world_tcp()) @ w.T_world_obj("pad_extension")
+        np.testing.assert_allclose(T_tcp_pad[:3, 3], [0.0, 0.0, 0.025], atol=5e-4)
+        assert se3.angle_distance(T_tcp_pad, np.eye(4)) < 1e-2
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(t_s=np.array([0.0, 0.0]), q=np.zeros((2, 7))), "increase"),
+    (dict(t_s=np.array([0.0, 1.0]), q=np.zeros((2, 6))), "shape"),
+    (dict(t_s=np.array([0.0, 1.0]), q=np.full((2, 7), np.nan)), "finite"),
+    (dict(t_s=np.array([0.0, 1.0]), q=np.zeros((2, 7)), gripper=[(0.5, "grab")]), "action"),
+    (dict(t_s=np.array([0.0, 1.0]), q=np.zeros((2, 7)), gripper=[(2.0, "open")]), "outside"),
+])
+def test_malformed_trajectories_are_rejected(bad, match):
+    with pytest.raises(ValueError, match=match):
+        check_trajectory(bad["t_s"], bad["q"], None, bad.get("gripper", []))
+
+
+def _track(params: Params):
+    panda = load_panda()
+    t = np.linspace(0.0, 2.0, 101)
+    s = 10 * (t / 2) ** 3 - 15 * (t / 2) ** 4 + 6 * (t / 2) ** 5
+    q = panda.q_neutral + np.outer(s, [0.5, 0.3, -0.4, 0.4, 0.6, -0.3, 0.8])
+    with SimWorld(WorldSpec((), (), np.eye(4), q[0]), params) as w:
+        return q, execute(w, t, q, [], hold_until_s=2.5)
+
+
+def test_position_control_tracks_the_trajectory_and_is_deterministic():
+    q, tr = _track(Params())
+    # tool error along the motion stays at the millimetre level, at rest it vanishes
+    panda = load_panda()
+    err = [np.linalg.norm(panda.fk(a[:7])[:3, 3] - panda.fk(b)[:3, 3])
+           for a, b in zip(tr.q, tr.q_target, strict=True)]
+    assert max(err) < 0.005
+    np.testing.assert_allclose(tr.q[-1, :7], q[-1], atol=1e-3)
+    assert tr.t_end_s == pytest.approx(2.5, abs=1e-9)
+    _, tr2 = _track(Params())
+    assert np.array_equal(tr.q, tr2.q)
