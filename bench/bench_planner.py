@@ -67,56 +67,27 @@ def wrapper_overhead_us(planner: RmrcPlanner, q0: np.ndarray, T: np.ndarray, n: 
     return (float(np.median(a)) - float(np.median(b))) * 1e6
 
 
+#: Loop bodies timed by :func:`step_breakdown_us` (each compiled into its own loop).
+_PARTS = {
+    "fk (7 joints + tool)": "K.fk_frames(q, pl, ax, tl, Tj, Tc); acc += Tc[0, 3]",
+    "spatial jacobian": "K.jacobian_spatial(Tj, ax, J); acc += J[0, 0]",
+    "log6 of the remaining motion": "acc += K.log6_rel(Tc, Tj[3], xi)",
+    "twist + pinv (6x6 Cholesky)":
+        "K.adjoint_apply(Tc, xi, V, 0.1); K.pinv_apply(J, V, dq, 1e-12); acc += dq[0]",
+    "SEW angle + J_psi (Mode 2 only)": "psi, Jp, ok = K.sew_at(Tj, e_t, e_r, False); acc += psi",
+}
+
+
 def step_breakdown_us(planner: RmrcPlanner, q0: np.ndarray, n: int = 20000) -> dict[str, float]:
-    """Per-call cost [us] of the kernel pieces (compiled loops, so no Python overhead)."""
+    """Per-call cost [us] of the kernel's pieces, each timed in a compiled loop."""
     import numba
 
     from stages.common import sew
     from stages.plan import kernels as K
 
     pl, ax, tl = planner._chain
-
-    @numba.njit
-    def _time_parts(q, pl, ax, tl, n, e_t, e_r):
-        Tj = np.empty((7, 4, 4))
-        Tc = np.empty((4, 4))
-        J = np.empty((6, 7))
-        xi = np.empty(6)
-        V = np.empty(6)
-        dq = np.empty(7)
-        acc = 0.0
-        for _ in range(n):
-            K.fk_frames(q, pl, ax, tl, Tj, Tc)
-            acc += Tc[0, 3]
-        for _ in range(n):
-            K.jacobian_spatial(Tj, ax, J)
-            acc += J[0, 0]
-        for _ in range(n):
-            acc += K.log6_rel(Tc, Tj[3], xi)
-        for _ in range(n):
-            K.adjoint_apply(Tc, xi, V, 0.1)
-            K.pinv_apply(J, V, dq, 1e-12)
-            acc += dq[0]
-        for _ in range(n):
-            psi, Jp, ok = K.sew_at(Tj, e_t, e_r, False)
-            acc += psi
-        return acc
-
-    _time_parts(q0, pl, ax, tl, 10, sew.E_T, sew.E_R)
     out = {}
-    for name, mult in [("all", 1)]:
-        t0 = time.perf_counter()
-        _time_parts(q0, pl, ax, tl, n * mult, sew.E_T, sew.E_R)
-        out[name] = (time.perf_counter() - t0) / n * 1e6
-    # time the parts separately by running each loop alone
-    parts = {}
-    for label, body in [
-        ("fk", "K.fk_frames(q, pl, ax, tl, Tj, Tc); acc += Tc[0, 3]"),
-        ("jacobian", "K.jacobian_spatial(Tj, ax, J); acc += J[0, 0]"),
-        ("log6", "acc += K.log6_rel(Tc, Tj[3], xi)"),
-        ("twist+pinv(cholesky)", "K.adjoint_apply(Tc, xi, V, 0.1); K.pinv_apply(J, V, dq, 1e-12); acc += dq[0]"),
-        ("sew+J_psi (Mode 2 only)", "psi, Jp, ok = K.sew_at(Tj, e_t, e_r, False); acc += psi"),
-    ]:
+    for label, body in _PARTS.items():
         src = (
             "def f(q, pl, ax, tl, n, e_t, e_r):\n"
             "    Tj = np.empty((7, 4, 4)); Tc = np.empty((4, 4)); J = np.empty((6, 7))\n"
@@ -133,8 +104,8 @@ def step_breakdown_us(planner: RmrcPlanner, q0: np.ndarray, n: int = 20000) -> d
         f(q0, pl, ax, tl, 10, sew.E_T, sew.E_R)
         t0 = time.perf_counter()
         f(q0, pl, ax, tl, n, sew.E_T, sew.E_R)
-        parts[label] = (time.perf_counter() - t0) / n * 1e6
-    return parts
+        out[label] = (time.perf_counter() - t0) / n * 1e6
+    return out
 
 
 def summary(df: pd.DataFrame, sets: pd.Series) -> list[dict]:
@@ -145,7 +116,8 @@ def summary(df: pd.DataFrame, sets: pd.Series) -> list[dict]:
         out.append(dict(
             set=s, success=f"{len(ok)} / {len(d)} ({100 * len(ok) / len(d):.1f}%)",
             median_us=ok.time_us.median(), p90_us=ok.time_us.quantile(0.9),
-            steps_median=ok.steps.median(), us_per_step=ok.time_us.sum() / max(ok.steps.sum(), 1),
+            steps_median=ok.steps.median(),
+            us_per_step=float((ok.time_us / ok.steps.clip(lower=1)).median()),
             failures=dict(d[d.status != "success"].status.value_counts()),
         ))
     return out
@@ -166,6 +138,11 @@ def main() -> None:
     planners = {
         "sclerp_sew": RmrcPlanner(panda, dataclasses.replace(base, use_sew=True)),
         "sclerp": RmrcPlanner(panda, dataclasses.replace(base, use_sew=False)),
+        # for information: the plan stage's step (follow the leg's screw, 1 cm / 0.03 rad caps)
+        "sclerp_sew_stage": RmrcPlanner(panda, RmrcParams(
+            pos_tol_m=PEER_POS_TOL_M, rot_tol_chordal=PEER_ROT_TOL_CHORDAL, use_sew=True)),
+        "sclerp_stage": RmrcPlanner(panda, RmrcParams(
+            pos_tol_m=PEER_POS_TOL_M, rot_tol_chordal=PEER_ROT_TOL_CHORDAL, use_sew=False)),
     }
     planners["sclerp"].run_kernel(q0, np.ascontiguousarray(T_goals[0]))
     print(f"kernel load/compile: {time.perf_counter() - t0:.2f} s")
@@ -193,9 +170,19 @@ def main() -> None:
               f"{r['p90_us']:9.1f} {r['steps_median']:9.0f} {r['us_per_step']:8.2f}  "
               f"{r['failures']}")
     both = pd.concat(all_rows)
-    sew_rows = both[both.planner == "sclerp_sew"]
-    print(f"\nsclerp_sew Mode 2 episodes: {int((sew_rows.episodes > 0).sum())} goals used "
-          f"Mode 2, {int(sew_rows.episodes.sum())} episodes in all")
+    for name in ("sclerp_sew", "sclerp_sew_stage"):
+        r = both[both.planner == name]
+        ok = r[r.status == "success"]
+        print(f"\n{name}: Mode 2 used on {int((r.episodes > 0).sum())} goals "
+              f"({int((ok.episodes > 0).sum())} of them successful), "
+              f"{int(r.episodes.sum())} episodes in all; successes by set: "
+              f"{dict(ok.groupby(goals['set'].to_numpy()[ok.goal]).size())}")
+    sew_all = both[both.planner == "sclerp_sew"]
+    fails = sew_all[sew_all.status != "success"]
+    wins = sew_all[sew_all.status == "success"]
+    print(f"time spent in failed sclerp_sew plans: {fails.time_us.sum() / 1e3:.1f} ms "
+          f"(median {fails.time_us.median():.0f} us), in successful ones: "
+          f"{wins.time_us.sum() / 1e3:.1f} ms")
     print("\nwhere the time of one Mode 1 step goes (compiled, us per call):")
     for k, v in step_breakdown_us(planners["sclerp"], q0).items():
         print(f"  {k:26s} {v:7.3f}")

@@ -3,13 +3,13 @@
 Run: python bench/bench_segment.py [--samples 10000] [--faithful-cap-s 20]
 
 The recordings are synthetic chains of constant screws (stages.segment.synthetic) at 90 Hz,
-cut to the requested length: a typical one (many short screws, noise, default parameters), one
-with long screws and the pre-filter off (where the faithful loop's quadratic cost shows), and
-the typical one with the pre-filter off. Timings are the best of 3 runs, after one
+cut to the requested length: a typical one (many short screws, noise, default parameters),
+one with long screws (where the faithful loop's quadratic cost shows), and the typical one
+with the pre-filter off. Timings are the best of 3 runs in process CPU time, after one
 warm-up run (numba compilation is excluded and reported separately). The faithful mode is
-timed on the whole input when a single run fits in --faithful-cap-s; otherwise it is timed on
-a prefix and extrapolated (per segment, or quadratically in the length when the prefix is one
-long segment), and the output says so.
+timed on the whole input when a single run is predicted to fit in --faithful-cap-s;
+otherwise it is timed on a prefix and extrapolated (per segment, or quadratically in the
+length when the prefix is one long segment), and the output says so.
 """
 
 from __future__ import annotations
@@ -25,11 +25,13 @@ from stages.segment.synthetic import screw_chain
 
 
 def _best(fn, repeats: int = 3) -> tuple[float, object]:
+    """Best-of-n CPU time of this process [s] (wall time is unreliable on a shared machine;
+    the work is single-threaded, so CPU time is what an idle machine's wall clock shows)."""
     best, out = np.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best, out
 
 
@@ -65,7 +67,7 @@ def main() -> None:
         tt, _ = _best(lambda kw=kw, t_s=t_s, T=T: segment_trajectory(t_s, T, Params(**kw)))
         # faithful: time a prefix first to predict the full cost (a sum over segments)
         pre = min(n, 2500)
-        tp, (ends_p, _, _) = _best(lambda kw=kw, T=T: segment_boundaries(
+        tp, (ends_p, _, _) = _best(lambda kw=kw, T=T, pre=pre: segment_boundaries(
             T[:pre], Params(mode="faithful", **kw)), 1)
         predicted = tp * n / pre if len(ends_p) <= 2 else tp * len(ends_f) / len(ends_p)
         if predicted <= args.faithful_cap_s:

@@ -204,6 +204,11 @@ def _unit_task(payload: bytes, driver_env: Mapping[str, Any], env: Mapping[str, 
             shutil.rmtree(root, ignore_errors=True)
 
 
+def _call(fn: Callable[..., Any], *args: Any) -> Any:
+    """The body of a Ray task for a plain ``submit(fn, *args)``."""
+    return fn(*args)
+
+
 # ----------------------------------------------------------------------------- the executor
 @dataclass
 class _Job:
@@ -229,6 +234,21 @@ def _reachable(address: str) -> None:
     except (OSError, ValueError) as exc:
         raise PipelineError(f"cannot reach the Ray cluster at {address} ({exc}); start it with "
                             "`ray start --head` or fix --address") from None
+
+
+def _ray_messages_to_stderr() -> None:
+    """Ray prints worker output and raylet errors ("A worker died ...") on the driver's stdout,
+    which carries ``--json``: send them to stderr (Ray >= 2.40 ``print_to_stdstream``)."""
+    w = getattr(getattr(ray, "_private", None), "worker", None)
+    orig = getattr(w, "print_to_stdstream", None)
+    if orig is None or getattr(orig, "_to_stderr", False):
+        return
+
+    def to_stderr(data: dict, ignore_prefix: bool) -> None:
+        orig({**data, "is_err": True}, ignore_prefix)
+
+    to_stderr._to_stderr = True  # type: ignore[attr-defined]
+    w.print_to_stdstream = to_stderr  # type: ignore[union-attr]
 
 
 def _connect(address: str | None, jobs: int) -> None:
@@ -285,6 +305,7 @@ class RayExecutor(Executor):
 
     def __init__(self, address: str | None = None, jobs: int = 1, *,
                  max_retries: int = 0) -> None:
+        _ray_messages_to_stderr()
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             t0 = time.perf_counter()
@@ -293,6 +314,7 @@ class RayExecutor(Executor):
                      ray.cluster_resources())
         self._cap = jobs if jobs > 1 else None
         self._task = ray.remote(_unit_task)
+        self._call = ray.remote(_call)
         self._opts = {"num_cpus": 1, "max_retries": max_retries, "retry_exceptions": False}
         self._env_cache: dict[str, dict[str, Any]] = {}
         self._lock = threading.Lock()
@@ -312,9 +334,8 @@ class RayExecutor(Executor):
         if fn is run_unit_work:
             job = self._unit_job(fut, *args)
         else:
-            remote = ray.remote(fn).options(**self._opts)
             job = _Job(fut, getattr(fn, "__name__", "task"), Path("."), None,
-                       lambda: remote.remote(*args), unit=False)
+                       lambda: self._call.options(**self._opts).remote(fn, *args), unit=False)
         with self._lock:
             if self._closed:
                 raise RuntimeError("RayExecutor is shut down")

@@ -273,7 +273,7 @@ def brick_demo(p: dict, style: Style) -> tuple[Take, dict]:
 
     lift = p["lift_m"]
     yaw_change = float(np.degrees(se3.log_so3((T_O1[:3, :3].T @ T_O2[:3, :3]))[2]))
-    pre = -p["approach_back_m"] * d + np.array([0.0, 0.0, 0.045])
+    pre = -p["approach_back_m"] * d + np.array([0.0, 0.0, 0.065])
     apex = 0.5 * (T_O1[:3, 3] + T_O2[:3, 3] + pre) + np.array([0.0, 0.0, p["apex_m"]])
     apex[2] = T_O2[2, 3] + p["apex_m"]
     T_apex = T_O1 @ se3.rot_z(np.radians(0.5 * yaw_change))
@@ -289,7 +289,7 @@ def brick_demo(p: dict, style: Style) -> tuple[Take, dict]:
             [0.0, 0.0, 1.0], d), 0.5 * p["yaw_err_deg"]), 0.6, 0.2))
     legs += [
         # align: slide in above the target, then lower and release just above it
-        Leg(at(T_O2, np.array([*p["residual_xy_m"], 0.04]), p["residual_yaw_deg"]), 1.0, 0.3,
+        Leg(at(T_O2, np.array([*p["residual_xy_m"], 0.05]), p["residual_yaw_deg"]), 1.0, 0.3,
             fine=True),
         Leg(at(T_O2, np.array([*p["residual_xy_m"], RELEASE_DROP_M]), p["residual_yaw_deg"]),
             1.3, 0.35, fine=True),

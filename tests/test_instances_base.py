@@ -87,12 +87,20 @@ def test_every_k_ceiling_moves_after_each_tile(cfg):
                                        "step_m": 0.31})
     ys = [round(i.T_world_base[1, 3], 6) for i in acts.instances]
     assert ys == [0.0, 0.31, 0.0, 0.31]
-    # the station moves with the base: one station per stop, O1' fixed relative to the base
-    rel = [se3.inv(i.T_world_base) @ i.T_world_O1 for i in acts.instances]
-    for r in rel:
-        np.testing.assert_allclose(r[:3, 3], [0.30, -0.50, 0.40], atol=1e-12)
+    # every tile straight in front of its base
+    rel = [se3.inv(i.T_world_base) @ i.T_world_O2 for i in acts.instances]
+    np.testing.assert_allclose([r[1, 3] for r in rel], 0.0, atol=1e-12)
+    # one magazine station: every tile is picked at the same pose, top of the magazine first
+    for i in acts.instances:
+        np.testing.assert_allclose(i.T_world_O1[:3, 3], [0.15, -0.36, 0.42], atol=1e-12)
+    assert [i.source for i in acts.instances] == [f"tile_stack:stack0:level={q}"
+                                                  for q in (3, 2, 1, 0)]
     rails = [b for b in acts.static_boxes if b.role == "tile_stack"]
-    assert len(rails) == 4  # two rails per station, two stations
+    assert len(rails) == 2
+    # rails under the tile's +-x edges, up to its bottom face, clear of the pad (at x = 0)
+    for b in rails:
+        assert abs(b.T_world_box[0, 3] - 0.15) == pytest.approx(0.151 - 0.01)
+        assert b.T_world_box[2, 3] + b.size_m[2] / 2 == pytest.approx(0.42 - 0.007)
 
 
 def test_auto_needs_a_robot(cfg):

@@ -14,12 +14,13 @@ import socket
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
-from pipeline import runner
+from pipeline import cache, runner
 from pipeline.cli import cli
 from pipeline.errors import PipelineError
 from tests.toy_stages import ToyA
@@ -110,6 +111,7 @@ def no_temporaries(proj: Path) -> bool:
 
 
 # ----------------------------------------------------------------------------- tests
+@pytest.mark.slow  # the module's Ray instance takes 6-20 s to start
 def test_ray_outputs_byte_identical_to_local(proj: Path, ray_local: Path) -> None:
     assert invoke(proj, "run", "all").exit_code == 0
     local_mcaps, local_manifests = mcaps(proj), manifests(proj)
@@ -133,6 +135,7 @@ def test_ray_outputs_byte_identical_to_local(proj: Path, ray_local: Path) -> Non
     assert out["ran"] == [] and len(out["up_to_date"]) == 3
 
 
+@pytest.mark.slow  # the module's Ray instance takes 6-20 s to start
 def test_ray_task_error_reported_per_unit(proj: Path, ray_local: Path) -> None:
     (proj / "recordings" / "c.txt").write_text("BAD data")
     r = invoke(proj, "run", "all", "--executor", "ray", "-j", "2")
@@ -153,6 +156,7 @@ def test_ray_task_error_reported_per_unit(proj: Path, ray_local: Path) -> None:
     assert worker and "contains BAD" in worker[0]["message"]
 
 
+@pytest.mark.slow  # the module's Ray instance takes 6-20 s to start
 def test_ray_worker_death_leaves_no_manifest_and_rerun_finishes(
         proj: Path, ray_local: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PIPELINE_STAGES", CRASHY)
@@ -179,6 +183,7 @@ def test_ray_worker_death_leaves_no_manifest_and_rerun_finishes(
     assert invoke(proj, "verify").exit_code == 0
 
 
+@pytest.mark.slow  # the module's Ray instance takes 6-20 s to start
 def test_ray_worker_with_other_code_is_a_one_line_error(
         proj: Path, ray_local: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.syspath_prepend(str(ray_local / "A"))  # the driver's checkout; workers have B
@@ -195,6 +200,7 @@ def test_ray_worker_with_other_code_is_a_one_line_error(
     assert not list((proj / "outputs").rglob("*.mcap"))
 
 
+@pytest.mark.slow  # the module's Ray instance takes 6-20 s to start
 def test_generic_submit_returns_value_or_raises(ray_local: Path) -> None:
     from pipeline.ray_executor import RayExecutor
 
@@ -267,17 +273,37 @@ def test_unreachable_address_fails_fast(proj: Path) -> None:
 
 
 @pytest.mark.slow
-def test_cli_starts_its_own_local_ray(proj: Path) -> None:
-    """The user's path: no cluster, so the run starts a local instance and stops it."""
+def test_cli_own_local_ray_killed_mid_run_then_finishes(proj: Path, ray_local: Path) -> None:
+    """The user's path: no cluster, so the run starts a local instance. SIGKILL the driver
+    once a unit is committed: every manifest matches its outputs; the next run finishes."""
     pytest.importorskip("ray")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    env.pop("RAY_ADDRESS", None)
+    for n in "cd":
+        (proj / "recordings" / f"{n}.txt").write_text(f"more {n}")
     assert invoke(proj, "run", "all").exit_code == 0
-    local = mcaps(proj)
-    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "--root", str(proj), "run", "all",
-                        "--force", "--executor", "ray", "-j", "2"], capture_output=True,
-                       text=True, timeout=120, env=env)
-    assert r.returncode == 0, r.stderr
-    assert "3 ran, 0 failed" in r.stdout
+    local, local_manifests = mcaps(proj), manifests(proj)
+    shutil.rmtree(proj / "outputs")
+    shutil.rmtree(proj / "manifests")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TOY_SLEEP_S="0.4")
+    env.pop("RAY_ADDRESS", None)
+    cmd = [sys.executable, "-m", "pipeline.cli", "--root", str(proj), "run", "all",
+           "--executor", "ray", "-j", "2"]
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 90
+    while not list((proj / "manifests").rglob("*.json")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    p.kill()
+    p.wait()
+    done = list((proj / "manifests").rglob("*.json"))
+    assert done and not (proj / "manifests" / "toy_b" / "all.json").exists()
+    for m in done:
+        for rel, rec in json.loads(m.read_text())["outs"].items():
+            assert cache.sha256_file(proj / rel) == rec["sha256"]
+
+    r = invoke(proj, "run", "all", "--executor", "ray", "--json")  # on the module's instance
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert "toy_b/all" in [u["unit"] for u in out["ran"]]
+    assert len(out["ran"]) + len(out["up_to_date"]) == 5 and out["up_to_date"]
     assert mcaps(proj) == local
+    assert manifests(proj) == local_manifests
     assert no_temporaries(proj)

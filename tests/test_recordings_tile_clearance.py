@@ -95,7 +95,8 @@ def test_tile_passes_through_the_opening_without_touching(name: str) -> None:
     z = T_F_obj[:, 2, 3]
     tilt = np.degrees(np.arccos(np.clip(T_F_obj[:, 2, 2], -1.0, 1.0)))
     assert z[0] < -0.2 and z.max() > spec.flange_thickness_m + spec.web_height_m + 0.1
-    crossing = np.abs(z - spec.flange_thickness_m / 2) < 0.02
+    crossing = (np.abs(z - spec.flange_thickness_m / 2) < 0.02) & (
+        np.arange(len(z)) < int(np.argmax(z)))       # on the way up, not the final descent
     assert crossing.any() and tilt[crossing].min() > 45.0
     yaw = np.degrees(np.arctan2(T_F_obj[crossing, 1, 0], T_F_obj[crossing, 0, 0]))
     assert 35.0 < abs(float(np.median(yaw))) < 55.0

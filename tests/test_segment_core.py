@@ -193,3 +193,49 @@ def test_groups_are_relative_to_their_objects_with_ids() -> None:
         d = np.linalg.norm(world[:, :3, 3] - objs[g.object_id][:3, 3], axis=1)
         assert np.all(d <= 0.30 + 1e-12)
     assert set(g1.sample_index).issubset(seg.sparse_index)
+
+
+def _nearest_reference(A, B, G, tol_m=1e-3, bracket_tol=1e-3, n=10):
+    """kinlib's getNearestPoseOnScrew written plainly with se3.sclerp (position cost)."""
+    def d(t):
+        return float(se3.position_distance(se3.sclerp(A, B, t), G))
+    ds = [d(i / n) for i in range(n + 1)]
+    idx = int(np.argmin(ds))
+    t, min_d = idx / n, ds[idx]
+    if min_d >= tol_m:
+        ti, tf = (0.0, 1 / n) if idx == 0 else (1 - 1 / n, 1.0) if idx == n else \
+            (t - 1 / n, t + 1 / n)
+        while min_d > tol_m:
+            L = tf - ti
+            if L < bracket_tol:
+                t = (ti + tf) / 2
+                break
+            t0, t1, t2 = ti + L / 4, ti + L / 2, tf - L / 4
+            d0, d1, d2 = d(t0), d(t1), d(t2)
+            if d0 < d1:
+                tf, t, min_d = t1, t0, d0
+            elif d2 < d1:
+                ti, t, min_d = t1, t2, d2
+            else:
+                ti, tf, t, min_d = t0, t2, t1, d1
+    Gt = se3.sclerp(A, B, t)
+    return t, float(se3.position_distance(Gt, G)), float(se3.chordal_distance(Gt, G))
+
+
+def test_kernel_nearest_equals_plain_kinlib_search() -> None:
+    rng = np.random.default_rng(9)
+    for trial in range(40):
+        A = se3.exp6(rng.normal(size=6))
+        th = [1e-9, 1e-3, 0.3, 1.5, 3.0][trial % 5]
+        axis = rng.normal(size=3)
+        B = A @ se3.exp6(np.r_[rng.normal(size=3) * 0.4, axis / np.linalg.norm(axis) * th])
+        tau = rng.uniform(-0.1, 1.1)
+        G = se3.sclerp(A, B, tau) @ se3.exp6(rng.normal(scale=[0.01] * 3 + [0.05] * 3))
+        for tol_m, btol in ((1e-3, 1e-3), (0.0, 1e-6)):
+            P, Q, R = _arrays(np.stack([A, B, G]))
+            t, dp, dr = kernels.nearest_many(P, Q, R, 0, 1, np.array([2]), 0, 10, tol_m,
+                                             btol)[0]
+            t_ref, dp_ref, dr_ref = _nearest_reference(A, B, G, tol_m, btol)
+            assert t == pytest.approx(t_ref, abs=1e-9), trial
+            assert dp == pytest.approx(dp_ref, abs=1e-9)
+            assert dr == pytest.approx(dr_ref, abs=1e-7)

@@ -11,7 +11,8 @@ from stages.common import se3
 from stages.segment.core import segment_boundaries, segment_demonstration
 from stages.segment.params import Params
 
-DATA = Path(__file__).resolve().parents[2] / "shared/data/real/kuleuven_pouring_segmentation_icra2024"
+DATA = (Path(__file__).resolve().parents[2]
+        / "shared/data/real/kuleuven_pouring_segmentation_icra2024")
 FILES = sorted(DATA.glob("*/*.csv")) if DATA.is_dir() else []
 
 

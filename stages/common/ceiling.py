@@ -187,7 +187,8 @@ def frame_boxes(spec: CeilingFrameSpec, n: int, m: int, T_world_frame: Array) ->
     def add(box_id: str, centre: tuple[float, float, float], size: tuple[float, float, float],
             role: str) -> None:
         T = T_world_frame @ se3.trans(*centre)
-        out.append(Box(box_id, T, tuple(round(float(s), 12) for s in size), role))
+        sx, sy, sz = (round(float(v), 12) for v in size)
+        out.append(Box(box_id, T, (sx, sy, sz), role))
 
     length_x = n * p + fw
     for j in range(m + 1):

@@ -285,7 +285,8 @@ def sclerp(T_start: Array, T_end: Array, tau: float | Array) -> Array:
 
 
 def spatial_twist(T_from: Array, T_to: Array) -> Array:
-    """Spatial (world-frame) twist ``[v; w]`` ``log(T_to T_from^-1)`` moving ``T_from`` to ``T_to``."""
+    """Spatial (world-frame) twist ``[v; w]`` ``log(T_to T_from^-1)`` moving ``T_from`` to
+    ``T_to``."""
     return log6(T_to @ inv(T_from))
 
 

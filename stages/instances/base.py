@@ -198,16 +198,27 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
     return _assign([cands[c] for c in stops], stop_of, unreachable)
 
 
-def panda_reach(panda: object, margin_rad: float, restarts: int, seed: int = 0) -> ReachFn:
+#: A hand-up configuration (tool z along the base z) with every joint >= 0.64 rad inside its
+#: limits: the tile grasp (stages.common.grasp) of a level tile centred at (0.45, 0, 0.6) m.
+#: Found by IK from seeded random starts (tests/test_instances_reach.py checks the pose and
+#: the margin); an informed IK start for tile poses, as the ready configuration is for
+#: hand-down brick poses.
+Q_HAND_UP = np.array([-1.704, 1.085, 1.462, -2.424, 1.832, 1.143, 0.149])
+
+
+def panda_reach(panda: object, margin_rad: float, restarts: int, seed: int = 0,
+                hopeless_pos_err_m: float = 0.02, restart_iterations: int = 100) -> ReachFn:
     """Reachability with margin from a ``stages.common.robot.PandaModel``.
 
-    IK (``PandaModel.ik`` without its own restarts) is started from the ready configuration
-    with joint 1 turned towards the target, from the ready configuration, then from
-    ``restarts`` configurations drawn (seeded, the same for every query) inside the inner
-    bounds ``[lower + margin, upper - margin]``; the first solution with every joint inside
-    the inner bounds wins. The redundant Panda reaches many poses in several ways, and only
-    some keep the margin, hence the several starts. Poses further from the shoulder than the
-    sum of the link offsets are rejected without IK.
+    IK (``PandaModel.ik`` without its own restarts) is started from two informed
+    configurations turned (joint 1) towards the target, the ready one (hand down) and
+    :data:`Q_HAND_UP`, the one matching the tool's direction first; then from ``restarts``
+    configurations drawn (seeded, the same for every query) inside the inner bounds
+    ``[lower + margin, upper - margin]``. The first solution with every joint inside the
+    inner bounds wins: the redundant Panda reaches most poses in several ways and only some
+    keep the margin. A pose further from the shoulder than the sum of the link offsets is
+    rejected without IK; when both informed starts end more than ``hopeless_pos_err_m`` from
+    the goal the random starts (``restart_iterations`` iterations each) are skipped.
     """
     lower = np.asarray(panda.lower)  # type: ignore[attr-defined]
     upper = np.asarray(panda.upper)  # type: ignore[attr-defined]
@@ -223,18 +234,27 @@ def panda_reach(panda: object, margin_rad: float, restarts: int, seed: int = 0) 
     def margin_of(q: Array) -> float:
         return float(np.min(np.minimum(q - lower, upper - q)))
 
+    def towards(q: Array, p: Array, q1_ref: float) -> Array:
+        out = q.copy()
+        out[0] = np.clip(q[0] - q1_ref + np.arctan2(p[1], p[0]), lower[0] + margin_rad,
+                         upper[0] - margin_rad)
+        return out
+
     def reach(T_base_tcp: Array) -> Reach:
         p = T_base_tcp[:3, 3]
         dist = float(np.linalg.norm(p - p_shoulder))
         if dist > reach_bound_m:
             return Reach(False, -np.inf, f"out of reach: {dist:.3f} m from the shoulder "
                                          f"(the arm reaches at most {reach_bound_m:.3f} m)")
-        q_towards = q_ready.copy()
-        q_towards[0] = np.clip(np.arctan2(p[1], p[0]), lower[0] + margin_rad,
-                               upper[0] - margin_rad)
+        informed = [towards(q_ready, p, 0.0), towards(Q_HAND_UP, p, 0.0)]
+        if T_base_tcp[2, 2] > 0.0:
+            informed.reverse()
         best_margin, best_err = -np.inf, np.inf
-        for q0 in [q_towards, q_ready, *random_starts]:
-            r = panda.ik(T_base_tcp, q0, restarts=0)  # type: ignore[attr-defined]
+        for n, q0 in enumerate([*informed, *random_starts]):
+            if n == 2 and not np.isfinite(best_margin) and best_err > hopeless_pos_err_m:
+                break  # far from the goal from both informed starts: out of reach
+            r = panda.ik(T_base_tcp, q0, restarts=0,  # type: ignore[attr-defined]
+                         max_iterations=300 if n < 2 else restart_iterations)
             if not r.ok:
                 best_err = min(best_err, r.pos_err_m)
                 continue

@@ -236,7 +236,8 @@ def build_instances(
         frame = {**spec.frame.to_dict(), "n": spec.n, "m": spec.m,
                  "T_world_frame": spec.frame_pose.T.tolist()}
     _check_scene(spec, T_O2, src_objects, boxes, params)
-    size = tuple(float(v) for v in spec.object_size_m)
+    size = (float(spec.object_size_m[0]), float(spec.object_size_m[1]),
+            float(spec.object_size_m[2]))
     instances = [
         TaskInstance(index=i, i=int(goals.ijk[i, 0]), j=int(goals.ijk[i, 1]),
                      k=int(goals.ijk[i, 2]), T_world_O1=T_O1[i], T_world_O2=T_O2[i],

@@ -90,6 +90,11 @@ def to_dict(acts: ActivityInstances) -> dict[str, Any]:
     }
 
 
+def _size3(v: Any) -> tuple[float, float, float]:
+    x, y, z = (float(a) for a in v)
+    return (x, y, z)
+
+
 def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInstances:
     """Inverse of :func:`to_dict` (raises ``InputError`` naming the missing field)."""
     try:
@@ -99,10 +104,10 @@ def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInst
             T_world_O2=se3.check_pose(np.asarray(r["T_world_O2"], dtype=float), "T_world_O2"),
             T_world_base=se3.check_pose(np.asarray(r["T_world_base"], dtype=float),
                                         "T_world_base"),
-            object_size_m=tuple(float(v) for v in r["object_size_m"]), source=str(r["source"]),
+            object_size_m=_size3(r["object_size_m"]), source=str(r["source"]),
         ) for r in d["instances"]]
         boxes = [Box(str(b["id"]), np.asarray(b["T_world_box"], dtype=float),
-                     tuple(float(v) for v in b["size_m"]), str(b["role"]))
+                     _size3(b["size_m"]), str(b["role"]))
                  for b in d["static_boxes"]]
         return ActivityInstances(
             kind=str(d["kind"]), instances=instances, static_boxes=boxes,

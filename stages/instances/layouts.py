@@ -122,8 +122,8 @@ def straight_wall(
                [0.1554, 0.    , 0.0508]])
     """
     l, _, h = size_m
-    kk, ii = np.meshgrid(np.arange(1, courses + 1), np.arange(1, per_course + 1), indexing="ij")
-    kk, ii = kk.ravel(), ii.ravel()
+    kk, ii = (a.ravel() for a in np.meshgrid(np.arange(1, courses + 1),
+                                             np.arange(1, per_course + 1), indexing="ij"))
     x = delta(kk, offset_m) + (ii - 1) * (l + gap_l_m)
     z = (kk - 1) * (h + gap_h_m)
     p_B = np.stack([x, np.zeros_like(x), z], axis=1)
@@ -167,9 +167,9 @@ def arc_wall(
     h = size_m[2]
     sign = 1.0 if arc_rad >= 0 else -1.0
     theta = abs(arc_rad) / (per_course - 1)
-    kk, ii = np.meshgrid(np.arange(1, courses + 1), np.arange(1, per_course + 1), indexing="ij")
-    kk, ii = kk.ravel(), ii.ravel()
-    phi = sign * ((ii - 1) * theta + delta(kk, offset_m) / radius_m)
+    kk, ii = (a.ravel() for a in np.meshgrid(np.arange(1, courses + 1),
+                                             np.arange(1, per_course + 1), indexing="ij"))
+    phi = np.asarray(sign * ((ii - 1) * theta + delta(kk, offset_m) / radius_m), dtype=float)
     # In B's frame: centre at (0, sign r); brick at centre + R(phi) (0, -sign r).
     p_B = np.stack([sign * radius_m * np.sin(phi),
                     sign * radius_m * (1.0 - np.cos(phi)),

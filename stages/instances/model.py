@@ -52,7 +52,11 @@ class TaskInstance:
         T_world_O2: (4, 4) goal pose (in the wall / seated in the frame).
         T_world_base: (4, 4) pose of the Panda base (link0) for this instance.
         object_size_m: (l, b, h) of the object [m].
-        source: where the object comes from, e.g. ``"pile:slot=3"`` or ``"tile_stack:level=0"``.
+        source: where the object comes from: ``"pile:<pile id>:layer=<q>,slot=<s>"`` (a brick
+            pile, :mod:`stages.instances.sources`) or ``"tile_stack:<stack id>:level=<q>"``
+            (a tile magazine: every tile of one stack has the same O1'; spawn a tile there
+            only when its instance starts) / ``"tile_stack:<stack id>:station=<s>"`` (a row
+            of stations).
     """
 
     index: int

@@ -89,7 +89,7 @@ def fk_frames(q, placements, axes, T_last_tcp, Tj, T_tcp):
 
 @njit(cache=True)
 def jacobian_spatial(Tj, axes, J):
-    """Spatial Jacobian (6, n) ``[v; w]`` from the joint frames: ``w_j = R_j a_j``, ``v_j = p_j x w_j``."""
+    """Spatial Jacobian (6, n) ``[v; w]``: ``w_j = R_j a_j``, ``v_j = p_j x w_j`` (joint frames)."""
     n = Tj.shape[0]
     for j in range(n):
         a = axes[j]
@@ -370,7 +370,7 @@ def solve_square(A_in, b, x, pivot_tol):
 # ----------------------------------------------------------------------------- SEW
 @njit(cache=True)
 def sew_at(Tj, e_t, e_r, use_cross):
-    """SEW angle and ``J_psi`` (n,) from the joint frames (S = joint 2, E = joint 4, W = joint 7)."""
+    """SEW angle and ``J_psi`` (n,) from joint frames (S = joint 2, E = joint 4, W = joint 7)."""
     n = Tj.shape[0]
     p_S = Tj[1, :3, 3].copy()
     p_E = Tj[3, :3, 3].copy()
@@ -419,7 +419,7 @@ def _wrap(a):
 
 @njit(cache=True)
 def calculate_sew_change(q, ndir, lower, upper, eps_in, max_dpsi, min_gain):
-    """The paper's ``calculateSEWChange``: the SEW change [rad] for a self-motion ``dq/dpsi = ndir``.
+    """The paper's ``calculateSEWChange``: SEW change [rad] for the self-motion ``dq/dpsi = ndir``.
 
     First choice: the smallest ``|d|`` that puts every joint inside the inner bound
     ``[l + eps_in, u - eps_in]`` (linear in ``d``). When no ``d`` does, the ``d`` (with

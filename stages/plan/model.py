@@ -88,6 +88,8 @@ class LegPlan:
         episodes: (E, 2) first/last row of each Mode 2 episode.
         pos_err_m: final tool position error [m].
         rot_err_chordal: final chordal rotation error.
+        screw_dev_m: ScLERP legs: largest distance of the tool from the leg's screw [m].
+        screw_dev_rad: ScLERP legs: largest angle of the tool from the leg's screw [rad].
     """
 
     name: str
@@ -102,6 +104,8 @@ class LegPlan:
     episodes: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
     pos_err_m: float = 0.0
     rot_err_chordal: float = 0.0
+    screw_dev_m: float = 0.0
+    screw_dev_rad: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -113,7 +117,8 @@ class LegPlan:
                     iterations=self.iterations, time_s=self.time_s,
                     T_base_goal=_list(self.T_base_goal), mode=self.mode.astype(int).tolist(),
                     episodes=self.episodes.astype(int).tolist(), pos_err_m=self.pos_err_m,
-                    rot_err_chordal=self.rot_err_chordal)
+                    rot_err_chordal=self.rot_err_chordal, screw_dev_m=self.screw_dev_m,
+                    screw_dev_rad=self.screw_dev_rad)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LegPlan:
@@ -124,6 +129,7 @@ class LegPlan:
             np.asarray(d["mode"], dtype=np.int8),
             np.asarray(d["episodes"], dtype=np.int64).reshape(-1, 2),
             float(d["pos_err_m"]), float(d["rot_err_chordal"]),
+            float(d.get("screw_dev_m", 0.0)), float(d.get("screw_dev_rad", 0.0)),
         )
 
 

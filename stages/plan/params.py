@@ -38,7 +38,8 @@ class RmrcParams:
             tau). True: each step goes to the next point of the leg's own screw
             ``T_start exp(s xi)``, ``s`` advanced by ``beta tau (1 - s)`` (capped by the step
             limits), so a deviation from the screw is corrected instead of carried along.
-        use_sew: Mode 2 on (``sclerp_sew``) or off (``sclerp``, the baseline).
+        use_sew: Mode 2 on (``sclerp_sew``) or off (``sclerp``, the baseline); the plan stage
+            sets it from the planner name.
         eps_in_rad: inner-bound margin (Mode 2 moves the joints inside it) [rad].
         eps_out_rad: outer-bound margin (Mode 2 starts when a step would leave it) [rad].
         sew_gain: fraction of the remaining SEW change commanded per Mode 2 step.
@@ -103,6 +104,11 @@ class Params:
         gripper_dwell_s: the robot holds still this long at each gripper event [s].
         toppra_gridpoints: toppra grid size per timed segment (at most).
         q_start: start configuration of an activity (None: the Panda's ready pose).
+        tile_trailing_edge: tile grasp: the edge the vacuum pad sits near (``"auto"``: the
+            lowest edge at the demonstration's steepest tilt, see
+            :func:`stages.common.grasp.trailing_edge_of`; or ``"+x"``, ``"-x"``, ``"+y"``,
+            ``"-y"``).
+        mcap_stride: every n-th trajectory sample goes to the MCAP's foxglove channels.
     """
 
     rmrc: RmrcParams = field(default_factory=RmrcParams)
@@ -119,6 +125,8 @@ class Params:
     gripper_dwell_s: float = 0.5
     toppra_gridpoints: int = 400
     q_start: tuple[float, ...] | None = None
+    tile_trailing_edge: str = "auto"
+    mcap_stride: int = 5
 
     def __post_init__(self) -> None:
         if isinstance(self.rmrc, dict):  # filled from TOML
@@ -129,5 +137,11 @@ class Params:
             )
         if not 0 < self.velocity_scale <= 1 or not 0 < self.accel_scale <= 1:
             raise ValueError("velocity_scale and accel_scale must be in (0, 1]")
+        if self.tile_trailing_edge not in ("auto", "+x", "-x", "+y", "-y"):
+            raise ValueError(f"tile_trailing_edge {self.tile_trailing_edge!r} is not one of "
+                             "'auto', '+x', '-x', '+y', '-y'")
+        if self.rmrc.sew_normal not in ("elbow_axis", "cross"):
+            raise ValueError(f"rmrc.sew_normal {self.rmrc.sew_normal!r} is not 'elbow_axis' "
+                             "or 'cross'")
         if self.q_start is not None and len(self.q_start) != 7:
             raise ValueError(f"q_start must have 7 values, got {len(self.q_start)}")

@@ -39,7 +39,7 @@ from stages.plan.model import (
     TimedTrajectory,
 )
 from stages.plan.params import PLANNERS, Params
-from stages.plan.rmrc import RmrcPlanner
+from stages.plan.rmrc import RmrcPlanner, screw_deviation
 from stages.plan.timescale import TimeScalingError, time_scale
 
 Array = NDArray[np.float64]
@@ -181,7 +181,9 @@ def plan_instance(
     # 2.-4. the ScLERP legs
     q = ik.q
     for name, T_goal in tool_targets(task, T_obj_tcp, params):
+        T_leg_start = panda.fk(q)
         r = leg_planner.plan(q, T_goal)
+        dev_m, dev_rad = screw_deviation(leg_planner.tool_poses(r.q), T_leg_start, T_goal)
         fail = None
         if not r.ok:
             T_stop = panda.fk(r.q[-1])
@@ -199,7 +201,7 @@ def plan_instance(
                             joints)
         legs.append(LegPlan(name, "sclerp", r.q, r.status if fail is None else fail.kind, fail,
                             r.iterations, r.time_s, np.asarray(T_goal), r.mode, r.episodes,
-                            r.pos_err_m, r.rot_err_chordal))
+                            r.pos_err_m, r.rot_err_chordal, dev_m, dev_rad))
         if fail is not None:
             return failed(fail)
         q = r.q[-1]

@@ -136,6 +136,31 @@ def _pose_at(c, t, pq):
 
 
 @nb.njit(cache=True)
+def _pose_at_cs(c, t, cphi, sphi, chalf, shalf, pq):
+    """:func:`_pose_at` from given cos/sin of ``t * theta`` and of its half (non-series)."""
+    th = c[12]
+    B = (1.0 - cphi) / (th * th)
+    C = (t * th - sphi) / (th * th * th)
+    for i in range(3):
+        pq[i] = c[i] + t * c[3 + i] + B * c[6 + i] + C * c[9 + i]
+    for i in range(4):
+        pq[3 + i] = chalf * c[13 + i] + shalf * c[17 + i]
+
+
+@nb.njit(cache=True)
+def _pos_cost_cs(c, t, cphi, sphi, pk):
+    """Position distance of ScLERP(t) to ``pk`` from given cos/sin of ``t * theta``."""
+    th = c[12]
+    B = (1.0 - cphi) / (th * th)
+    C = (t * th - sphi) / (th * th * th)
+    d2 = 0.0
+    for i in range(3):
+        x = c[i] + t * c[3 + i] + B * c[6 + i] + C * c[9 + i] - pk[i]
+        d2 += x * x
+    return math.sqrt(d2)
+
+
+@nb.njit(cache=True)
 def _dists(pq, pk, qk):
     dp = math.sqrt((pq[0] - pk[0]) ** 2 + (pq[1] - pk[1]) ** 2 + (pq[2] - pk[2]) ** 2)
     dot = abs(pq[3] * qk[0] + pq[4] * qk[1] + pq[5] * qk[2] + pq[6] * qk[3])
@@ -198,8 +223,22 @@ def _nearest(c, grid, pk, qk, cost_mode, n_coarse, tol_m, bracket_tol, pq):
             ti, tf = 1.0 - step, 1.0
         else:
             ti, tf = t - step, t + step
-        # the new bracket's midpoint is always one of the last three probes: reuse its cost
-        d1 = _cost(c, 0.5 * (ti + tf), pk, qk, cost_mode, pq)
+        # The new bracket's midpoint is always one of the last three probes: reuse its cost.
+        # Position cost: cos/sin of t * theta follow the probes by angle-addition
+        # recurrences (the probe offset halves every step), so no trigonometry per probe.
+        th = c[12]
+        rec = cost_mode == COST_POSITION and th >= _SERIES_RAD
+        tm = 0.5 * (ti + tf)
+        cm = sm = cd = sd = 0.0
+        if rec:
+            cm = math.cos(th * tm)
+            sm = math.sin(th * tm)
+            dl = 0.25 * th * (tf - ti)
+            cd = math.cos(dl)
+            sd = math.sin(dl)
+            d1 = _pos_cost_cs(c, tm, cm, sm, pk)
+        else:
+            d1 = _cost(c, tm, pk, qk, cost_mode, pq)
         while min_d > tol_m:
             L = tf - ti
             if L < bracket_tol:
@@ -208,23 +247,38 @@ def _nearest(c, grid, pk, qk, cost_mode, n_coarse, tol_m, bracket_tol, pq):
             t0 = ti + 0.25 * L
             t1 = ti + 0.5 * L
             t2 = tf - 0.25 * L
-            d0 = _cost(c, t0, pk, qk, cost_mode, pq)
-            d2 = _cost(c, t2, pk, qk, cost_mode, pq)
+            if rec:
+                c0 = cm * cd + sm * sd
+                s0 = sm * cd - cm * sd
+                c2 = cm * cd - sm * sd
+                s2 = sm * cd + cm * sd
+                d0 = _pos_cost_cs(c, t0, c0, s0, pk)
+                d2 = _pos_cost_cs(c, t2, c2, s2, pk)
+            else:
+                c0 = s0 = c2 = s2 = 0.0
+                d0 = _cost(c, t0, pk, qk, cost_mode, pq)
+                d2 = _cost(c, t2, pk, qk, cost_mode, pq)
             if d0 < d1:
                 tf = t1
                 t = t0
                 min_d = d0
                 d1 = d0
+                cm, sm = c0, s0
             elif d2 < d1:
                 ti = t1
                 t = t2
                 min_d = d2
                 d1 = d2
+                cm, sm = c2, s2
             else:
                 ti = t0
                 tf = t2
                 t = t1
                 min_d = d1
+            if rec:
+                cd_half = math.sqrt(0.5 * (1.0 + cd))
+                sd = sd / (2.0 * cd_half)
+                cd = cd_half
     _pose_at(c, t, pq)
     dp, dr = _dists(pq, pk, qk)
     return t, dp, dr
@@ -232,11 +286,25 @@ def _nearest(c, grid, pk, qk, cost_mode, n_coarse, tol_m, bracket_tol, pq):
 
 @nb.njit(cache=True)
 def _prepare(P, Q, R, s, e, n_coarse, c, grid, pq):
+    """Screw coefficients of ``s -> e`` and its coarse grid of poses (t = i / n_coarse)."""
     _screw_coeffs(P, Q, R, s, e, c)
+    th = c[12]
+    if th < _SERIES_RAD:
+        for i in range(n_coarse + 1):
+            _pose_at(c, i / n_coarse, pq)
+            for j in range(7):
+                grid[i, j] = pq[j]
+        return
+    a = th / n_coarse
+    c1, s1 = math.cos(a), math.sin(a)
+    ch1, sh1 = math.cos(0.5 * a), math.sin(0.5 * a)
+    cp, sp, chp, shp = 1.0, 0.0, 1.0, 0.0
     for i in range(n_coarse + 1):
-        _pose_at(c, i / n_coarse, pq)
+        _pose_at_cs(c, i / n_coarse, cp, sp, chp, shp, pq)
         for j in range(7):
             grid[i, j] = pq[j]
+        cp, sp = cp * c1 - sp * s1, sp * c1 + cp * s1
+        chp, shp = chp * ch1 - shp * sh1, shp * ch1 + chp * sh1
 
 
 @nb.njit(cache=True)

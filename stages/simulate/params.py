@@ -84,6 +84,8 @@ class Params:
         seat_zone_pos_m: tile-frame contacts with the tile within this of its seat (and within
             ``seat_zone_angle_rad``) are seating contacts, not insertion collisions.
         seat_zone_angle_rad: see ``seat_zone_pos_m``.
+        enable_sleeping: let objects at rest sleep (Bullet deactivation; a touch wakes them).
+            A resting 36-brick wall and its piles cost ~10 ms per tick awake, <1 ms asleep.
         deterministic_overlapping_pairs: PyBullet flag for reproducible contact order.
     """
 
@@ -134,6 +136,7 @@ class Params:
     tile_support_move_tol_m: float = 0.002
     seat_zone_pos_m: float = 0.01
     seat_zone_angle_rad: float = 0.0873
+    enable_sleeping: bool = True
     deterministic_overlapping_pairs: bool = True
 
     def __post_init__(self) -> None:

@@ -244,6 +244,9 @@ class SimWorld:
         self._register(obj_id, body, role)
         self.sizes[obj_id] = (float(size[0]), float(size[1]), float(size[2]))
         self._set_contact(body, friction)
+        if mass_kg > 0.0 and self.params.enable_sleeping:
+            pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                              physicsClientId=c)
         return body
 
     def _add_pad(self, length_m: float) -> None:

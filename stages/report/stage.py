@@ -1,0 +1,119 @@
+"""The report stage: Table I, per-placement tables, figures, HTML page, failure audit.
+
+Unit = the selected suite. Outputs under ``outputs/report/<suite>/``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pipeline.stage import Project, Stage, Unit, UnitIO
+from stages.report.params import Params
+
+FIGURES = ("bricks_per_layout.png", "placement_errors.png", "joint_margins.png", "plan_time.png")
+TABLES = ("table1.md", "table1.csv", "summary.csv", "placements.csv", "placements.parquet",
+          "audit.json", "index.html", "report.mcap", "report.rrd")
+
+
+class ReportStage(Stage):
+    name = "report"
+    params_cls = Params
+    code = ("stages.report",)
+    upstream = ("instances", "plan", "simulate")
+
+    def units(self, project: Project, params: Params) -> list[Unit]:
+        from stages.report.load import unit_paths
+
+        if not project.activities:
+            return []
+        deps: list[str] = []
+        for a in project.activities:
+            for p in a["planners"]:
+                up = unit_paths(a["name"], p)
+                for k in ("instances", "plan", "simulate"):
+                    if up[k] not in deps:
+                        deps.append(up[k])
+        base = f"outputs/report/{project.suite}"
+        spec = {"suite": project.suite, "activities": [dict(a) for a in project.activities]}
+        return [Unit(project.suite, deps=tuple(deps),
+                     outs=tuple(f"{base}/{n}" for n in (*TABLES, *FIGURES)), spec=spec,
+                     recording_id=f"report_{project.suite}")]
+
+    def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
+        from stages.report import core, figures, html
+        from stages.report.audit import audit_rows
+        from stages.report.load import load_placements
+
+        base = f"outputs/report/{unit.unit_id}"
+        out = {n: io.out(f"{base}/{n}") for n in (*TABLES, *FIGURES)}
+        activities = unit.spec["activities"]
+        df, series = load_placements(io.project.root, activities)
+        summary = core.activity_summary(df)
+        t1 = core.table1(summary)
+        md = core.table1_markdown(t1)
+        diffs = list(params.differences)
+        md_full = (f"# {params.title}\n\nSuite `{unit.unit_id}`.\n\n## Table I\n\n{md}\n"
+                   "## What differs from the paper's setup\n\n"
+                   + "".join(f"- {d}\n" for d in diffs))
+        out["table1.md"].write_text(md_full)
+        t1.to_csv(out["table1.csv"], index=False)
+        summary.to_csv(out["summary.csv"], index=False)
+        df.to_csv(out["placements.csv"], index=False)
+        df.to_parquet(out["placements.parquet"], index=False)
+        rows = audit_rows(df)
+        out["audit.json"].write_text(json.dumps(rows, indent=1, default=str) + "\n")
+        figures.bricks_per_layout(summary, out["bricks_per_layout.png"])
+        figures.placement_errors(df, out["placement_errors.png"], params.pos_tol_m,
+                                 params.yaw_tol_deg)
+        figures.joint_margins(series, out["joint_margins.png"])
+        figures.plan_time(df, out["plan_time.png"])
+        figs = {n: out[n] for n in FIGURES}
+        out["index.html"].write_text(html.page(params.title, md, diffs, figs, summary, rows))
+        _write_mcap(out["report.mcap"], io.meta, summary, t1, rows)
+        _write_rrd(out["report.rrd"], unit.recording_id, summary, rows)
+        tot = core.totals(t1)
+        return {"activities": len(activities), "placements": len(df),
+                "successes": int(df["success"].sum()) if len(df) else 0,
+                "failures": len(rows), "totals": tot}
+
+    def summarize(self, path: Path) -> dict[str, Any] | None:
+        from pipeline.artifacts import McapReader
+
+        r = McapReader(path)
+        try:
+            return {"activities": r.one_json("/report/summary")["rows"],
+                    "table I": r.one_json("/report/table1")["rows"]}
+        except Exception:  # noqa: BLE001
+            return None
+
+
+def _write_mcap(path: Path, meta: dict[str, str], summary: Any, t1: Any,
+                rows: list[dict[str, Any]]) -> None:
+    from pipeline.artifacts import McapWriter
+
+    with McapWriter(path, meta=meta) as w:
+        w.json("/report/summary", {"rows": json.loads(summary.to_json(orient="records"))}, 0,
+               "construction_pipeline.ReportSummary")
+        w.json("/report/table1", {"rows": json.loads(t1.to_json(orient="records"))}, 0,
+               "construction_pipeline.TableI")
+        w.json("/report/audit", {"rows": rows}, 0, "construction_pipeline.Audit")
+
+
+def _write_rrd(path: Path, recording_id: str, summary: Any, rows: list[dict[str, Any]]) -> None:
+    import numpy as np
+    import rerun as rr
+
+    from pipeline.artifacts import open_rrd
+
+    with open_rrd(path, recording_id) as rec:
+        for planner, g in summary.groupby("planner"):
+            rec.log(f"/report/{planner}/placed_before_first_failure",
+                    rr.BarChart(np.asarray(g["placed_before_first_failure"], dtype=float)),
+                    static=True)
+        for k, r in enumerate(rows):
+            rec.set_time("failure", sequence=k)
+            rec.log("/report/audit", rr.TextLog(f"{r['activity']}/{r['planner']} "
+                                                f"#{r['instance']}: {r['cause']}",
+                                                level="WARN"))

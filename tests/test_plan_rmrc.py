@@ -1,0 +1,105 @@
+"""ScLERP + RMRC legs: on the screw, Mode 2 rescues a joint-limit stop, failures are data."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stages.common import se3
+from stages.common.robot import load_panda
+from stages.plan.params import RmrcParams
+from stages.plan.rmrc import RmrcPlanner, screw_deviation
+
+#: A goal (FK of this configuration, row 17 of the benchmark's fk_random set) whose straight
+#: screw from the ready pose drives joint 2 into its limit.
+Q_GOAL_JOINT2 = np.array([1.5374537157098405, 0.8766884581450896, 2.3393944039317858,
+                          -2.8213658488030604, 0.3024344862123769, 2.1859747799632485,
+                          2.6767365391297733])
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_panda()
+
+
+@pytest.fixture(scope="module")
+def planners(panda):
+    p = RmrcParams()
+    return {"sclerp_sew": RmrcPlanner(panda, dataclasses.replace(p, use_sew=True)),
+            "sclerp": RmrcPlanner(panda, dataclasses.replace(p, use_sew=False))}
+
+
+@pytest.mark.parametrize("planner", ["sclerp_sew", "sclerp"])
+def test_tool_stays_on_the_screw_of_each_leg(panda, planners, planner):
+    """Typical guiding legs (0.1 - 0.3 m, up to 90 degrees about an offset axis)."""
+    pl = planners[planner]
+    q0 = np.array([0.1, -0.4, 0.1, -2.2, 0.05, 1.9, 0.8])
+    T0 = panda.fk(q0)
+    legs = [T0 @ se3.trans(0.0, 0.0, -0.2),  # straight lift along the tool axis
+            T0 @ se3.trans(0.1, 0.15, 0.05) @ se3.rot_z(np.pi / 2),  # translate + turn
+            T0 @ se3.trans(0.0, 0.1, 0.0) @ se3.rot_x(0.6) @ se3.trans(0, -0.1, 0)]  # offset axis
+    for T_goal in legs:
+        r = pl.plan(q0, T_goal)
+        assert r.ok, r.status
+        T_path = pl.tool_poses(r.q)
+        dp, da = screw_deviation(T_path, T0, T_goal)
+        assert dp < 1e-3
+        assert np.degrees(da) < 0.5
+        assert se3.position_distance(T_path[-1], T_goal) < RmrcParams().pos_tol_m
+
+
+def test_kinlib_steps_drift_off_the_screw_where_tracking_does_not(panda):
+    """Why track_screw is the stage default: a long turning leg, same start and goal."""
+    q0 = np.array(panda.q_neutral)
+    T0 = panda.fk(q0)
+    T_goal = T0 @ se3.trans(0.2, 0.25, -0.1) @ se3.rot_z(2.0) @ se3.rot_x(0.5)
+    dev = {}
+    for name, prm in (("kinlib", RmrcParams.kinlib()), ("tracking", RmrcParams())):
+        pl = RmrcPlanner(panda, prm)
+        r = pl.plan(q0, T_goal)
+        assert r.ok
+        dev[name] = screw_deviation(pl.tool_poses(r.q), T0, T_goal)[0]
+    assert dev["tracking"] < 1e-3 < dev["kinlib"]
+
+
+def test_sclerp_stops_at_a_joint_limit_where_sclerp_sew_completes(panda, planners):
+    T_goal = panda.fk(Q_GOAL_JOINT2)
+    q0 = np.array(panda.q_neutral)
+    base = planners["sclerp"].plan(q0, T_goal)
+    assert base.status == "joint_limit"
+    assert 2 in base.limit_joints
+    q_stop = base.q[-1]
+    assert min(q_stop[1] - panda.lower[1], panda.upper[1] - q_stop[1]) < 1e-3  # really at it
+    sew = planners["sclerp_sew"].plan(q0, T_goal)
+    assert sew.ok, sew.status
+    assert sew.n_episodes >= 1 and np.any(sew.mode == 2)
+    T_end = panda.fk(sew.q[-1])
+    assert se3.position_distance(T_end, T_goal) < RmrcParams().pos_tol_m
+    assert se3.chordal_distance(T_end, T_goal) < RmrcParams().rot_tol_chordal
+    # every configuration within the limits; outside Mode 2 never closer than eps_out
+    assert np.all(sew.q >= panda.lower) and np.all(sew.q <= panda.upper)
+    margin = np.minimum(sew.q - panda.lower, panda.upper - sew.q).min(axis=1)
+    assert margin.min() >= RmrcParams().eps_out_rad - 1e-9
+    # during Mode 2 the tool holds its pose: the self-motion changes only the SEW angle
+    a, b = sew.episodes[0]
+    T_ep = planners["sclerp_sew"].tool_poses(sew.q[a - 1:b + 1])
+    assert se3.position_distance(T_ep, T_ep[0]).max() < 1e-4
+    psi = planners["sclerp_sew"].sew_angles(sew.q[a - 1:b + 1])
+    assert abs(psi[-1] - psi[0]) > 0.05
+
+
+def test_failures_are_reported_not_raised(panda, planners):
+    q0 = np.array(panda.q_neutral)
+    pl = planners["sclerp_sew"]
+    r = pl.plan(q0, np.full((4, 4), np.nan))
+    assert r.status == "bad_input" and len(r.q) == 1
+    r = pl.plan(np.full(7, np.nan), panda.fk(q0))
+    assert r.status == "bad_input"
+    far = se3.trans(1.5, 0.0, 0.4) @ panda.fk(q0)  # 1.5 m beyond reach
+    r = pl.plan(q0, far)
+    assert not r.ok and r.status in ("joint_limits_mode2", "singular", "iteration_cap")
+    capped = RmrcPlanner(panda, dataclasses.replace(RmrcParams(), max_iterations=20))
+    r = capped.plan(q0, panda.fk(q0) @ se3.trans(0.2, 0.0, 0.0))
+    assert r.status == "iteration_cap" and r.iterations == 20 and len(r.q) == 21

@@ -1,0 +1,63 @@
+"""Time scaling: every sample within the velocity and acceleration limits, path kept."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.common.robot import load_panda
+from stages.plan.timescale import limit_violation, thin_waypoints, time_scale
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_panda()
+
+
+def _curvy_path(panda, n=120):
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    q0 = np.asarray(panda.q_neutral)
+    amp = np.array([1.2, 0.5, 0.9, 0.6, 1.5, 0.7, 2.0])
+    return q0 + amp * np.sin(np.pi * s) * np.array([1, -1, 1, 1, -1, 1, 1]) * (1 + 0.3 * s)
+
+
+def test_every_sample_is_within_the_limits(panda):
+    vlim, alim = np.asarray(panda.velocity_limit), np.asarray(panda.accel_limit)
+    Q = _curvy_path(panda)
+    tr = time_scale([Q[:60], Q[59:], 0.5, Q[::-1]], vlim, alim, sample_dt_s=0.01)
+    v, a = limit_violation(tr.qd, tr.qdd, vlim, alim)
+    assert v <= 1.0 and a <= 1.0
+    assert v > 0.5 or a > 0.5  # time-optimal-ish: the limits are actually used
+    dt = np.diff(tr.t_s)
+    np.testing.assert_allclose(dt, 0.01, atol=1e-9)  # uniform samples
+    # at rest where pieces meet, and the path passes through the piece end points
+    for t_end, Q_end in zip(tr.piece_end_s, [Q[59], Q[-1], Q[-1], Q[0]], strict=True):
+        k = int(np.argmin(np.abs(tr.t_s - t_end)))
+        assert abs(tr.t_s[k] - t_end) < 1e-9
+        np.testing.assert_allclose(tr.q[k], Q_end, atol=1e-12)
+        np.testing.assert_allclose(tr.qd[k], 0.0, atol=1e-9)
+    # the hold keeps still
+    hold = tr.piece == 2
+    assert np.all(tr.qd[hold] == 0.0) and np.ptp(tr.q[hold], axis=0).max() == 0.0
+    # positions stay within the span of the waypoints (PCHIP does not overshoot)
+    assert np.all(tr.q >= Q.min(axis=0) - 1e-12) and np.all(tr.q <= Q.max(axis=0) + 1e-12)
+
+
+def test_samples_follow_the_waypoint_path(panda):
+    Q = _curvy_path(panda, 200)
+    tr = time_scale([Q], np.asarray(panda.velocity_limit), np.asarray(panda.accel_limit))
+    # every sample lies close to the polyline through the waypoints
+    seg_a, seg_b = Q[:-1], Q[1:]
+    worst = 0.0
+    for q in tr.q[::5]:
+        t = np.clip(np.einsum("ij,ij->i", q - seg_a, seg_b - seg_a)
+                    / np.einsum("ij,ij->i", seg_b - seg_a, seg_b - seg_a), 0, 1)
+        worst = max(worst, float(np.min(np.linalg.norm(seg_a + t[:, None] * (seg_b - seg_a) - q,
+                                                       axis=1))))
+    assert worst < 1e-3
+
+
+def test_thin_waypoints_keeps_ends_and_drops_repeats():
+    Q = np.array([[0.0], [1e-6], [0.5], [0.5 + 1e-7], [1.0], [1.0]])
+    out = thin_waypoints(Q, 1e-4)
+    np.testing.assert_array_equal(out[:, 0], [0.0, 0.5, 1.0])
