@@ -173,10 +173,11 @@ def main() -> None:
     for name in ("sclerp_sew", "sclerp_sew_stage"):
         r = both[both.planner == name]
         ok = r[r.status == "success"]
+        by_set = {k: int(v) for k, v in ok.groupby(goals["set"].to_numpy()[ok.goal]).size().items()}
         print(f"\n{name}: Mode 2 used on {int((r.episodes > 0).sum())} goals "
               f"({int((ok.episodes > 0).sum())} of them successful), "
               f"{int(r.episodes.sum())} episodes in all; successes by set: "
-              f"{dict(ok.groupby(goals['set'].to_numpy()[ok.goal]).size())}")
+              f"{by_set}")
     sew_all = both[both.planner == "sclerp_sew"]
     fails = sew_all[sew_all.status != "success"]
     wins = sew_all[sew_all.status == "success"]

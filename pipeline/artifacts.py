@@ -63,13 +63,14 @@ def dumps_canonical(obj: Any) -> bytes:
                       allow_nan=False).encode()
 
 
-def _pose_msg(T: np.ndarray) -> Any:
+def _pose_msg(T: np.ndarray, q: np.ndarray | None = None) -> Any:
     from foxglove.messages import Pose, Quaternion, Vector3
 
     from stages.common.se3 import quat_xyzw_from_R  # shared maths, no robotics in pipeline logic
 
     T = np.asarray(T, dtype=float)
-    q = quat_xyzw_from_R(T[:3, :3])
+    if q is None:
+        q = quat_xyzw_from_R(T[:3, :3])
     return Pose(
         position=Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
         orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
@@ -191,13 +192,17 @@ class McapWriter:
         """
         from foxglove.messages import Color, CubePrimitive, SceneEntity, SceneUpdate, Vector3
 
+        from stages.common.se3 import quat_xyzw_from_R
+
         ents = []
-        for b in boxes:
+        Ts = np.asarray([b["T"] for b in boxes], dtype=float).reshape(-1, 4, 4)
+        quats = quat_xyzw_from_R(Ts[:, :3, :3]) if len(Ts) else np.zeros((0, 4))
+        for b, T, q in zip(boxes, Ts, quats, strict=True):
             sx, sy, sz = (float(v) for v in b["size_m"])
             r, g, bl, a = (float(v) for v in b.get("rgba", (0.7, 0.3, 0.2, 1.0)))
             ents.append(SceneEntity(
                 timestamp=_ts(log_time_ns), frame_id=frame_id, id=str(b["id"]),
-                cubes=[CubePrimitive(pose=_pose_msg(b["T"]), size=Vector3(x=sx, y=sy, z=sz),
+                cubes=[CubePrimitive(pose=_pose_msg(T, q), size=Vector3(x=sx, y=sy, z=sz),
                                      color=Color(r=r, g=g, b=bl, a=a))],
             ))
         self._typed(topic, "SceneUpdateChannel").log(SceneUpdate(entities=ents),
@@ -217,7 +222,7 @@ def _meta_str(v: Any) -> str:
     return v if isinstance(v, str) else dumps_canonical(v).decode()
 
 
-class _JsonDecoderFactory:
+class _JsonDecoderFactory:  # duck-typed mcap DecoderFactory
     def decoder_for(self, message_encoding: str, schema: Any) -> Any:
         if message_encoding != JSON_ENCODING:
             return None

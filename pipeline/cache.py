@@ -75,27 +75,30 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-def _module_files(name: str) -> list[Path]:
+def _module_files(name: str) -> list[tuple[str, Path]]:
+    """``(stable key, path)`` of each source file of a package or module.
+
+    Keys are ``<module>/<path inside the package>`` (``stages.plan/io.py``), so they do not
+    depend on where the code is installed and never collide.
+    """
     spec = importlib.util.find_spec(name)
     if spec is None or spec.origin is None and not spec.submodule_search_locations:
         raise ModuleNotFoundError(f"code module {name!r} not found")
     if spec.submodule_search_locations:
-        files: list[Path] = []
+        files: list[tuple[str, Path]] = []
         for loc in spec.submodule_search_locations:
-            files.extend(sorted(p for p in Path(loc).rglob("*.py") if "__pycache__" not in p.parts))
+            for p in sorted(Path(loc).rglob("*.py")):
+                if "__pycache__" not in p.parts:
+                    files.append((f"{name}/{p.relative_to(loc).as_posix()}", p))
         return files
-    return [Path(spec.origin)]  # type: ignore[arg-type]
+    return [(f"{name}/{Path(spec.origin).name}", Path(spec.origin))]  # type: ignore[arg-type]
 
 
-def code_hashes(modules: Iterable[str], root: Path) -> dict[str, str]:
+def code_hashes(modules: Iterable[str], root: Path | None = None) -> dict[str, str]:
     """sha256 of each source file of the given packages/modules, keyed by a stable name."""
     out: dict[str, str] = {}
     for m in modules:
-        for f in _module_files(m):
-            try:
-                key = f.resolve().relative_to(root.resolve()).as_posix()
-            except ValueError:
-                key = f"{m}:{f.name}"
+        for key, f in _module_files(m):
             out[key] = sha256_file(f)
     return dict(sorted(out.items()))
 

@@ -29,7 +29,8 @@ class JsonLinesHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         try:
             fields = {k: v for k, v in vars(record).items()
-                      if k not in _STD_ATTRS and k not in ("stage", "unit")}
+                      if k not in _STD_ATTRS and k not in ("stage", "unit")
+                      and not k.startswith("_")}  # e.g. Ray's _ray_timestamp_ns
             obj: dict[str, Any] = {
                 "time": _dt.datetime.fromtimestamp(record.created, _dt.UTC).isoformat(),
                 "level": record.levelname,

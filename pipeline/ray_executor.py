@@ -81,16 +81,7 @@ def code_fingerprint(modules: Iterable[str]) -> str:
         >>> code_fingerprint(["pipeline.errors"]) == code_fingerprint(("pipeline.errors",))
         True
     """
-    import importlib.util
-
-    files: dict[str, str] = {}
-    for m in modules:
-        spec = importlib.util.find_spec(m)
-        locs = [Path(p) for p in (spec.submodule_search_locations or [])] if spec else []
-        for f in cache._module_files(m):
-            base = next((loc for loc in locs if f.is_relative_to(loc)), f.parent)
-            files[f"{m}/{f.relative_to(base).as_posix()}"] = cache.sha256_file(f)
-    return cache.code_hash(files)
+    return cache.code_hash(cache.code_hashes(modules))
 
 
 def environment(stage_name: str) -> dict[str, Any]:
@@ -133,8 +124,12 @@ def environment_difference(here: Mapping[str, Any], driver: Mapping[str, Any]) -
 
 @contextlib.contextmanager
 def _env_applied(env: Mapping[str, str]) -> Iterator[None]:
-    """Set ``env`` in this process for the duration (Ray runs one task at a time per worker)."""
-    old = {k: os.environ.get(k) for k in env}
+    """Make this process's ``PIPELINE_*`` variables exactly ``env`` for the duration (Ray runs
+    one task at a time per worker)."""
+    ours = {k for k in os.environ if k.startswith(FORWARD_ENV_PREFIX)}
+    old = {k: os.environ.get(k) for k in ours | set(env)}
+    for k in ours - set(env):
+        del os.environ[k]
     os.environ.update(env)
     try:
         yield
@@ -271,21 +266,22 @@ def _connect(address: str | None, jobs: int) -> None:
 
 def _failure(node_id: str, exc: BaseException) -> UnitResult:
     """A per-unit failure for an exception ``ray.get`` raised."""
+    rerun = "; rerun to finish it"
     if isinstance(exc, ray.exceptions.WorkerCrashedError):
-        why = "the Ray worker died while running the unit"
+        why = "the Ray worker died while running the unit" + rerun
     elif isinstance(exc, ray.exceptions.NodeDiedError | ray.exceptions.OwnerDiedError
                     | ray.exceptions.ObjectLostError | ray.exceptions.LocalRayletDiedError):
-        why = f"the Ray node running the unit was lost ({type(exc).__name__})"
+        why = f"the Ray node running the unit was lost ({type(exc).__name__})" + rerun
     elif isinstance(exc, ray.exceptions.TaskCancelledError):
-        why = "the Ray task was cancelled"
+        why = "the Ray task was cancelled" + rerun
     elif isinstance(exc, ray.exceptions.RayTaskError):
         cause = exc.cause if isinstance(getattr(exc, "cause", None), BaseException) else exc
         first = (str(cause).strip().splitlines() or [""])[0]
         why = f"the Ray task raised {type(cause).__name__}: {first}"
     else:
         first = (str(exc).strip().splitlines() or [""])[0]
-        why = f"Ray failed: {type(exc).__name__}: {first}"
-    return UnitResult(node_id, False, error=f"{why}; rerun to finish it")
+        why = f"Ray failed: {type(exc).__name__}: {first}" + rerun
+    return UnitResult(node_id, False, error=why)
 
 
 class RayExecutor(Executor):
@@ -299,8 +295,10 @@ class RayExecutor(Executor):
         max_retries: Ray's retries of a task whose worker died (0: report it; rerun finishes).
 
     Example:
-        >>> ex = RayExecutor(jobs=2)                                  # doctest: +SKIP
-        >>> ex.submit(run_unit_work, stage, unit, params, project, meta, None, 0).result()
+        >>> ex = RayExecutor(jobs=2)  # doctest: +SKIP
+        >>> ex.submit(run_unit_work, "toy_a", unit, params, project, meta,
+        ...           None, 0).result().ok  # doctest: +SKIP
+        True
     """
 
     def __init__(self, address: str | None = None, jobs: int = 1, *,

@@ -233,7 +233,8 @@ class UnitResult:
 
 def _tmp_name(root: Path, rel: str) -> Path:
     final = root / rel
-    return final.with_name(final.name + f"{TMP_MARK}{os.getpid()}")
+    # keep the suffix last: some writers pick the format from it (matplotlib, pandas)
+    return final.with_name(f"{final.stem}{TMP_MARK}{os.getpid()}{final.suffix}")
 
 
 def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,

@@ -143,3 +143,24 @@ def test_read_instances_rejects_a_damaged_file(tmp_path):
     p.write_bytes(b"not an mcap")
     with pytest.raises(InputError):
         read_instances(p)
+
+
+def test_the_runner_runs_the_stage_and_then_finds_it_fresh(tmp_path, monkeypatch):
+    from pipeline import runner
+
+    monkeypatch.setenv("PIPELINE_STAGES", "stages.instances.stage:InstancesStage")
+    toml = CONFIG.read_text() + """
+[[suites.default.activities]]
+name = "wall_l3_d1"
+recording = "brick_demo_1"
+layout = "wall_l3_straight_y"
+planners = ["sclerp_sew"]
+"""
+    (tmp_path / "pipeline.toml").write_text(toml)
+    rep = runner.run(tmp_path, ["instances"])
+    assert not rep.failed
+    got = read_instances(tmp_path / "outputs/instances/wall_l3_d1.mcap")
+    assert len(got.instances) == 21 and got.layout == "wall_l3_straight_y"
+    assert (tmp_path / "outputs/instances/wall_l3_d1.rrd").stat().st_size > 0
+    again = runner.run(tmp_path, ["instances"])
+    assert again.ran == [] and again.skipped_fresh == ["instances/wall_l3_d1"]

@@ -119,3 +119,14 @@ def test_calculate_sew_change_reaches_the_inner_bound_or_equalises():
     m0 = upper[0] - (q[0] + d)
     m1 = (q[1] + d) - lower[1]
     assert m0 == pytest.approx(m1)  # joints at their limits away by equal amounts
+
+
+def test_generic_axis_path_matches_the_z_fast_path(panda, chain):
+    """A joint about -z (generic Rodrigues path) at -q equals the z joint at q."""
+    pl, ax, tl = chain
+    q = np.array([0.3, -0.5, 0.2, -1.8, 0.4, 1.5, -0.6])
+    ax2 = ax.copy()
+    ax2[3] = [0.0, 0.0, -1.0]
+    q2 = q.copy()
+    q2[3] = -q[3]
+    np.testing.assert_allclose(K.fk_tool(q2, pl, ax2, tl), K.fk_tool(q, pl, ax, tl), atol=1e-14)

@@ -103,3 +103,19 @@ def test_failures_are_reported_not_raised(panda, planners):
     capped = RmrcPlanner(panda, dataclasses.replace(RmrcParams(), max_iterations=20))
     r = capped.plan(q0, panda.fk(q0) @ se3.trans(0.2, 0.0, 0.0))
     assert r.status == "iteration_cap" and r.iterations == 20 and len(r.q) == 21
+
+
+def test_screw_deviation_matches_a_dense_numpy_search():
+    rng = np.random.default_rng(12)
+    T_a = se3.exp6(rng.normal(size=6) * 0.3)
+    T_b = T_a @ se3.exp6(np.r_[0.2, -0.1, 0.15, 0.4, 0.9, -0.3])
+    s = rng.uniform(0, 1, size=25)
+    # poses near the screw, pushed off by known small offsets
+    T_path = T_a @ se3.exp6(s[:, None] * se3.log6(se3.inv(T_a) @ T_b)) @ se3.exp6(
+        rng.normal(size=(25, 6)) * 2e-3)
+    dp, da = screw_deviation(T_path, T_a, T_b)
+    dense = T_a @ se3.exp6(np.linspace(0, 1, 20001)[:, None] * se3.log6(se3.inv(T_a) @ T_b))
+    d = np.linalg.norm(T_path[:, None, :3, 3] - dense[None, :, :3, 3], axis=-1)
+    k = np.argmin(d, axis=1)
+    assert dp == pytest.approx(float(d.min(axis=1).max()), abs=1e-6)
+    assert da == pytest.approx(float(se3.angle_distance(dense[k], T_path).max()), abs=1e-4)

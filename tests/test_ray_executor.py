@@ -202,13 +202,17 @@ def test_ray_worker_with_other_code_is_a_one_line_error(
 
 @pytest.mark.slow  # the module's Ray instance takes 6-20 s to start
 def test_generic_submit_returns_value_or_raises(ray_local: Path) -> None:
-    from pipeline.ray_executor import RayExecutor
+    from pipeline.ray_executor import RayExecutor, _failure
 
     ex = RayExecutor(jobs=2)
     try:
         assert ex.submit(operator.add, 2, 3).result(timeout=60) == 5
-        with pytest.raises(ZeroDivisionError):
+        with pytest.raises(ZeroDivisionError) as raised:
             ex.submit(operator.truediv, 1, 0).result(timeout=60)
+        # the same real Ray exception, met by a unit, becomes that unit's one-line error
+        res = _failure("toy_a/x", raised.value)
+        assert not res.ok and res.node_id == "toy_a/x"
+        assert res.error == "the Ray task raised ZeroDivisionError: division by zero"
     finally:
         ex.shutdown()
     import ray

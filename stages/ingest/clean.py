@@ -204,29 +204,27 @@ def fill_gaps(t: Array, p: Array, q: Array, hold_after: NDArray[np.bool_], param
                          f"{params.max_gap_s:g} s (median interval {nominal * 1e3:.1f} ms)")
     if not gaps.size:
         return t, p, q, src, np.zeros(len(t), dtype=bool), counts
-    T = poses_from_pq(p, q)
-    parts_t, parts_p, parts_q, parts_src, parts_fill = [], [], [], [], []
-    prev = 0
-    for k in gaps:
-        n_new = max(int(round(dt[k] / nominal)) - 1, 1)
-        tau = np.arange(1, n_new + 1) / (n_new + 1)
-        Tm = se3.sclerp(T[k], T[k + 1], tau)
-        qm = _align_to(np.broadcast_to(q[k], (n_new, 4)), se3.quat_wxyz_from_R(Tm[:, :3, :3]))
-        parts_t += [t[prev:k + 1], t[k] + tau * dt[k]]
-        parts_p += [p[prev:k + 1], Tm[:, :3, 3]]
-        parts_q += [q[prev:k + 1], qm]
-        parts_src += [src[prev:k + 1], np.full(n_new, -1, dtype=np.int64)]
-        parts_fill += [np.zeros(k + 1 - prev, dtype=bool), np.ones(n_new, dtype=bool)]
-        counts["gaps_filled"] += 1
-        counts["samples_filled"] += n_new
-        prev = k + 1
-    parts_t.append(t[prev:])
-    parts_p.append(p[prev:])
-    parts_q.append(q[prev:])
-    parts_src.append(src[prev:])
-    parts_fill.append(np.zeros(len(t) - prev, dtype=bool))
-    return (np.concatenate(parts_t), np.concatenate(parts_p), np.concatenate(parts_q),
-            np.concatenate(parts_src), np.concatenate(parts_fill), counts)
+    # All gaps at once: one batched log6 per gap, one batched exp6 for every new sample.
+    n_new = np.maximum(np.round(dt[gaps] / nominal).astype(np.int64) - 1, 1)
+    T_a = poses_from_pq(p[gaps], q[gaps])
+    T_b = poses_from_pq(p[gaps + 1], q[gaps + 1])
+    xi = se3.log6(se3.inv(T_a) @ T_b)                            # (G, 6)
+    owner = np.repeat(np.arange(gaps.size), n_new)                # gap of each new sample
+    j = np.arange(owner.size) - np.repeat(np.cumsum(n_new) - n_new, n_new) + 1
+    tau = j / (n_new[owner] + 1.0)
+    Tm = T_a[owner] @ se3.exp6(tau[:, None] * xi[owner])
+    qm = _align_to(q[gaps][owner], se3.quat_wxyz_from_R(Tm[:, :3, :3]))
+    tm = t[gaps][owner] + tau * dt[gaps][owner]
+    # Insert the new samples after their gap's first sample.
+    at = np.repeat(gaps + 1, n_new)
+    t_out = np.insert(t, at, tm)
+    p_out = np.insert(p, at, Tm[:, :3, 3], axis=0)
+    q_out = np.insert(q, at, qm, axis=0)
+    src_out = np.insert(src, at, -1)
+    filled = np.insert(np.zeros(len(t), dtype=bool), at, True)
+    counts["gaps_filled"] = int(gaps.size)
+    counts["samples_filled"] = int(n_new.sum())
+    return t_out, p_out, q_out, src_out, filled, counts
 
 
 def resample(t: Array, p: Array, q: Array, filled: NDArray[np.bool_], rate_hz: float
@@ -291,5 +289,6 @@ def clean(stream: PoseStream, params: Params) -> Cleaned:
             p, q = smooth(p, q, window)
     counts["smoothing_window_samples"] = window if window >= 3 else 0
     counts["samples_out"] = len(t)
-    dropped = np.setdiff1d(np.arange(len(stream)), keep)
-    return Cleaned(t, p, q, src, filled, dropped.astype(np.int64), counts)
+    kept_mask = np.zeros(len(stream), dtype=bool)
+    kept_mask[keep] = True
+    return Cleaned(t, p, q, src, filled, np.flatnonzero(~kept_mask).astype(np.int64), counts)

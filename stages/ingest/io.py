@@ -140,6 +140,31 @@ def scene_boxes(demo: Demonstration, frame_grid: tuple[int, int] = (1, 1)
     return boxes
 
 
+def write_poses(w: Any, topic: str, log_time_ns: np.ndarray, frame_id: str,
+                position_m: np.ndarray, quat_wxyz: np.ndarray) -> None:
+    """Many ``foxglove.PoseInFrame`` messages at once (quaternions given: no per-message maths).
+
+    Uses ``McapWriter.poses`` when the pipeline provides it; until then it writes through the
+    writer's PoseInFrame channel with the same message layout as ``McapWriter.pose``.
+    """
+    if hasattr(w, "poses"):
+        w.poses(topic, log_time_ns, frame_id, position_m, quat_wxyz)
+        return
+    from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
+
+    ch = w._typed(topic, "PoseInFrameChannel")
+    P, Q, T = position_m.tolist(), quat_wxyz.tolist(), np.asarray(log_time_ns).tolist()
+    for k in range(len(T)):
+        x, y, z = P[k]
+        qw, qx, qy, qz = Q[k]
+        t = T[k]
+        ch.log(PoseInFrame(
+            timestamp=Timestamp(sec=t // 1_000_000_000, nsec=t % 1_000_000_000),
+            frame_id=frame_id,
+            pose=Pose(position=Vector3(x=x, y=y, z=z),
+                      orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), log_time=t)
+
+
 def write_ingest_mcap(path: str | Path, demo: Demonstration, quat_wxyz: np.ndarray,
                       report: Mapping[str, Any], extras: Mapping[str, Any],
                       meta: Mapping[str, Any] | None, frame_grid: tuple[int, int] = (1, 1),
@@ -163,9 +188,9 @@ def write_ingest_mcap(path: str | Path, demo: Demonstration, quat_wxyz: np.ndarr
                DEMO_SCHEMA)
         w.json(REPORT_TOPIC, {**report, **extras}, 0, "ingest.Report", REPORT_SCHEMA)
         w.boxes(SCENE_TOPIC, 0, WORLD_FRAME, scene_boxes(demo, frame_grid))
-        t_ns = np.round(demo.t_s * 1e9).astype(np.int64)
-        for k in range(0, len(t_ns), max(int(pose_stride), 1)):
-            w.pose(POSE_TOPIC, int(t_ns[k]), WORLD_FRAME, demo.T_world_obj[k])
+        step = max(int(pose_stride), 1)
+        write_poses(w, POSE_TOPIC, np.round(demo.t_s[::step] * 1e9).astype(np.int64),
+                    WORLD_FRAME, demo.T_world_obj[::step, :3, 3], quat_wxyz[::step])
         w.metadata("ingest_cleaning", {k: str(v) for k, v in demo.cleaning.items()})
         w.metadata("ingest_source", {
             "format": demo.source_format, "file": str(report.get("source_file", "")),

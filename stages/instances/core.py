@@ -238,12 +238,13 @@ def build_instances(
     _check_scene(spec, T_O2, src_objects, boxes, params)
     size = (float(spec.object_size_m[0]), float(spec.object_size_m[1]),
             float(spec.object_size_m[2]))
+    ijk = goals.ijk.tolist()
+    O1, O2, bases = list(T_O1), list(T_O2), list(assignment.T_world_base)
     instances = [
-        TaskInstance(index=i, i=int(goals.ijk[i, 0]), j=int(goals.ijk[i, 1]),
-                     k=int(goals.ijk[i, 2]), T_world_O1=T_O1[i], T_world_O2=T_O2[i],
-                     T_world_base=assignment.T_world_base[i], object_size_m=size,
-                     source=labels[i])
-        for i in range(n)
+        TaskInstance(index=n, i=ijk[n][0], j=ijk[n][1], k=ijk[n][2], T_world_O1=O1[n],
+                     T_world_O2=O2[n], T_world_base=bases[n], object_size_m=size,
+                     source=labels[n])
+        for n in range(len(ijk))
     ]
     return ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
                              unreachable=unreachable, layout=spec.name, frame=frame,

@@ -65,12 +65,13 @@ def _xyz_yaw(T: np.ndarray) -> list[float]:
 
 
 def instance_record(inst: TaskInstance, unreachable: str | None) -> dict[str, Any]:
-    """The ``/instances`` record of one instance."""
+    """The ``/instances`` record of one instance (poses as arrays: the MCAP writer's JSON
+    conversion turns a whole array into lists in one call)."""
     return {
         "index": inst.index, "i": inst.i, "j": inst.j, "k": inst.k,
-        "T_world_O1": np.asarray(inst.T_world_O1).tolist(),
-        "T_world_O2": np.asarray(inst.T_world_O2).tolist(),
-        "T_world_base": np.asarray(inst.T_world_base).tolist(),
+        "T_world_O1": np.asarray(inst.T_world_O1, dtype=float),
+        "T_world_O2": np.asarray(inst.T_world_O2, dtype=float),
+        "T_world_base": np.asarray(inst.T_world_base, dtype=float),
         "object_size_m": list(inst.object_size_m), "source": inst.source,
         "unreachable": unreachable,
         "O1_xyz_yaw_deg": _xyz_yaw(inst.T_world_O1), "O2_xyz_yaw_deg": _xyz_yaw(inst.T_world_O2),
@@ -78,15 +79,16 @@ def instance_record(inst: TaskInstance, unreachable: str | None) -> dict[str, An
 
 
 def to_dict(acts: ActivityInstances) -> dict[str, Any]:
-    """Everything in :class:`ActivityInstances` as JSON-able lists."""
+    """Everything in :class:`ActivityInstances` as a dict of JSON-able values and arrays
+    (``pipeline.artifacts.to_jsonable`` makes it plain JSON)."""
     reasons = dict(acts.unreachable)
     return {
         "kind": acts.kind, "layout": acts.layout, "frame": acts.frame,
         "instances": [instance_record(i, reasons.get(i.index)) for i in acts.instances],
-        "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box).tolist(),
+        "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box, dtype=float),
                           "size_m": list(b.size_m), "role": b.role} for b in acts.static_boxes],
         "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
-        "base_poses": np.asarray(acts.base_poses).tolist(),
+        "base_poses": np.asarray(acts.base_poses, dtype=float),
     }
 
 

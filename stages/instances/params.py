@@ -355,9 +355,15 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
         if (not isinstance(v, list) or any(not isinstance(p, (list, tuple)) or len(p) != 2
                                            for p in v)):
             raise _err(where, f"vertices_m must be a list of [x, y] pairs, got {v!r}")
-        kw["closed"] = bool(table.get("closed", False))
+        closed = table.get("closed", False)
+        if not isinstance(closed, bool):
+            raise _err(where, f"closed must be true or false, got {closed!r}")
+        kw["closed"] = closed
         if len(v) < (3 if kw["closed"] else 2):
             raise _err(where, f"vertices_m needs at least {3 if kw['closed'] else 2} vertices")
+        if any(isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x)
+               for p in v for x in p):
+            raise _err(where, "vertices_m must hold finite numbers")
         kw["vertices_m"] = tuple((float(p[0]), float(p[1])) for p in v)
         kw["z_m"] = _num(table, "z_m", size[2] / 2.0, where)
     return LayoutSpec(**kw)

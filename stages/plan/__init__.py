@@ -1,0 +1,1 @@
+"""Plan stage: ScLERP + RMRC joint plans with SEW self-motion (sclerp_sew) and its baseline."""

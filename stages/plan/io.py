@@ -99,7 +99,7 @@ def read_plan(path: str | Path) -> ActivityPlan:
         instances = [InstancePlan.from_dict(d) for _t, d in recs]
         plan = ActivityPlan(
             head["activity"], head["planner"], head["kind"],
-            tuple(float(x) for x in head["object_size_m"]),
+            _size3(head["object_size_m"]),
             np.asarray(head["T_obj_tcp"], dtype=float), head["failure_policy"], instances,
         )
     except (KeyError, TypeError, ValueError) as exc:
@@ -110,9 +110,14 @@ def read_plan(path: str | Path) -> ActivityPlan:
     return plan
 
 
+def _size3(v) -> tuple[float, float, float]:
+    x, y, z = (float(a) for a in v)
+    return (x, y, z)
+
+
 def csv_table(plan: ActivityPlan) -> np.ndarray:
     """(K, 17) rows ``t_s, q1..q7, qd1..qd7, gripper, instance`` of the whole activity."""
-    rows = []
+    rows: list[np.ndarray] = []
     t_off = 0.0
     for p in plan.instances:
         tr = p.trajectory

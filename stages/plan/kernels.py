@@ -53,34 +53,52 @@ def _rot_axis(axis: np.ndarray, q: float, out: np.ndarray) -> None:
 
 @njit(cache=True)
 def fk_frames(q, placements, axes, T_last_tcp, Tj, T_tcp):
-    """Joint frames ``Tj`` (n, 4, 4) (after each joint's rotation) and tool pose ``T_tcp``."""
+    """Joint frames ``Tj`` (n, 4, 4) (after each joint's rotation) and tool pose ``T_tcp``.
+
+    ``Tj[i] = Tj[i-1] @ placements[i] @ Rot(axes[i], q[i])``; a joint about its own z axis
+    (every Panda joint) takes a fast path that mixes two columns instead of a 3x3 product.
+    """
     n = q.shape[0]
     R = np.empty((3, 3))
-    A = np.eye(4)
-    B = np.empty((4, 4))
+    B = np.empty((3, 4))
     for i in range(n):
-        # B = A @ placement_i
         P = placements[i]
-        for r in range(3):
-            for c in range(4):
-                B[r, c] = A[r, 0] * P[0, c] + A[r, 1] * P[1, c] + A[r, 2] * P[2, c]
-            B[r, 3] += A[r, 3]
-        _rot_axis(axes[i], q[i], R)
-        for r in range(3):
-            for c in range(3):
-                Tj[i, r, c] = B[r, 0] * R[0, c] + B[r, 1] * R[1, c] + B[r, 2] * R[2, c]
-            Tj[i, r, 3] = B[r, 3]
+        if i == 0:
+            for r in range(3):
+                for c in range(4):
+                    B[r, c] = P[r, c]
+        else:
+            for r in range(3):
+                a0, a1, a2, a3 = Tj[i - 1, r, 0], Tj[i - 1, r, 1], Tj[i - 1, r, 2], Tj[i - 1, r, 3]
+                for c in range(4):
+                    B[r, c] = a0 * P[0, c] + a1 * P[1, c] + a2 * P[2, c]
+                B[r, 3] += a3
+        ax = axes[i]
+        if ax[0] == 0.0 and ax[1] == 0.0 and ax[2] == 1.0:
+            c_ = np.cos(q[i])
+            s_ = np.sin(q[i])
+            for r in range(3):
+                b0, b1 = B[r, 0], B[r, 1]
+                Tj[i, r, 0] = c_ * b0 + s_ * b1
+                Tj[i, r, 1] = c_ * b1 - s_ * b0
+                Tj[i, r, 2] = B[r, 2]
+                Tj[i, r, 3] = B[r, 3]
+        else:
+            _rot_axis(ax, q[i], R)
+            for r in range(3):
+                for c in range(3):
+                    Tj[i, r, c] = B[r, 0] * R[0, c] + B[r, 1] * R[1, c] + B[r, 2] * R[2, c]
+                Tj[i, r, 3] = B[r, 3]
         Tj[i, 3, 0] = 0.0
         Tj[i, 3, 1] = 0.0
         Tj[i, 3, 2] = 0.0
         Tj[i, 3, 3] = 1.0
-        A = Tj[i]
+    L = n - 1
     for r in range(3):
         for c in range(4):
-            T_tcp[r, c] = A[r, 0] * T_last_tcp[0, c] + A[r, 1] * T_last_tcp[1, c] + (
-                A[r, 2] * T_last_tcp[2, c]
-            )
-        T_tcp[r, 3] += A[r, 3]
+            T_tcp[r, c] = (Tj[L, r, 0] * T_last_tcp[0, c] + Tj[L, r, 1] * T_last_tcp[1, c]
+                           + Tj[L, r, 2] * T_last_tcp[2, c])
+        T_tcp[r, 3] += Tj[L, r, 3]
     T_tcp[3, 0] = 0.0
     T_tcp[3, 1] = 0.0
     T_tcp[3, 2] = 0.0
@@ -492,6 +510,68 @@ def calculate_sew_change(q, ndir, lower, upper, eps_in, max_dpsi, min_gain):
     return best_d, True
 
 
+# ----------------------------------------------------------------------------- diagnostics
+@njit(cache=True)
+def screw_deviation_kernel(T_path, T_a, xi, grid_points, refine_iterations):
+    """Per pose: (position, angle) distance to the screw ``T_a exp(s xi)``, s in [0, 1].
+
+    The ``s`` of least position distance is found on a grid and refined by golden-section
+    search; the angle is taken to the screw pose at that ``s``. Returns (N, 2).
+    """
+    N = T_path.shape[0]
+    out = np.empty((N, 2))
+    E = np.empty((4, 4))
+    S = np.empty((4, 4))
+    xs = np.empty(6)
+    G = np.empty((grid_points, 3))
+    for g in range(grid_points):
+        s = g / (grid_points - 1.0)
+        for i in range(6):
+            xs[i] = s * xi[i]
+        exp6_into(xs, E)
+        matmul4(T_a, E, S)
+        G[g, 0], G[g, 1], G[g, 2] = S[0, 3], S[1, 3], S[2, 3]
+    for k in range(N):
+        px, py, pz = T_path[k, 0, 3], T_path[k, 1, 3], T_path[k, 2, 3]
+        best = 0
+        bd = 1e300
+        for g in range(grid_points):
+            d = (G[g, 0] - px) ** 2 + (G[g, 1] - py) ** 2 + (G[g, 2] - pz) ** 2
+            if d < bd:
+                bd = d
+                best = g
+        lo = max(best - 1, 0) / (grid_points - 1.0)
+        hi = min(best + 1, grid_points - 1) / (grid_points - 1.0)
+        for _ in range(refine_iterations):
+            m1 = lo + 0.382 * (hi - lo)
+            m2 = hi - 0.382 * (hi - lo)
+            d12 = np.empty(2)
+            for j, m in enumerate((m1, m2)):
+                for i in range(6):
+                    xs[i] = m * xi[i]
+                exp6_into(xs, E)
+                matmul4(T_a, E, S)
+                d12[j] = (S[0, 3] - px) ** 2 + (S[1, 3] - py) ** 2 + (S[2, 3] - pz) ** 2
+            if d12[0] < d12[1]:
+                hi = m2
+            else:
+                lo = m1
+        m = 0.5 * (lo + hi)
+        for i in range(6):
+            xs[i] = m * xi[i]
+        exp6_into(xs, E)
+        matmul4(T_a, E, S)
+        out[k, 0] = np.sqrt((S[0, 3] - px) ** 2 + (S[1, 3] - py) ** 2 + (S[2, 3] - pz) ** 2)
+        # angle of R_s^T R_k from its trace
+        tr = 0.0
+        for r in range(3):
+            for c in range(3):
+                tr += S[r, c] * T_path[k, r, c]
+        ca = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+        out[k, 1] = np.arccos(ca)
+    return out
+
+
 # ----------------------------------------------------------------------------- the planner
 @njit(cache=True)
 def _cap_twist(V, Tc, max_m, max_rad):
@@ -690,11 +770,24 @@ def plan_leg(
                 break
             d, ok = calculate_sew_change(q, ndir, lower, upper, eps_in, max_dpsi_rad,
                                          min_margin_gain_rad)
-            if ok and d == 0.0:
-                # already inside the inner bound: the step itself is too long; shorten it
+            if ok and abs(d) < psi_tol_rad:
+                # (nearly) inside the inner bound already: the step itself is too long
+                stuck = False
                 while _outside(q, dq, lower, upper, eps_out):
+                    big = 0.0
+                    for j in range(n):
+                        big = max(big, abs(dq[j]))
+                    if big <= min_step_rad:
+                        stuck = True
+                        break
                     for j in range(n):
                         dq[j] /= step_divisor
+                if stuck:
+                    status = STATUS_MODE2_BLOCKED
+                    for j in range(n):
+                        if q[j] + dq[j] < lower[j] + eps_out or q[j] + dq[j] > upper[j] - eps_out:
+                            mask |= 1 << j
+                    break
             elif not ok:
                 status = STATUS_MODE2_BLOCKED
                 for j in range(n):

@@ -123,7 +123,7 @@ class Params:
     accel_scale: float = 0.9
     sample_dt_s: float = 0.01
     gripper_dwell_s: float = 0.5
-    toppra_gridpoints: int = 400
+    toppra_gridpoints: int = 200
     q_start: tuple[float, ...] | None = None
     tile_trailing_edge: str = "auto"
     mcap_stride: int = 5

@@ -190,7 +190,9 @@ def plan_instance(
             joints = r.limit_joints
             msg = {
                 "joint_limit": f"joint(s) {list(joints)} at their limits",
-                "joint_limits_mode2": f"joint(s) {list(joints)} at limits; no SEW motion helps",
+                "joint_limits_mode2": f"joint(s) {list(joints)} at limits; no SEW motion helps"
+                + (" (the elbow joint 4 is fixed by the shoulder-wrist distance)"
+                   if 4 in joints else ""),
                 "iteration_cap": f"{r.iterations} iterations without reaching the goal",
                 "singular": "singular Jacobian or undefined SEW angle",
                 "bad_input": "non-finite configuration or goal",
@@ -244,14 +246,11 @@ def timed_trajectory(legs: list[LegPlan], panda, params: Params) -> TimedTraject
         for a, b in _mode_runs(mode):
             pieces.append(leg.q[a:b + 1])
             piece_leg.append(i)
-        if leg.name == "approach":
-            events_after[len(pieces) - 1] = "close"
-            pieces.append(float(params.gripper_dwell_s))
-            piece_leg.append(-1)
-        elif i == last_carrying:
-            events_after[len(pieces) - 1] = "open"
-            pieces.append(float(params.gripper_dwell_s))
-            piece_leg.append(-1)
+        for event, due in (("close", leg.name == "approach"), ("open", i == last_carrying)):
+            if due:
+                events_after[len(pieces) - 1] = event
+                pieces.append(float(params.gripper_dwell_s))
+                piece_leg.append(-1)
     timed = time_scale(pieces, vlim, alim, sample_dt_s=params.sample_dt_s,
                        gridpoints=params.toppra_gridpoints)
     gripper = [(float(timed.piece_end_s[p]), ev) for p, ev in sorted(events_after.items())]
@@ -303,5 +302,6 @@ def plan_activity(
                 stopped = True
         if progress is not None:
             progress.advance()
-    return ActivityPlan(activity, planner, kind, tuple(float(x) for x in object_size_m),
+    lx, by, hz = (float(x) for x in object_size_m)
+    return ActivityPlan(activity, planner, kind, (lx, by, hz),
                         np.asarray(T_obj_tcp, dtype=float), params.failure_policy, plans)

@@ -80,7 +80,8 @@ def screw_deviation(
 
     For each pose, the screw parameter ``s`` of least position distance to
     ``T_a exp(s log(inv(T_a) T_b))`` is found on a grid and refined by golden-section search
-    (all poses at once); the angle is measured to the screw pose at that ``s``.
+    (compiled: :func:`stages.plan.kernels.screw_deviation_kernel`); the angle is measured to
+    the screw pose at that ``s``.
 
     Example:
         >>> T_b = se3.trans(0.3, 0.0, 0.0)
@@ -88,25 +89,13 @@ def screw_deviation(
         >>> [round(x, 6) for x in screw_deviation(path, np.eye(4), T_b)]
         [0.002, 0.0]
     """
-    T_path = np.asarray(T_path, dtype=float).reshape(-1, 4, 4)
+    T_path = np.ascontiguousarray(np.asarray(T_path, dtype=float).reshape(-1, 4, 4))
+    if len(T_path) == 0:
+        return 0.0, 0.0
     xi = se3.log6(se3.inv(T_a) @ T_b)
-    grid = np.linspace(0.0, 1.0, grid_points)
-    P = (T_a @ se3.exp6(grid[:, None] * xi))[:, :3, 3]
-    d = np.linalg.norm(T_path[:, None, :3, 3] - P[None], axis=-1)
-    k = np.argmin(d, axis=1)
-    lo = grid[np.maximum(k - 1, 0)]
-    hi = grid[np.minimum(k + 1, grid_points - 1)]
-
-    def dist(s: Array) -> Array:
-        return se3.position_distance(T_a @ se3.exp6(s[:, None] * xi), T_path)
-
-    for _ in range(refine_iterations):
-        m1, m2 = lo + 0.382 * (hi - lo), hi - 0.382 * (hi - lo)
-        left = dist(m1) < dist(m2)
-        lo, hi = np.where(left, lo, m1), np.where(left, m2, hi)
-    T_s = T_a @ se3.exp6((0.5 * (lo + hi))[:, None] * xi)
-    return (float(se3.position_distance(T_s, T_path).max(initial=0.0)),
-            float(se3.angle_distance(T_s, T_path).max(initial=0.0)))
+    d = kernels.screw_deviation_kernel(T_path, np.ascontiguousarray(T_a, dtype=float), xi,
+                                       grid_points, refine_iterations)
+    return float(d[:, 0].max()), float(d[:, 1].max())
 
 
 class RmrcPlanner:

@@ -6,9 +6,9 @@ activity's recording and the activity's instances. The core
 guiding poses to each instance, writes the MCAP and CSV (:mod:`stages.plan.io`) and the
 Rerun recording (recording id = the activity; entities under ``/<planner>/plan/...``):
 
-* ``robot_tf/<joint>`` + ``robot_base``: the Panda (Rerun's URDF loader) moving through
-  every planned configuration on the ``plan_step`` timeline (failed legs included, up to
-  where they stopped);
+* ``robot_tf/<joint>`` + ``robot_base``: the Panda (Rerun's URDF loader; its meshes under
+  ``/<planner>/panda_plan``) moving through every planned configuration on the
+  ``plan_step`` timeline (failed legs included, up to where they stopped);
 * ``tool_path/<index>``: the tool path of each instance (world frame);
 * ``goals`` / ``sources``: the objects' goal and pick-up poses;
 * ``margin/joint<k>``: each joint's distance to its nearest limit [rad];
@@ -146,16 +146,39 @@ class PlanStage(Stage):
         return {"instances": rows}
 
 
+#: Robot name in the URDF given to Rerun: its meshes go to ``/<planner>/panda_plan/...`` (the
+#: simulate stage uses ``panda_sim``), so the two stages' robots do not collide when merged.
+RERUN_ROBOT_NAME = "panda_plan"
+
+
+def _rerun_urdf() -> Path:
+    """The Panda URDF (absolute mesh paths) with its robot renamed :data:`RERUN_ROBOT_NAME`."""
+    import hashlib
+    import tempfile
+
+    from stages.common import panda_assets
+
+    text = panda_assets.urdf_for_pybullet().read_text().replace(
+        '<robot name="panda"', f'<robot name="{RERUN_ROBOT_NAME}"', 1)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    out = Path(tempfile.gettempdir()) / f"{RERUN_ROBOT_NAME}_{digest}.urdf"
+    if not out.exists():
+        fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".urdf.tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, out)
+    return out
+
+
 def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Params) -> None:
     """Write the plan's ``.rrd`` (see the module docstring)."""
     import rerun as rr
     import rerun.urdf as ru
 
     from pipeline.artifacts import open_rrd
-    from stages.common import panda_assets, se3
+    from stages.common import se3
     from stages.plan.rmrc import RmrcPlanner
 
-    os.environ.setdefault("ROS_PACKAGE_PATH", panda_assets.ros_package_path())
     planner = plan.planner
     root = f"/{planner}/plan"
     frame_prefix = f"{planner}/plan/"
@@ -185,8 +208,8 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
     with open_rrd(path, recording_id) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         tree = ru.UrdfTree.from_file_path(
-            panda_assets.urdf_for_pybullet(), entity_path_prefix=f"{planner}/plan",
-            frame_prefix=frame_prefix, static_transform_entity_path=f"{root}/robot_tf_static")
+            _rerun_urdf(), entity_path_prefix=planner, frame_prefix=frame_prefix,
+            static_transform_entity_path=f"{root}/robot_tf_static")
         tree.log_urdf_to_recording(rec)
         for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances], (0, 160, 0)),
                                ("sources", [i.T_world_O1 for i in acts.instances],

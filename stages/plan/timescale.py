@@ -111,7 +111,7 @@ def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int)
 
     toppra.setup_logging("WARNING")
     path, ss = _pchip_path(Q)
-    n_grid = int(min(gridpoints, max(20, 4 * len(Q))))
+    n_grid = int(min(gridpoints, max(30, 2 * len(Q))))
     grid = np.linspace(0.0, ss[-1], n_grid)
     cons = [
         constraint.JointVelocityConstraint(np.c_[-vlim, vlim]),
@@ -172,7 +172,12 @@ def time_scale(
     """
     vlim = np.asarray(velocity_limit, dtype=float)
     alim = np.asarray(accel_limit, dtype=float)
-    ts, qs, qds, qdds, pid, ends = [], [], [], [], [], []
+    ts: list[Array] = []
+    qs: list[Array] = []
+    qds: list[Array] = []
+    qdds: list[Array] = []
+    pid: list[NDArray[np.int64]] = []
+    ends: list[float] = []
     t_off = 0.0
     q_last = None
     for i, Q in enumerate(pieces):
@@ -194,7 +199,7 @@ def time_scale(
             else:
                 t_loc, q, qd, qdd = _scale_piece(W, vlim, alim, sample_dt_s, gridpoints)
         start = 1 if ts else 0  # the first sample repeats the previous piece's last one
-        ts.append(t_off + t_loc[start:])
+        ts.append(np.asarray(t_off + t_loc[start:], dtype=np.float64))
         qs.append(q[start:])
         qds.append(qd[start:])
         qdds.append(qdd[start:])

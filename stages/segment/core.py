@@ -108,7 +108,8 @@ def segment_boundaries(T_world_obj: Array, params: Params) -> tuple[NDArray[np.i
         ends, calls = kernels.segment_faithful(Pk, Qk, Rk, prm, iprm)
     else:
         ends, calls = kernels.segment_fast(Pk, Qk, Rk, prm, iprm, params.fast_watch,
-                                           params.fast_watch_margin, params.fast_watch_max)
+                                           params.fast_watch_margin, params.fast_watch_max,
+                                           params.fast_exact_below, params.fast_tail_m)
     return kept[ends], kept, int(calls)
 
 

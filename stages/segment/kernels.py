@@ -21,9 +21,15 @@ Both search strategies call the same ``_nearest`` so they can only differ in *wh
   screw whose cost grows with N as kinlib's does).
 * ``fast``: exponential probing ``e = s+1, s+2, s+4, ...`` until ``P`` fails, bisection
   between the last passing and the first failing probe, then a confirmation sweep over every
-  ``e`` before that boundary that checks, for that ``e``, the newest samples and the
-  ``watch`` samples with the smallest margins seen in the passing probes (plus every sample
-  that made a probe fail). A failure found this way is a real failure of ``P`` (a failing
+  ``e`` before that boundary. When the candidate segment is short (at most ``exact_below``
+  samples, where a full check of every ``e`` costs no more than the watch list) the sweep
+  evaluates ``P`` fully and the result is exact. Otherwise it checks, for each ``e``, the end
+  sample, the ``watch`` samples with the smallest margins seen in the passing probes, every
+  sample that made a probe fail, and every sample closer to its predecessor than two search
+  tolerances plus ``min_dt_step`` times the path length (such a pair can stop at the same
+  probe of the nearest-pose search, i.e. stagnate, for any screw), and the two samples before
+  the end and any others within ``tail_m`` of the end pose (noisy samples around the end project onto the bracket edge at
+  ``t ~ 1`` together). A failure found this way is a real failure of ``P`` (a failing
   ``k`` fails the whole predicate), so the sweep can only move the boundary earlier, to where
   the faithful loop stops. Cost: ``O(L log L + L * watch)`` per segment. It equals the
   faithful result whenever ``P(s, .)`` first fails at a sample the sweep watches; the tests
@@ -47,6 +53,10 @@ import numpy as np
 _SERIES_RAD = 1e-2
 #: Size of the packed screw coefficient vector.
 _NC = 21
+#: The confirmation sweep re-checks at least _TAIL_MIN and at most _TAIL_MAX samples before
+#: each end (those within ``tail_m`` of it).
+_TAIL_MIN = 2
+_TAIL_MAX = 16
 #: ``t_prev`` sentinel meaning "no stagnation test for this sample".
 _NO_TEST = 2.0
 #: Cost modes.
@@ -338,7 +348,7 @@ def _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr, ca
 
 
 @nb.njit(cache=True)
-def _check_subset(P, Q, R, s, e, ks, nks, prm, iprm, c, grid, pq, calls):
+def _check_subset(P, Q, R, s, e, ks, nks, prm, iprm, c, grid, pq, calls, tail_m):
     """Evaluate the conditions of P(s, e) for the samples ``ks[:nks]`` (<= e) and for e."""
     max_p, max_r, min_dt, tol_m, btol = prm[0], prm[1], prm[2], prm[3], prm[4]
     cost_mode, n_coarse, incr, skip_end = iprm[0], iprm[1], iprm[2] != 0, iprm[4] != 0
@@ -359,7 +369,36 @@ def _check_subset(P, Q, R, s, e, ks, nks, prm, iprm, c, grid, pq, calls):
             t_prev = -1.0
         if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
             return True
+    # the samples just before e: near the end pose their t can saturate at the bracket edge
+    k = e - 1
+    while k > s and k > e - 1 - _TAIL_MAX:
+        if k < e - _TAIL_MIN and math.sqrt((P[k, 0] - P[e, 0]) ** 2 + (P[k, 1] - P[e, 1]) ** 2
+                                           + (P[k, 2] - P[e, 2]) ** 2) >= tail_m:
+            break
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
+        if k - 1 > s:
+            t_prev, _, _ = _nearest(c, grid, P[k - 1], Q[k - 1], cost_mode, n_coarse, tol_m,
+                                    btol, pq)
+            calls[0] += 1
+        else:
+            t_prev = -1.0
+        calls[0] += 1
+        if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
+            return True
+        k -= 1
     return False
+
+
+@nb.njit(cache=True)
+def _pair_dist(P, Q, k, cost_mode):
+    """Distance of sample k from k-1 in the units of the nearest-pose cost."""
+    dp = math.sqrt((P[k, 0] - P[k - 1, 0]) ** 2 + (P[k, 1] - P[k - 1, 1]) ** 2
+                   + (P[k, 2] - P[k - 1, 2]) ** 2)
+    if cost_mode == COST_POSITION:
+        return dp
+    dot = abs(Q[k, 0] * Q[k - 1, 0] + Q[k, 1] * Q[k - 1, 1] + Q[k, 2] * Q[k - 1, 2]
+              + Q[k, 3] * Q[k - 1, 3])
+    return dp + math.sqrt(max(0.0, 2.0 - 2.0 * dot))
 
 
 @nb.njit(cache=True)
@@ -408,13 +447,14 @@ def segment_faithful(P, Q, R, prm, iprm):
 
 
 @nb.njit(cache=True)
-def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max):
+def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max, exact_below, tail_m):
     """Probe, bisect and confirm (see module docstring). Returns (ends, nearest-call count)."""
     n = P.shape[0]
     n_coarse = iprm[1]
     last_passing = iprm[3] != 0
-    max_p, max_r, min_dt = prm[0], prm[1], prm[2]
+    max_p, max_r, min_dt, tol_m = prm[0], prm[1], prm[2], prm[3]
     incr = iprm[2] != 0
+    cost_mode = iprm[0]
     c = np.empty(_NC)
     grid = np.empty((n_coarse + 1, 7))
     pq = np.empty(7)
@@ -425,7 +465,7 @@ def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max):
     sgn = np.zeros(n, dtype=np.int64)
     probed = np.zeros(n, dtype=np.bool_)
     watch_max = max(watch_max, watch)
-    ks = np.empty(watch_max + 64, dtype=np.int64)
+    ks = np.empty(watch_max + 64 + n, dtype=np.int64)
     calls = np.zeros(1, dtype=np.int64)
     ends = np.empty(n, dtype=np.int64)
     n_ends = 0
@@ -493,12 +533,29 @@ def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max):
             for j in range(n_fail_k):
                 ks[nk] = fail_ks[j]
                 nk += 1
-            for e in range(s + 2, e_b):
-                if probed[e]:
-                    continue
-                if _check_subset(P, Q, R, s, e, ks, nk, prm, iprm, c, grid, pq, calls):
-                    e_b = e
-                    break
+            # pairs that can share a nearest t whatever the screw: closer than two search
+            # tolerances plus the stagnation step along the path (both can stop at one probe)
+            path = 0.0
+            for k in range(s + 1, e_b):
+                path += _pair_dist(P, Q, k, cost_mode)
+            close = 2.0 * tol_m + min_dt * path
+            for k in range(s + 2, e_b):
+                if _pair_dist(P, Q, k, cost_mode) < close:
+                    ks[nk] = k
+                    nk += 1
+            if e_b - s > exact_below:
+                for e in range(s + 2, e_b):
+                    if not probed[e] and _check_subset(P, Q, R, s, e, ks, nk, prm, iprm, c,
+                                                       grid, pq, calls, tail_m):
+                        e_b = e
+                        break
+            # a short candidate (also one the subset sweep just shortened): check fully
+            if e_b - s <= exact_below:
+                for e in range(s + 2, e_b):
+                    if not probed[e] and _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq,
+                                                     t_arr, dp_arr, dr_arr, calls) >= 0:
+                        e_b = e
+                        break
         for j in range(n_probed):
             probed[probed_list[j]] = False
 

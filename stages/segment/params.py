@@ -52,6 +52,11 @@ class Params:
             end index between its probes (see :mod:`stages.segment.kernels`).
         fast_watch_margin: ... plus every sample whose normalised margin is below this ...
         fast_watch_max: ... up to this many samples in all.
+        fast_exact_below: fast mode: a candidate segment of at most this many (kept) samples
+            is confirmed by checking every end index fully (exact, and no dearer than the
+            watch list for short segments).
+        fast_tail_m: fast mode: the sweep also re-checks the samples within this distance [m]
+            of each end pose.
         roi_mode: ``"fixed"`` radius per task kind, or ``"scale"``: ``roi_scale_alpha`` times
             the distance between O1 and O2.
         roi_radius_brick_m: ROI radius for a brick [m].
@@ -84,6 +89,8 @@ class Params:
     fast_watch: int = 6
     fast_watch_margin: float = 0.25
     fast_watch_max: int = 32
+    fast_exact_below: int = 32
+    fast_tail_m: float = 0.01
     roi_mode: str = "fixed"
     roi_radius_brick_m: float = 0.30
     roi_radius_tile_m: float = 0.43

@@ -258,6 +258,7 @@ def execute(
     p = world.params
     pb, c, dt = world.pb, world.cid, p.dt_s
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
 
     q_now = world.joint_positions()
     jump = float(np.max(np.abs(q_now[:7] - q[0])))
@@ -377,5 +378,6 @@ def execute(
         T_tcp_held=np.asarray(rec_held).reshape(len(rec_t), 4, 4), T_tcp_ref=T_tcp_ref,
         contacts=contacts.finish(), grip_events=tuple(grip_events),
         t_release_s=t_release, t_grip_ref_s=t_grip_ref, t_end_s=world.time_s,
-        reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0, n_steps=n_ticks,
+        reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0,
+        cpu_time_s=time.process_time() - cpu0, n_steps=n_ticks,
     )

@@ -252,7 +252,8 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
                 if len(tr.t_s) == 0:
                     continue
                 times = rr.TimeColumn(TIMELINE, duration=tr.t_s)
-                rec.send_columns(f"{root}/robot_base", indexes=[times], columns=rr.Transform3D.columns(
+                rec.send_columns(
+                    f"{root}/robot_base", indexes=[times], columns=rr.Transform3D.columns(
                     translation=np.repeat(base[None, :3, 3], len(tr.t_s), axis=0),
                     quaternion=np.repeat(_quat_xyzw(base)[None], len(tr.t_s), axis=0),
                     parent_frame=["tf#/"] * len(tr.t_s),

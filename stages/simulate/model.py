@@ -158,6 +158,7 @@ class ExecutionTrace:
         t_end_s: sim time at the end (after settling) [s].
         reset_jump_rad: largest joint jump made to start the trajectory (0 = none).
         wall_time_s: wall-clock time spent stepping [s].
+        cpu_time_s: CPU time of this process spent stepping [s] (robust to a busy machine).
         n_steps: control ticks simulated.
     """
 
@@ -175,6 +176,7 @@ class ExecutionTrace:
     t_end_s: float
     reset_jump_rad: float
     wall_time_s: float
+    cpu_time_s: float
     n_steps: int
 
 

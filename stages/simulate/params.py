@@ -91,7 +91,7 @@ class Params:
 
     physics_hz: float = 240.0
     num_substeps: int = 1
-    num_solver_iterations: int = 50
+    num_solver_iterations: int = 30
     gravity_mps2: float = 9.81
     position_gain: float = 0.3
     velocity_gain: float = 1.0
@@ -145,13 +145,16 @@ class Params:
                     "vacuum_max_force_n", "vacuum_max_moment_nm")
         for name in positive:
             if not float(getattr(self, name)) > 0.0:
-                raise ValueError(f"[stages.simulate] {name} must be > 0, got {getattr(self, name)}")
+                raise ValueError(
+                    f"[stages.simulate] {name} must be > 0, got {getattr(self, name)}")
         for name in ("num_substeps", "num_solver_iterations", "contact_check_every"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"[stages.simulate] {name} must be >= 1, got {getattr(self, name)}")
+                raise ValueError(
+                    f"[stages.simulate] {name} must be >= 1, got {getattr(self, name)}")
         for name in ("settle_s", "grip_settle_s", "tile_support_hold_s"):
             if float(getattr(self, name)) < 0.0:
-                raise ValueError(f"[stages.simulate] {name} must be >= 0, got {getattr(self, name)}")
+                raise ValueError(
+                    f"[stages.simulate] {name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.finger_closed_m < self.finger_open_m <= 0.04:
             raise ValueError(
                 "[stages.simulate] need 0 <= finger_closed_m < finger_open_m <= 0.04 (URDF "

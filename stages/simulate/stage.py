@@ -79,15 +79,27 @@ class SimulateStage(Stage):
         return units
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
+        from pipeline.errors import InputError
         from stages.instances.io import read_instances
         from stages.plan.io import read_plan
         from stages.simulate.activity import simulate_activity
+        from stages.simulate.execute import check_trajectory
         from stages.simulate.io import log_rerun, write_simulate_mcap
 
         name, planner = unit.spec["activity"], unit.spec["planner"]
         acts = read_instances(io.dep(f"{INSTANCES_DIR}/{name}.mcap"))
-        plan = read_plan(io.dep(f"{PLAN_DIR}/{name}/{planner}.mcap"))
+        plan_path = io.dep(f"{PLAN_DIR}/{name}/{planner}.mcap")
+        plan = read_plan(plan_path)
         motions, reasons = plan_to_motions(plan, dict(acts.unreachable))
+        known = {int(i.index) for i in acts.instances}
+        for i, m in motions.items():
+            if i not in known:
+                raise InputError(plan_path, f"instance {i}",
+                                 f"planned instance not in {INSTANCES_DIR}/{name}.mcap")
+            try:
+                check_trajectory(m.t_s, m.q, m.qd, m.gripper)
+            except ValueError as exc:
+                raise InputError(plan_path, f"instance {i} trajectory", str(exc)) from None
         with io.progress(len(acts.instances), f"simulate {unit.unit_id}") as bar:
             def on_result(r: Any) -> None:
                 bar.advance()

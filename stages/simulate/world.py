@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS, TOOL_FRAME, urdf_for_pybullet
-from stages.simulate.model import ObjectSpec, StaticBox, WorldSpec
+from stages.simulate.model import ObjectSpec, WorldSpec
 from stages.simulate.params import Params
 
 Array = NDArray[np.float64]
@@ -229,7 +229,8 @@ class SimWorld:
                                spinningFriction=float(p.spinning_friction),
                                rollingFriction=float(p.rolling_friction),
                                restitution=float(p.restitution),
-                               frictionAnchor=int(bool(p.friction_anchor)), physicsClientId=self.cid)
+                               frictionAnchor=int(bool(p.friction_anchor)),
+                               physicsClientId=self.cid)
 
     def _add_box(self, obj_id: str, role: str, size_m: Sequence[float], T_world: Array,
                  mass_kg: float, friction: float) -> int:

@@ -73,7 +73,7 @@ def _resolve(source: SourceSpec, table: Table, roles: tuple[str, ...],
                                  f"the file has no header: give column {role!r} as a 0-based "
                                  f"index, not {ref!r}")
             idx = ref
-        n = len(table.header) if table.header else count_fields(table.rows[0], delimiter)
+        n = len(table.header) if table.header else count_fields(table.lines[int(table.kept[0])], delimiter)
         if not 0 <= idx < n:
             raise InputError(source.file, f"line {table.line[0]}",
                              f"column index {idx} ({role}) out of range: rows have {n} fields")

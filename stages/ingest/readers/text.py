@@ -25,17 +25,54 @@ class Table:
 
     Attributes:
         header: column names (empty when the file has no header).
-        rows: the raw data lines (without line breaks).
-        line: (N,) 1-based source line of each row.
+        lines: every line of the file (without line breaks).
+        kept: (N,) 0-based indices into ``lines`` of the data rows.
         warnings: notes for the report (e.g. the dropped truncated last line).
         dropped_lines: lines read but discarded (the truncated last line).
     """
 
     header: tuple[str, ...]
-    rows: list[str]
-    line: NDArray[np.int64]
+    lines: list[str]
+    kept: NDArray[np.int64]
     warnings: tuple[str, ...]
     dropped_lines: tuple[int, ...]
+
+    @property
+    def line(self) -> NDArray[np.int64]:
+        """(N,) 1-based source line of each data row."""
+        return self.kept + 1
+
+    @property
+    def rows(self) -> list[str]:
+        """The data rows' text."""
+        return [self.lines[i] for i in self.kept]
+
+    def data_text(self) -> str:
+        """The data rows joined by line breaks (pandas' input)."""
+        k = self.kept
+        if len(k) and k[-1] - k[0] == len(k) - 1:          # contiguous: one slice
+            return "\n".join(self.lines[int(k[0]):int(k[-1]) + 1])
+        return "\n".join(self.rows)
+
+
+def _field_counts(raw: bytes, n_lines: int, delimiter: str | None) -> NDArray[np.int64]:
+    """Fields per line, vectorised over the bytes (UTF-8 keeps ``\\n`` a single byte)."""
+    b = np.frombuffer(raw, dtype=np.uint8)
+    nl = np.flatnonzero(b == 10)
+    ends = np.append(nl, len(b))[:n_lines]                  # exclusive end of each line
+    starts = np.concatenate([[0], nl + 1])[:n_lines]
+    if delimiter is None:
+        sep = (b == 32) | (b == 9) | (b == 13) | (b == 10)
+        marks = np.flatnonzero(~sep & np.concatenate([[True], sep[:-1]]))  # token starts
+        extra = 0
+    else:
+        d = np.frombuffer(delimiter.encode(), dtype=np.uint8)
+        if len(d) != 1:
+            raise ValueError(f"delimiter must be one character, got {delimiter!r}")
+        marks = np.flatnonzero(b == d[0])
+        extra = 1
+    return (np.searchsorted(marks, ends) - np.searchsorted(marks, starts) + extra).astype(
+        np.int64)
 
 
 def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
@@ -44,7 +81,7 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
 
     Args:
         path: the file.
-        delimiter: field separator; ``None`` = runs of whitespace (TUM).
+        delimiter: field separator (one character); ``None`` = runs of whitespace (TUM).
         comment: lines starting with this (after spaces) are skipped; blank lines too.
         header: whether the first non-comment line names the columns.
         n_fields: expected fields per row (None: the header's count, else the first row's).
@@ -59,51 +96,52 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
     if not path.is_file():
         raise InputError(path, None, "pose stream file not found")
     raw = path.read_bytes()
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
     try:
-        text = raw.decode("utf-8-sig")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputError(path, f"byte {exc.start}", "not UTF-8 text") from None
     terminated = text.endswith("\n")
     lines = text.split("\n")
     if terminated:
         lines.pop()
-    kept: list[str] = []
-    kept_no: list[int] = []
-    for i, ln in enumerate(lines, start=1):
-        s = ln.rstrip("\r")
-        st = s.strip()
-        if not st or (comment and st.startswith(comment)):
-            continue
-        kept.append(s)
-        kept_no.append(i)
-    if not kept:
+    if "\r" in text:
+        lines = [ln.rstrip("\r") for ln in lines]
+    skip_first = " \t" + (comment or "")
+    skipped = {i for i, ln in enumerate(lines) if not ln or ln[0] in skip_first}
+    skipped = {i for i in skipped if not lines[i].strip()
+               or (comment and lines[i].strip().startswith(comment))}
+    kept = np.array([i for i in range(len(lines)) if i not in skipped], dtype=np.int64) \
+        if skipped else np.arange(len(lines), dtype=np.int64)
+    if not kept.size:
         raise InputError(path, None, "empty file (no data rows)")
     names: tuple[str, ...] = ()
     if header:
-        names = tuple(c.strip() for c in _split(kept[0], delimiter))
-        kept, kept_no = kept[1:], kept_no[1:]
-        if not kept:
+        names = tuple(c.strip() for c in _split(lines[int(kept[0])], delimiter))
+        kept = kept[1:]
+        if not kept.size:
             raise InputError(path, None, "empty file (a header but no data rows)")
+    counts_all = _field_counts(raw, len(lines), delimiter)
+    counts = counts_all[kept]
     if n_fields is None:
-        n_fields = len(names) if names else len(_split(kept[0], delimiter))
-    counts = np.fromiter((count_fields(r, delimiter) for r in kept), dtype=np.int64,
-                         count=len(kept))
+        n_fields = len(names) if names else int(counts[0])
     warnings: list[str] = []
     dropped: list[int] = []
-    last_cut = not terminated and kept_no[-1] == len(lines)
+    last_cut = not terminated and int(kept[-1]) == len(lines) - 1
     if last_cut and (counts[-1] != n_fields or drop_unterminated_last):
-        warnings.append(f"line {kept_no[-1]}: truncated last line dropped "
+        warnings.append(f"line {int(kept[-1]) + 1}: truncated last line dropped "
                         f"({int(counts[-1])} of {n_fields} fields, no line break)")
-        dropped.append(kept_no[-1])
-        kept, kept_no, counts = kept[:-1], kept_no[:-1], counts[:-1]
-        if not kept:
+        dropped.append(int(kept[-1]) + 1)
+        kept, counts = kept[:-1], counts[:-1]
+        if not kept.size:
             raise InputError(path, None, "empty file (only a truncated line)")
     bad = np.flatnonzero(counts != n_fields)
     if bad.size:
         k = int(bad[0])
-        raise InputError(path, f"line {kept_no[k]}",
+        raise InputError(path, f"line {int(kept[k]) + 1}",
                          f"expected {n_fields} fields, got {int(counts[k])}")
-    return Table(names, kept, np.asarray(kept_no, dtype=np.int64), tuple(warnings), tuple(dropped))
+    return Table(names, lines, kept, tuple(warnings), tuple(dropped))
 
 
 def _split(row: str, delimiter: str | None) -> list[str]:
@@ -111,6 +149,7 @@ def _split(row: str, delimiter: str | None) -> list[str]:
 
 
 def count_fields(row: str, delimiter: str | None) -> int:
+    """Number of fields of one row."""
     return len(row.split()) if delimiter is None else row.count(delimiter) + 1
 
 
@@ -125,7 +164,7 @@ def parse_columns(path: Path, table: Table, delimiter: str | None, wanted: dict[
 
     sep = r"\s+" if delimiter is None else delimiter
     usecols = sorted(set(wanted.values()))
-    df = pd.read_csv(io.StringIO("\n".join(table.rows)), sep=sep, header=None, usecols=usecols,
+    df = pd.read_csv(io.StringIO(table.data_text()), sep=sep, header=None, usecols=usecols,
                      engine="c", keep_default_na=False,
                      na_filter=False, skip_blank_lines=False)
     out: dict[str, np.ndarray] = {}
@@ -144,7 +183,7 @@ def parse_columns(path: Path, table: Table, delimiter: str | None, wanted: dict[
         bad = np.flatnonzero(~np.isfinite(vals))
         if bad.size:
             k = int(bad[0])
-            text = _split(table.rows[k], delimiter)[idx].strip()
+            text = _split(table.lines[int(table.kept[k])], delimiter)[idx].strip()
             raise InputError(path, f"line {table.line[k]}", f"non-finite value {text!r} in {label}")
         out[role] = vals
     return out
