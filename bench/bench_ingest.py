@@ -1,13 +1,13 @@
-"""Benchmark: ingest a 10-minute 90 Hz recording (54,000 samples) in < 1 s, peak memory < 300 MB.
+"""Benchmark: ingest a 10-minute 90 Hz recording (54,000 samples): < 1 s, < 300 MB peak.
 
 For each format (generic CSV, Unity/Quest log, Unreal CSV) the script writes a synthetic
-10-minute recording (smooth motion, tremor, noise, dropped frames) into a temporary folder,
-then runs ``check_recording(folder, out)`` - read, validate, clean, write the MCAP - in a fresh
-subprocess, after warming up the imports. It prints the wall time (best of 3) of the ingest core (read,
-validate, convert, clean: ``check_recording(folder)``; the < 1 s budget) and of the ingest
-with the MCAP written (``check_recording(folder, out)``), and the peak memory: ``ru_maxrss`` of the subprocess (the whole process: interpreter, numpy, pandas, mcap,
-foxglove; this is the figure the 300 MB budget applies to) and the tracemalloc peak of the
-ingest itself.
+10-minute recording (smooth motion, tremor, noise, dropped frames) into a temporary folder and
+ingests it in a fresh subprocess, after warming up the imports. It prints the wall time (best
+of 3) of the ingest core (read, validate, convert, clean: ``check_recording(folder)``; the
+< 1 s budget) and of the ingest with the MCAP written (``check_recording(folder, out)``), and
+the peak memory: ``ru_maxrss`` of the subprocess (the whole process: interpreter, numpy,
+pandas, mcap, foxglove; the figure the 300 MB budget applies to) and the tracemalloc peak of
+one ingest with the MCAP written.
 
 Run: ``python bench/bench_ingest.py`` (add ``--samples N`` to change the size).
 """
@@ -36,15 +36,20 @@ import stages.ingest.readers.tables, stages.ingest.readers.mcap_poses, stages.co
 folder, out = Path(sys.argv[1]), Path(sys.argv[2])
 full, core = [], []
 for _ in range(3):
-    t0 = time.perf_counter(); rep = check_recording(folder, out); full.append(time.perf_counter() - t0)
-    t0 = time.perf_counter(); check_recording(folder, None); core.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    rep = check_recording(folder, out)
+    full.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    check_recording(folder, None)
+    core.append(time.perf_counter() - t0)
 rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 tracemalloc.start()
 check_recording(folder, out)
 peak = tracemalloc.get_traced_memory()[1]
 tracemalloc.stop()
-print(json.dumps({"time_s": min(full), "core_time_s": min(core), "tracemalloc_peak_mb": peak / 2**20,
-                  "maxrss_mb": rss, "samples_read": rep["samples_read"],
+print(json.dumps({"time_s": min(full), "core_time_s": min(core),
+                  "tracemalloc_peak_mb": peak / 2**20, "maxrss_mb": rss,
+                  "samples_read": rep["samples_read"],
                   "samples_out": rep["samples_out"], "mcap_mb": out.stat().st_size / 2**20}))
 """
 

@@ -102,9 +102,12 @@ def step_breakdown_us(planner: RmrcPlanner, q0: np.ndarray, n: int = 20000) -> d
         exec(src, ns)
         f = numba.njit(ns["f"])
         f(q0, pl, ax, tl, 10, sew.E_T, sew.E_R)
-        t0 = time.perf_counter()
-        f(q0, pl, ax, tl, n, sew.E_T, sew.E_R)
-        out[label] = (time.perf_counter() - t0) / n * 1e6
+        best = np.inf
+        for _ in range(7):  # the least of 7 runs: other load on the machine only adds time
+            t0 = time.perf_counter()
+            f(q0, pl, ax, tl, n, sew.E_T, sew.E_R)
+            best = min(best, time.perf_counter() - t0)
+        out[label] = best / n * 1e6
     return out
 
 
@@ -118,7 +121,7 @@ def summary(df: pd.DataFrame, sets: pd.Series) -> list[dict]:
             median_us=ok.time_us.median(), p90_us=ok.time_us.quantile(0.9),
             steps_median=ok.steps.median(),
             us_per_step=float((ok.time_us / ok.steps.clip(lower=1)).median()),
-            failures=dict(d[d.status != "success"].status.value_counts()),
+            failures={k: int(v) for k, v in d[d.status != "success"].status.value_counts().items()},
         ))
     return out
 
@@ -184,7 +187,7 @@ def main() -> None:
     print(f"time spent in failed sclerp_sew plans: {fails.time_us.sum() / 1e3:.1f} ms "
           f"(median {fails.time_us.median():.0f} us), in successful ones: "
           f"{wins.time_us.sum() / 1e3:.1f} ms")
-    print("\nwhere the time of one Mode 1 step goes (compiled, us per call):")
+    print("\nwhere the time of one Mode 1 step goes (compiled, us per call, least of 7 runs):")
     for k, v in step_breakdown_us(planners["sclerp"], q0).items():
         print(f"  {k:26s} {v:7.3f}")
     T_tr = np.ascontiguousarray(T_goals[200])

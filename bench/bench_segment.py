@@ -41,6 +41,8 @@ CASES = (
      {"seed": 2024, "n_screws": 60, "noise_m": 0.0005, "speed_m_s": 0.12}, {}),
     ("long screws: 1-3.5 m moves, 0.5 mm noise, default params",
      {"seed": 7, "n_screws": 30, "noise_m": 0.0005, "speed_m_s": 0.3, "size_scale": 10.0}, {}),
+    ("very long screws: 5-14 m moves (segments of ~500-900 kept samples)",
+     {"seed": 8, "n_screws": 12, "noise_m": 0.0005, "speed_m_s": 0.9, "size_scale": 40.0}, {}),
     ("typical recording with the pre-filter off (dense 0.5 mm noise)",
      {"seed": 2024, "n_screws": 60, "noise_m": 0.0005, "speed_m_s": 0.12}, {"prefilter": False}),
 )

@@ -114,7 +114,7 @@ def one_brick() -> None:
 
 def wall_36() -> None:
     from stages.simulate.activity import simulate_activity
-    from stages.simulate.io import write_simulate_mcap
+    from stages.simulate.io import log_rerun, write_simulate_mcap
     from stages.simulate.params import Params
     from stages.simulate.stage import plan_to_motions
 
@@ -134,6 +134,10 @@ def wall_36() -> None:
         write_simulate_mcap(p, run, "sclerp_sew", {"stage": "simulate"},
                             dataclasses.asdict(Params()))
         t_mcap, size_mb = time.perf_counter() - t2, p.stat().st_size / 1e6
+        rrd = Path(d) / "wall36.rrd"
+        t3 = time.perf_counter()
+        log_rerun(rrd, "wall_long_36", "sclerp_sew", run)
+        t_rrd, rrd_mb = time.perf_counter() - t3, rrd.stat().st_size / 1e6
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     n_ok = sum(r.status == "success" for r in run.results)
     print("== 36-brick wall (wall_long_36, base every 3 bricks, planner sclerp_sew)")
@@ -143,7 +147,8 @@ def wall_36() -> None:
             print(f"     instance {r.index}: {r.status}: {r.reason}")
     print(f"   sim time {run.sim_time_s:.1f} s, wall {wall:.1f} s ({run.sim_time_s / wall:.1f}x), "
           f"cpu {cpu:.1f} s ({run.sim_time_s / cpu:.1f}x)")
-    print(f"   MCAP {size_mb:.1f} MB written in {t_mcap:.2f} s")
+    print(f"   MCAP {size_mb:.1f} MB written in {t_mcap:.2f} s; .rrd {rrd_mb:.1f} MB in "
+          f"{t_rrd:.2f} s")
     print(f"   peak RSS {peak_mb:.0f} MB  [target < 1024 MB]")
 
 

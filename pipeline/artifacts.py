@@ -164,6 +164,31 @@ class McapWriter:
         msg = PoseInFrame(timestamp=_ts(log_time_ns), frame_id=frame_id, pose=_pose_msg(T))
         self._typed(topic, "PoseInFrameChannel").log(msg, log_time=int(log_time_ns))
 
+    def poses(self, topic: str, log_time_ns: np.ndarray, frame_id: str, position_m: np.ndarray,
+              quat_wxyz: np.ndarray) -> None:
+        """Many ``foxglove.PoseInFrame`` messages at once, one per row (no per-row maths).
+
+        Args:
+            log_time_ns: (N,) integer nanoseconds.
+            position_m: (N, 3) positions in ``frame_id``.
+            quat_wxyz: (N, 4) unit quaternions ``[w, x, y, z]``.
+        """
+        from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
+
+        ch = self._typed(topic, "PoseInFrameChannel")
+        P = np.asarray(position_m, dtype=float).tolist()
+        Q = np.asarray(quat_wxyz, dtype=float).tolist()
+        T = np.asarray(log_time_ns, dtype=np.int64).tolist()
+        for k in range(len(T)):
+            x, y, z = P[k]
+            qw, qx, qy, qz = Q[k]
+            t = T[k]
+            ch.log(PoseInFrame(
+                timestamp=Timestamp(sec=t // 1_000_000_000, nsec=t % 1_000_000_000),
+                frame_id=frame_id,
+                pose=Pose(position=Vector3(x=x, y=y, z=z),
+                          orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), log_time=t)
+
     def frame_transforms(self, topic: str, log_time_ns: int,
                          transforms: Sequence[tuple[str, str, np.ndarray]]) -> None:
         """A ``foxglove.FrameTransforms`` of ``(parent_frame, child_frame, T_parent_child)``."""

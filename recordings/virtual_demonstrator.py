@@ -259,7 +259,8 @@ def perform(T_start: Array, legs: list[Leg], T_rest: Array, style: Style, hold_b
 def brick_demo(p: dict, style: Style) -> tuple[Take, dict]:
     """A brick from the top of a pile to beside / on top of a reference brick."""
     l, b, h = BRICK_SIZE_M
-    T_O1 = se3.trans(*p["pile_xy"], 2.5 * h) @ se3.rot_z(np.radians(p["pile_yaw_deg"]))
+    px, py = p["pile_xy"]
+    T_O1 = se3.trans(px, py, 2.5 * h) @ se3.rot_z(np.radians(p["pile_yaw_deg"]))
     T_ref = se3.trans(*p["ref_xyz"]) @ se3.rot_z(np.radians(p["wall_yaw_deg"]))
     T_O2 = T_ref @ se3.trans(*p["offset_in_ref"])
     d = np.array([np.cos(np.radians(p["approach_deg"])), np.sin(np.radians(p["approach_deg"])),
@@ -272,7 +273,7 @@ def brick_demo(p: dict, style: Style) -> tuple[Take, dict]:
         return out
 
     lift = p["lift_m"]
-    yaw_change = float(np.degrees(se3.log_so3((T_O1[:3, :3].T @ T_O2[:3, :3]))[2]))
+    yaw_change = float(np.degrees(se3.log_so3(T_O1[:3, :3].T @ T_O2[:3, :3])[2]))
     pre = -p["approach_back_m"] * d + np.array([0.0, 0.0, 0.065])
     apex = 0.5 * (T_O1[:3, 3] + T_O2[:3, 3] + pre) + np.array([0.0, 0.0, p["apex_m"]])
     apex[2] = T_O2[2, 3] + p["apex_m"]
@@ -498,7 +499,7 @@ def write_mcap_ros2(take: Take, style: Style, rng: np.random.Generator, topic: s
 
 
 # ----------------------------------------------------------------------------- sidecars
-def _fmt_list(v: Array, nd: int) -> str:
+def _fmt_list(v: Array | tuple[float, ...], nd: int) -> str:
     return "[" + ", ".join(f"{float(x):.{nd}f}" for x in np.asarray(v).ravel()) + "]"
 
 
@@ -586,8 +587,8 @@ def _writer(name: str) -> Callable[[Take, Style, np.random.Generator], bytes]:
 
 
 # ----------------------------------------------------------------------------- the demos
-_BRICK_COMMON = dict(time_scale=1.35, lift_m=0.08, apex_m=0.11, approach_back_m=0.06, hold_before_s=0.6,
-                     hold_after_s=1.4, hesitate_s=0.4, lift_tilt_deg=0.0)
+_BRICK_COMMON = dict(time_scale=1.35, lift_m=0.08, apex_m=0.11, approach_back_m=0.06,
+                     hold_before_s=0.6, hold_after_s=1.4, hesitate_s=0.4, lift_tilt_deg=0.0)
 _TILE_COMMON = dict(frame_xyz=(0.42, 0.0, 0.78), frame_yaw_deg=0.0, lift_m=0.10,
                     hold_before_s=0.6, hold_after_s=1.6, hesitate_s=0.5, slide_slowness=1.0,
                     transport_tilt_deg=25.0, below_drop_m=0.10, below_offset_m=(0.0, 0.0),

@@ -127,3 +127,31 @@ def test_resample_and_smooth() -> None:
     err_raw = np.abs(noisy - p)[10:-10].std()
     err_s = np.abs(s.position_m - p)[10:-10].std()
     assert err_s < 0.5 * err_raw
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(12, 60))
+def test_property_repeats_flips_and_drops_are_undone(seed: int, n: int) -> None:
+    """Repeating rows, flipping quaternion signs and dropping single frames never changes the
+    poses that survive, and every dropped frame is refilled on the screw between neighbours."""
+    rng = np.random.default_rng(seed)
+    t, p, q = moving(n)
+    drop = rng.random(n) < 0.15
+    drop[[0, 1, -2, -1]] = False
+    drop[1:] &= ~drop[:-1]                      # single-frame drops only
+    rep = np.repeat(np.arange(n), np.where(rng.random(n) < 0.2, 2, 1))
+    rep = rep[~drop[rep]]
+    tt = t[rep].copy()
+    tt[1:][rep[1:] == rep[:-1]] += 1e-4         # logger repeat: same pose, later time
+    qq = q[rep] * np.where(rng.random(len(rep)) < 0.3, -1.0, 1.0)[:, None]
+    c = clean(stream(tt, p[rep], qq), Params())
+    assert c.counts["samples_out"] == n
+    np.testing.assert_allclose(c.t_s, t, atol=1e-9)
+    np.testing.assert_array_equal(c.filled, drop)
+    np.testing.assert_allclose(c.position_m[~drop], p[~drop], atol=1e-12)
+    np.testing.assert_allclose(c.position_m[drop], p[drop], atol=2e-5)  # screw vs parabola
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", c.quat_wxyz, q)), 1.0, atol=1e-9)

@@ -204,3 +204,11 @@ def test_real_tum_ground_truth() -> None:
     s = read_stream(spec(QUEST / "linked_tum" / "traj1_tool1_gt.txt", "tum"))
     assert len(s) == 4731
     assert np.all(np.diff(s.t_s) > 0)
+
+
+def test_csv_with_bom_crlf_and_semicolons(tmp_path: Path) -> None:
+    f = tmp_path / "p.csv"
+    f.write_bytes(b"\xef\xbb\xbft;x;y;z;qx;qy;qz;qw\r\n0;1;2;3;0;0;0;1\r\n0.1;1;2;3.5;0;0;0;1\r\n")
+    s = read_stream(spec(f, "csv", delimiter=";"))
+    np.testing.assert_allclose(s.position_m[:, 2], [3.0, 3.5])
+    assert s.line.tolist() == [2, 3]

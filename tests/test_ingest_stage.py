@@ -108,7 +108,8 @@ def test_stage_units_and_run_write_mcap_and_rrd(tmp_path: Path) -> None:
     assert demo.source_format == "unreal_csv"
     assert McapReader(tmp_outs[u.outs[0]]).metadata()["pipeline"]["unit"] == "brick_demo_2"
     table = stage.summarize(tmp_outs[u.outs[0]])
-    assert table["samples_out"] == summary["samples_out"]
+    assert table["recording"][0]["samples_out"] == summary["samples_out"]
+    assert {"step": "holds_kept", "value": 2} in table["cleaning"]
     # The .rrd holds the object moving on demo_time, the raw and clean paths, O1/O2/ref.
     entities: dict[str, list] = {}
     for chunk in RrdReader(tmp_outs[u.outs[1]]).store().stream():
@@ -121,3 +122,44 @@ def test_stage_units_and_run_write_mcap_and_rrd(tmp_path: Path) -> None:
     assert rows == summary["samples_out"]
     cols = {f.name for b in entities["/world/object"] for f in b.schema}
     assert "demo_time" in cols and "sample" in cols
+
+
+def test_cli_ingest_report_and_one_line_error(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    runner = CliRunner()
+    ok = runner.invoke(cli, ["ingest", str(RECORDINGS / "brick_demo_4"), "--out",
+                             str(tmp_path / "b4.mcap")])
+    assert ok.exit_code == 0, ok.output
+    assert "brick_demo_4" in ok.output and ok.output.strip().endswith("OK")
+    assert read_demonstration(tmp_path / "b4.mcap").source_format == "tum"
+    bad = runner.invoke(cli, ["ingest", str(ROOT / "tests/data/broken/csv_time_backwards")])
+    assert bad.exit_code == 2
+    err = bad.stderr if hasattr(bad, "stderr") else bad.output
+    assert "line 22: time goes backwards" in err and "Traceback" not in err
+
+
+def test_yaml_sidecar_reads_like_toml(tmp_path: Path) -> None:
+    import tomllib
+
+    yaml = pytest.importorskip("yaml")
+    from pipeline.errors import InputError
+
+    folder = tmp_path / "b4"
+    shutil.copytree(RECORDINGS / "brick_demo_4", folder)
+    doc = tomllib.loads((folder / "recording.toml").read_text())
+    (folder / "recording.toml").unlink()
+    (folder / "recording.yaml").write_text(yaml.safe_dump(doc))
+    a = _run_core(RECORDINGS / "brick_demo_4", Params())[1].demo
+    b = _run_core(folder, Params())[1].demo
+    np.testing.assert_array_equal(a.T_world_obj, b.T_world_obj)
+    np.testing.assert_array_equal(a.T_world_O2, b.T_world_O2)
+    project = Project(root=tmp_path, config={}, suite="default", activities=())
+    (tmp_path / "recordings").mkdir()
+    shutil.move(str(folder), tmp_path / "recordings" / "b4")
+    assert "recordings/b4/recording.yaml" in IngestStage().units(project, Params())[0].deps
+    (tmp_path / "recordings" / "b4" / "recording.yaml").write_text("task_kind: [\n")
+    with pytest.raises(InputError, match="invalid YAML"):
+        check_recording(tmp_path / "recordings" / "b4")

@@ -16,7 +16,11 @@ from stages.ingest.stage import _run_core
 ROOT = Path(__file__).resolve().parents[1]
 RECORDINGS = ROOT / "recordings"
 sys.path.insert(0, str(RECORDINGS))
+_dont_write = sys.dont_write_bytecode
+sys.dont_write_bytecode = True        # keep recordings/ free of __pycache__
 import virtual_demonstrator as vd  # noqa: E402
+
+sys.dont_write_bytecode = _dont_write
 
 NAMES = [d.name for d in vd.DEMOS]
 

@@ -9,7 +9,7 @@ from pipeline.errors import InputError
 from stages.common import se3
 from stages.segment import kernels
 from stages.segment.core import (
-    _arrays,
+    pose_arrays,
     segment_boundaries,
     segment_demonstration,
     segment_trajectory,
@@ -28,7 +28,7 @@ def test_kernel_sclerp_matches_se3() -> None:
         axis /= np.linalg.norm(axis)
         A = se3.exp6(rng.normal(size=6))
         B = A @ se3.exp6(np.r_[rng.normal(size=3) * 0.3, axis * th])
-        P, Q, R = _arrays(np.stack([A, B]))
+        P, Q, R = pose_arrays(np.stack([A, B]))
         ts = np.linspace(0.0, 1.0, 7)
         p, q = kernels.sclerp_many(P, Q, R, 0, 1, ts)
         ref = se3.sclerp(A, B, ts)
@@ -39,7 +39,7 @@ def test_kernel_sclerp_matches_se3() -> None:
 def test_kernel_nearest_finds_the_closest_point() -> None:
     """On a straight move the nearest t of an off-line point is its projection."""
     T = np.stack([np.eye(4), se3.trans(1.0, 0.0, 0.0), se3.trans(0.37, 0.004, 0.0)])
-    P, Q, R = _arrays(T)
+    P, Q, R = pose_arrays(T)
     res = kernels.nearest_many(P, Q, R, 0, 1, np.array([2]), 0, 10, 1e-3, 1e-3)
     t, dp, dr = res[0]
     assert abs(t - 0.37) < 2e-3 and dp == pytest.approx(0.004, abs=1e-4) and dr < 1e-12
@@ -109,24 +109,26 @@ def test_single_screws_give_their_exact_parameters() -> None:
 
 @pytest.mark.parametrize("kw", [{}, {"close_at": "last_passing"}, {"stagnation_at_end": True},
                                 {"require_t_increase": True},
-                                {"nearest_cost": "position_plus_chordal"}])
+                                {"nearest_cost": "position_plus_chordal"},
+                                {"prefilter": False},
+                                {"prefilter_pos_m": 0.005, "prefilter_chordal": 0.01}])
 def test_fast_equals_faithful_on_synthetic(kw: dict) -> None:
     for noise_m in NOISES_M:
-        for seed in range(20):
-            c = screw_chain(100 + seed, 1 + seed % 8, noise_m=noise_m)
-            fast, _, calls_fast = segment_boundaries(c.T_world_obj, Params(**kw))
-            ref, _, calls_ref = segment_boundaries(c.T_world_obj, Params(mode="faithful", **kw))
+        for seed in range(16):
+            c = screw_chain(100 + seed, 1 + seed % 8, noise_m=noise_m,
+                            speed_m_s=(0.1, 0.3, 0.6)[seed % 3])
+            fast, _, _ = segment_boundaries(c.T_world_obj, Params(**kw))
+            ref, _, _ = segment_boundaries(c.T_world_obj, Params(mode="faithful", **kw))
             np.testing.assert_array_equal(fast, ref, err_msg=f"{kw} {noise_m} {seed}")
 
 
 def test_fast_needs_far_fewer_nearest_calls_on_long_segments() -> None:
-    c = screw_chain(5, 2, kinds=("translation", "general"))
-    p = Params(prefilter=False)
-    fast, _, calls_fast = segment_boundaries(c.T_world_obj, p)
-    ref, _, calls_ref = segment_boundaries(c.T_world_obj, Params(prefilter=False,
-                                                                 mode="faithful"))
+    c = screw_chain(7, 3, noise_m=0.0005, size_scale=10.0)  # 1-3.5 m screws
+    fast, kept, calls_fast = segment_boundaries(c.T_world_obj, Params())
+    ref, _, calls_ref = segment_boundaries(c.T_world_obj, Params(mode="faithful"))
     np.testing.assert_array_equal(fast, ref)
-    assert calls_fast * 3 < calls_ref
+    assert kept.shape[0] / len(ref) > 100  # long segments
+    assert calls_fast * 4 < calls_ref
 
 
 def test_spin_about_own_centre_needs_the_combined_cost() -> None:
@@ -232,7 +234,7 @@ def test_kernel_nearest_equals_plain_kinlib_search() -> None:
         tau = rng.uniform(-0.1, 1.1)
         G = se3.sclerp(A, B, tau) @ se3.exp6(rng.normal(scale=[0.01] * 3 + [0.05] * 3))
         for tol_m, btol in ((1e-3, 1e-3), (0.0, 1e-6)):
-            P, Q, R = _arrays(np.stack([A, B, G]))
+            P, Q, R = pose_arrays(np.stack([A, B, G]))
             t, dp, dr = kernels.nearest_many(P, Q, R, 0, 1, np.array([2]), 0, 10, tol_m,
                                              btol)[0]
             t_ref, dp_ref, dr_ref = _nearest_reference(A, B, G, tol_m, btol)

@@ -99,7 +99,6 @@ def test_stage_never_entering_roi_raises_and_writes_nothing(tmp_path: Path) -> N
 BUNDLED = sorted((ROOT / "recordings").glob("*/recording.toml"))
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not BUNDLED, reason="no bundled recordings")
 def test_bundled_recordings_segment_and_fast_equals_faithful(tmp_path: Path) -> None:
     from stages.ingest.stage import check_recording
@@ -113,3 +112,31 @@ def test_bundled_recordings_segment_and_fast_equals_faithful(tmp_path: Path) -> 
         assert [g.object_id for g in seg.groups] == ["O1", "O2"]
         ref, _, _ = segment_boundaries(demo.T_world_obj, Params(mode="faithful"))
         np.testing.assert_array_equal(seg.boundaries, ref, err_msg=sidecar.parent.name)
+
+
+def test_stage_output_is_deterministic(tmp_path: Path) -> None:
+    c = screw_chain(32, 3, noise_m=0.0005)
+    demo = _demo("brick_det", c.T_world_obj, c.t_s)
+    _, io, unit = _project(tmp_path, demo)
+    stage = SegmentStage()
+    stage.run(unit, Params(), io)
+    first = io.out(unit.outs[0]).read_bytes()
+    stage.run(unit, Params(), io)
+    assert io.out(unit.outs[0]).read_bytes() == first
+
+
+@pytest.mark.skipif(not (ROOT / "recordings" / "brick_demo_1").is_dir(),
+                    reason="no bundled recordings")
+def test_runner_runs_ingest_then_segment(tmp_path: Path) -> None:
+    import shutil
+
+    from pipeline.runner import run
+
+    shutil.copytree(ROOT / "recordings" / "brick_demo_1", tmp_path / "recordings" / "brick_demo_1")
+    (tmp_path / "pipeline.toml").write_text(
+        (ROOT / "docs" / "config" / "segment.toml").read_text()
+        + "\n[suites.default]\nactivities = []\n")
+    run(tmp_path, ["segment"])
+    seg = read_segmentation(tmp_path / "outputs" / "segment" / "brick_demo_1.mcap")
+    assert len(seg.segments) >= 2 and [g.object_id for g in seg.groups] == ["O1", "O2"]
+    assert (tmp_path / "outputs" / "segment" / "brick_demo_1.rrd").stat().st_size > 0

@@ -94,3 +94,29 @@ def test_world_is_shared_between_placements(wall_run):
     col = trace.object_ids.index("brick_000")
     assert np.linalg.norm(trace.T_world_objs[-1, col, :3, 3] - GOAL_0[:3, 3]) < 0.003
     assert wall_run.sim_time_s == pytest.approx(wall_run.results[2].t_end_s)
+
+
+def test_knocking_a_placed_brick_is_a_failure_at_the_first_contact():
+    # brick 1 is planned to land 4 cm to the side of brick 0's centre (they overlap by 1 cm):
+    # it comes down on brick 0's edge and shoves it
+    g0 = se3.trans(0.50, 0.20, H / 2)
+    g1 = se3.trans(0.50, 0.24, H / 2)
+    insts = [TaskInstance(0, 1, 1, 1, PILE[0], g0, np.eye(4), BRICK_SIZE_M, "p"),
+             TaskInstance(1, 2, 1, 1, PILE[1], g1, np.eye(4), BRICK_SIZE_M, "p")]
+    motions = {}
+    for inst in insts:
+        t, q, g = brick_pick_place(np.eye(4), inst.T_world_O1, inst.T_world_O2)
+        motions[inst.index] = PlannedMotion(inst.index, t, q, None, tuple(g))
+    run = simulate_activity("brick", insts, [], motions, {}, Params())
+    r0, r1 = run.results
+    assert r0.status == "success", r0.reason
+    assert r1.status == "failure"
+    assert "knocked the wall" in r1.reason
+    assert r1.metrics["disturbed_ids"] == ["brick_000"]
+    assert r1.metrics["max_prev_disp_m"] > 0.0075
+    # the moment it went wrong is the first touch of brick 0, before the release
+    hits = [c["t_start_s"] for c in r1.metrics["arm_contacts"] if c["body_b"] == "brick_000"]
+    contacts = [c.t_start_s for c in run.traces[1][0].contacts if c.body_b == "brick_000"]
+    assert r1.t_event_s == pytest.approx(min(contacts))
+    assert r1.t_event_s < r1.metrics["t_release_s"]
+    assert hits == [] or min(hits) >= r1.t_event_s

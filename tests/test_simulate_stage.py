@@ -1,4 +1,9 @@
-"""The simulate stage shell on real instances + plan MCAPs (plan stage core, synthetic guide)."""
+"""The simulate stage shell on real instances + plan MCAPs written by those stages' writers.
+
+The trajectories are the test-support IK pick-and-place, wrapped in the plan stage's own
+types (``TimedTrajectory`` / ``InstancePlan``) so the test does not pay the planner's kernel
+compilation; ``bench/bench_simulate.py`` runs the real planner end to end.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_simulate_support import brick_pick_place
 
 from pipeline.stage import Project, UnitIO
 from stages.common import se3
@@ -16,8 +22,7 @@ from stages.common.robot import load_panda
 from stages.instances.io import write_instances_mcap
 from stages.instances.model import ActivityInstances, TaskInstance
 from stages.plan.io import write_plan_mcap
-from stages.plan.params import Params as PlanParams
-from stages.plan.planner import PlanTask, plan_activity
+from stages.plan.model import ActivityPlan, Failure, InstancePlan, TimedTrajectory
 from stages.simulate.io import read_results
 from stages.simulate.params import Params
 from stages.simulate.stage import SimulateStage
@@ -35,14 +40,20 @@ def test_stage_runs_a_planned_activity_end_to_end(tmp_path: Path):
                      @ se3.rot_z(np.pi / 2), np.eye(4), SIZE, "pile:slot=1"),
     ]
     acts = ActivityInstances("brick", insts, [], layout="test")
-    up = se3.trans(0, 0, 0.12)
-    tasks = [PlanTask(i.index, i.T_world_base, i.T_world_O1, i.T_world_O2,
-                      np.stack([i.T_world_O1, up @ i.T_world_O1, up @ i.T_world_O2, i.T_world_O2]))
-             for i in insts]
     panda = load_panda()
-    plan = plan_activity(panda, "act", "sclerp_sew", "brick", SIZE, T_obj_tcp("brick", SIZE), tasks,
-                         PlanParams())
-    assert [p.status for p in plan.instances] == ["success", "success"]
+    plans = []
+    for i in insts:
+        t, q, g = brick_pick_place(i.T_world_base, i.T_world_O1, i.T_world_O2)
+        qd = np.gradient(q, t, axis=0)
+        plans.append(InstancePlan(i.index, "success", [], TimedTrajectory(
+            t, q, qd, np.gradient(qd, t, axis=0), g), None, i.T_world_base, q[0]))
+    plans.append(InstancePlan(2, "failed", [], None, Failure(
+        2, "guide_1", "joint_limit", (4,), np.zeros(7), np.eye(4), "joint 4 at its limit")))
+    insts.append(TaskInstance(2, 2, 1, 1, se3.trans(0.30, -0.45, H / 2),
+                              se3.trans(0.50, 0.0, H / 2), np.eye(4), SIZE, "pile:slot=2"))
+    acts = ActivityInstances("brick", insts, [], layout="test")
+    plan = ActivityPlan("act", "sclerp_sew", "brick", SIZE, T_obj_tcp("brick", SIZE), "skip",
+                        plans)
 
     stage = SimulateStage()
     project = Project(tmp_path, {}, "default", ({"name": "act", "planners": ["sclerp_sew"]},))
@@ -57,12 +68,14 @@ def test_stage_runs_a_planned_activity_end_to_end(tmp_path: Path):
                 logging.getLogger("test_simulate_stage"))
     summary = stage.run(unit, Params(), io)
 
-    assert summary["placements"] == 2
+    assert summary["placements"] == 3
     assert summary["success"] == 2, read_results(outs[unit.outs[0]])
     res = read_results(outs[unit.outs[0]])
-    assert [r.index for r in res] == [0, 1]
-    assert all(r.metrics["pos_err_m"] < 0.0075 for r in res)
+    assert [r.index for r in res] == [0, 1, 2]
+    assert all(r.metrics["pos_err_m"] < 0.0075 for r in res[:2])
+    assert res[2].status == "not_attempted" and "joint 4 at its limit" in res[2].reason
     assert res[1].metrics["n_prev"] == 1 and res[1].metrics["disturbed_ids"] == []
     assert outs[unit.outs[1]].stat().st_size > 0
     table = stage.summarize(outs[unit.outs[0]])
-    assert [row["status"] for row in table["placements"]] == ["success", "success"]
+    assert [row["status"] for row in table["placements"]] == ["success", "success",
+                                                              "not_attempted"]

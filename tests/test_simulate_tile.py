@@ -53,6 +53,9 @@ def test_flat_tile_pushed_into_smaller_opening_collides_and_fails(pushed_up):
     assert r.t_event_s == pytest.approx(first["t_start_s"])
     assert "collision" in r.reason
     assert not r.metrics["supported"]
+    # the plan never released the tile: it is let go at the end of its trajectory
+    last = r.metrics["grip_events"][-1]
+    assert last[1] == "vacuum_off" and "ended with the gripper closed" in last[2]
 
 
 def test_contact_threshold_is_a_parameter(pushed_up):

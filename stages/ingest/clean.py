@@ -266,9 +266,9 @@ def clean(stream: PoseStream, params: Params) -> Cleaned:
         InputError: bad input (naming the source line and the problem).
     """
     norms = validate(stream, params)
-    keep, hold_after, counts = drop_repeats(stream, params.hold_min_s)
-    counts = {"samples_read": len(stream), "truncated_lines_dropped": len(stream.dropped_lines),
-              **counts}
+    keep, hold_after, repeats = drop_repeats(stream, params.hold_min_s)
+    counts: dict[str, Any] = {"samples_read": len(stream),
+                              "truncated_lines_dropped": len(stream.dropped_lines), **repeats}
     q = stream.quat_wxyz[keep] / norms[keep, None]
     counts["quaternions_renormalised"] = int(np.count_nonzero(
         np.abs(norms[keep] - 1.0) > RENORM_COUNT_EPS))

@@ -94,7 +94,8 @@ def check_task_poses(sidecar: Sidecar, stream: PoseStream, cleaned: Cleaned,
         spec = CeilingFrameSpec.from_dict(sidecar.frame)
         n, m = sidecar.frame_grid
         i, j = sidecar.frame_cell
-        T_seat = seat_poses(spec, n, m, sidecar.T_world_ref, tuple(sidecar.object_size_m))[i * m + j]
+        T_seat = seat_poses(spec, n, m, sidecar.T_world_ref,
+                            tuple(sidecar.object_size_m))[i * m + j]
         d_seat = float(se3.position_distance(T_seat, sidecar.T_world_O2))
         checks["O2_seat_error_m"] = d_seat
         if d_seat > params.task_pose_tol_m:

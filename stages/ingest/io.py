@@ -142,27 +142,8 @@ def scene_boxes(demo: Demonstration, frame_grid: tuple[int, int] = (1, 1)
 
 def write_poses(w: Any, topic: str, log_time_ns: np.ndarray, frame_id: str,
                 position_m: np.ndarray, quat_wxyz: np.ndarray) -> None:
-    """Many ``foxglove.PoseInFrame`` messages at once (quaternions given: no per-message maths).
-
-    Uses ``McapWriter.poses`` when the pipeline provides it; until then it writes through the
-    writer's PoseInFrame channel with the same message layout as ``McapWriter.pose``.
-    """
-    if hasattr(w, "poses"):
-        w.poses(topic, log_time_ns, frame_id, position_m, quat_wxyz)
-        return
-    from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
-
-    ch = w._typed(topic, "PoseInFrameChannel")
-    P, Q, T = position_m.tolist(), quat_wxyz.tolist(), np.asarray(log_time_ns).tolist()
-    for k in range(len(T)):
-        x, y, z = P[k]
-        qw, qx, qy, qz = Q[k]
-        t = T[k]
-        ch.log(PoseInFrame(
-            timestamp=Timestamp(sec=t // 1_000_000_000, nsec=t % 1_000_000_000),
-            frame_id=frame_id,
-            pose=Pose(position=Vector3(x=x, y=y, z=z),
-                      orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), log_time=t)
+    """Many ``foxglove.PoseInFrame`` messages at once (``McapWriter.poses``)."""
+    w.poses(topic, log_time_ns, frame_id, position_m, quat_wxyz)
 
 
 def write_ingest_mcap(path: str | Path, demo: Demonstration, quat_wxyz: np.ndarray,

@@ -23,8 +23,44 @@ from stages.ingest.model import TASK_KINDS
 
 Array = NDArray[np.float64]
 
-#: File name of the sidecar inside a recording folder.
+#: File name of the sidecar inside a recording folder (TOML; YAML also accepted).
 SIDECAR_NAME = "recording.toml"
+#: Accepted sidecar names, in order of preference (YAML needs PyYAML installed).
+SIDECAR_NAMES = ("recording.toml", "recording.yaml", "recording.yml")
+
+
+def find_sidecar(folder: Path) -> Path | None:
+    """The sidecar file of a recording folder, or None."""
+    for name in SIDECAR_NAMES:
+        if (folder / name).is_file():
+            return folder / name
+    return None
+
+
+def _load_doc(path: Path) -> dict[str, Any]:
+    """Parse a TOML or YAML sidecar into a dict."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(path, None, f"not UTF-8 text ({exc})") from None
+    if path.suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise InputError(path, None, "YAML sidecars need PyYAML (pip install pyyaml); "
+                                         "or write recording.toml") from None
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise InputError(path, None, f"invalid YAML: {' '.join(str(exc).split())}"
+                             ) from None
+        if not isinstance(doc, dict):
+            raise InputError(path, None, "invalid YAML: the top level must be a mapping")
+        return doc
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, None, f"invalid TOML: {exc}") from None
 #: Readers by format name (see stages.ingest.readers).
 FORMATS = ("csv", "unity_log", "unreal_csv", "tum", "mcap")
 #: Default frame convention and units per format.
@@ -222,6 +258,8 @@ def check_object_size(kind: str, size_m: Array, path: Path, ratio_max: float) ->
 def read_sidecar(folder_or_file: str | Path, size_ratio_max: float = 10.0) -> Sidecar:
     """Parse and check the sidecar of a recording folder (or the sidecar file itself).
 
+    The folder's ``recording.toml`` (or ``recording.yaml`` / ``.yml``, same keys) is read.
+
     Args:
         folder_or_file: the recording folder or its ``recording.toml``.
         size_ratio_max: see :func:`check_object_size`.
@@ -231,14 +269,11 @@ def read_sidecar(folder_or_file: str | Path, size_ratio_max: float = 10.0) -> Si
             names the sidecar file and the key.
     """
     p = Path(folder_or_file)
-    path = p / SIDECAR_NAME if p.is_dir() else p
+    path = (find_sidecar(p) or p / SIDECAR_NAME) if p.is_dir() else p
     if not path.is_file():
         raise InputError(path, None, "recording sidecar not found (a recording folder needs "
                                      f"{SIDECAR_NAME}; see docs/recording_formats.md)")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, None, f"invalid TOML: {exc}") from None
+    doc = _load_doc(path)
     _unknown(doc, _TOP_KEYS, path, "top level")
     for key in ("task_kind", "object_size_m", "source", "task"):
         if key not in doc:
@@ -319,7 +354,8 @@ def _parse_source(src: Any, path: Path) -> SourceSpec:
                          f"must be 'auto', 'rotator' or 'quaternion', got {rotation!r}")
     ts = src.get("time_source", "header")
     if ts not in ("header", "log_time"):
-        raise InputError(path, "[source] time_source", f"must be 'header' or 'log_time', got {ts!r}")
+        raise InputError(path, "[source] time_source",
+                         f"must be 'header' or 'log_time', got {ts!r}")
     file = path.parent / str(src["file"])
     return SourceSpec(
         file=file, format=fmt, frame=frame, length_unit=lu, time_unit=tu, quaternion_order=qo,

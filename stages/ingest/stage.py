@@ -18,7 +18,6 @@ from stages.ingest.params import Params
 
 #: Folder of the bundled recordings (project-relative).
 RECORDINGS_DIR = "recordings"
-SIDECAR_NAME = "recording.toml"
 #: Rerun timelines.
 TIMELINE_TIME = "demo_time"
 TIMELINE_SAMPLE = "sample"
@@ -129,11 +128,12 @@ def check_recording(path: Path, out: Path | None = None, params: Params | None =
 
 
 class IngestStage(Stage):
-    """One unit per recording folder under ``recordings/`` (a folder with a recording.toml)."""
+    """One unit per recording folder under ``recordings/`` (a folder with a sidecar)."""
 
     name = "ingest"
     params_cls = Params
-    code = ("stages.ingest", "stages.common.se3", "stages.common.ceiling")
+    code = ("stages.ingest", "stages.common.se3", "stages.common.ceiling",
+            "stages.instances.model")
     upstream = ()
 
     def units(self, project: Project, params: Params) -> list[Unit]:
@@ -141,7 +141,9 @@ class IngestStage(Stage):
         units: list[Unit] = []
         if not root.is_dir():
             return units
-        for folder in sorted(p for p in root.iterdir() if (p / SIDECAR_NAME).is_file()):
+        from stages.ingest.sidecar import find_sidecar
+
+        for folder in sorted(p for p in root.iterdir() if p.is_dir() and find_sidecar(p)):
             deps = tuple(sorted(
                 f"{RECORDINGS_DIR}/{folder.name}/{f.name}" for f in folder.iterdir()
                 if f.is_file() and not f.name.startswith(".")))
@@ -155,7 +157,7 @@ class IngestStage(Stage):
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
         rec = unit.spec["recording"]
-        folder = io.dep(f"{RECORDINGS_DIR}/{rec}/{SIDECAR_NAME}").parent
+        folder = io.dep(unit.deps[0]).parent  # every dep lives in the recording folder
         sidecar, result, rep = _run_core(folder, params)
         for w in rep["warnings"]:
             io.log.warning("%s: %s", rec, w)
@@ -166,13 +168,23 @@ class IngestStage(Stage):
                 "cleaning": {k: v for k, v in rep["cleaning"].items() if isinstance(v, int)}}
 
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
+        """Tables for ``pipeline show``: the recording, the cleaning counts, the checks."""
         from stages.ingest.io import read_report
 
         if path.suffix != ".mcap":
             return None
         rep = read_report(path)
-        return {k: rep[k] for k in ("recording", "source_format", "samples_read", "samples_out",
-                                    "duration_s", "rate_hz", "cleaning", "checks") if k in rep}
+        head = {k: rep.get(k) for k in ("recording", "task_kind", "source_format",
+                                         "samples_read", "samples_out", "duration_s",
+                                         "rate_hz")}
+        tables: dict[str, Any] = {
+            "recording": [head],
+            "cleaning": [{"step": k, "value": v} for k, v in rep.get("cleaning", {}).items()],
+            "checks": [{"check": k, "value": v} for k, v in rep.get("checks", {}).items()],
+        }
+        if rep.get("warnings"):
+            tables["warnings"] = [{"warning": w} for w in rep["warnings"]]
+        return tables
 
 
 def log_rerun(path: Path, recording_id: str, sidecar: Any, result: Any) -> None:

@@ -146,7 +146,7 @@ def plan_instance(
 ) -> InstancePlan:
     """Plan one instance from ``q_start`` (see the module docstring). Never raises on data."""
     q_start = np.asarray(q_start, dtype=float)
-    nan_T = np.full((4, 4), np.nan)
+    T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
     legs: list[LegPlan] = []
 
     def failed(f: Failure) -> InstancePlan:
@@ -159,7 +159,7 @@ def plan_instance(
     if G.ndim != 3 or G.shape[1:] != (4, 4) or (len(G) and not _finite_pose(G)):
         bad.append("T_world_G")
     if bad:
-        return failed(_failure(task.index, "setup", "invalid_pose", q_start, nan_T,
+        return failed(_failure(task.index, "setup", "invalid_pose", q_start, T_start,
                                f"non-finite or non-rigid pose(s): {', '.join(bad)}"))
 
     # 1. transit (joint space) to an IK solution of the pre-grasp
@@ -167,9 +167,10 @@ def plan_instance(
     t0 = time.perf_counter()
     ik = panda.ik(T_pre, q_start, pos_tol_m=params.ik_pos_tol_m, rot_tol_rad=params.ik_rot_tol_rad)
     if not ik.ok:
-        f = _failure(task.index, "transit", "unreachable", q_start, T_pre,
-                     f"no IK solution for the pre-grasp (best: {ik.pos_err_m:.3g} m, "
-                     f"{ik.rot_err_rad:.3g} rad)")
+        p = T_pre[:3, 3]
+        f = _failure(task.index, "transit", "unreachable", q_start, T_start,
+                     f"no IK solution for the pre-grasp at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) "
+                     f"m in the base frame (best: {ik.pos_err_m:.3g} m, {ik.rot_err_rad:.3g} rad)")
         legs.append(LegPlan("transit", "joint", q_start[None], "unreachable", f, ik.iterations,
                             time.perf_counter() - t0, T_pre))
         return failed(f)

@@ -18,7 +18,6 @@ Example:
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -34,7 +33,9 @@ from stages.segment.params import Params
 Array = NDArray[np.float64]
 
 
-def _arrays(T_world_obj: Array) -> tuple[Array, Array, Array]:
+def pose_arrays(T_world_obj: Array) -> tuple[Array, Array, Array]:
+    """Contiguous positions (N, 3), quaternions wxyz (N, 4) and rotations (N, 3, 3): what the
+    kernels take."""
     R = np.ascontiguousarray(T_world_obj[:, :3, :3])
     P = np.ascontiguousarray(T_world_obj[:, :3, 3])
     Q = np.ascontiguousarray(se3.quat_wxyz_from_R(R))
@@ -97,7 +98,7 @@ def segment_boundaries(T_world_obj: Array, params: Params) -> tuple[NDArray[np.i
         ``(ends, kept_index, nearest_calls)``: segment end indices into the *original*
         samples, the samples the pre-filter kept, and how many nearest-pose searches ran.
     """
-    P, Q, R = _arrays(np.asarray(T_world_obj, dtype=float))
+    P, Q, R = pose_arrays(np.asarray(T_world_obj, dtype=float))
     if params.prefilter:
         kept = kernels.prefilter(P, Q, params.prefilter_pos_m, params.prefilter_chordal)
     else:
@@ -130,7 +131,7 @@ def segment_fits(T_world_obj: Array, starts: NDArray[np.int64], ends: NDArray[np
         >>> segment_fits(T, np.array([0]), np.array([4]), Params()).round(6).tolist()
         [[0.003, 0.0]]
     """
-    P, Q, R = _arrays(np.asarray(T_world_obj, dtype=float))
+    P, Q, R = pose_arrays(np.asarray(T_world_obj, dtype=float))
     _, iprm = _kernel_params(params)
     res = kernels.fit_many(P, Q, R, np.asarray(starts, dtype=np.int64),
                            np.asarray(ends, dtype=np.int64), int(iprm[0]),
@@ -169,8 +170,8 @@ def segment_trajectory(t_s: Array, T_world_obj: Array, params: Params,
         source: label for error messages.
 
     Returns:
-        ``(segments, kept_index, stats)``; ``stats`` holds ``nearest_calls``,
-        ``segment_time_s`` (greedy only), ``fit_time_s``, ``n_samples``, ``n_kept``, ``mode``.
+        ``(segments, kept_index, stats)``; ``stats`` holds ``nearest_calls``, ``n_samples``,
+        ``n_kept``, ``n_segments`` and ``mode`` (no timings: artifacts must be deterministic).
 
     Raises:
         InputError: too short, stationary, or not a valid pose trajectory.
@@ -178,14 +179,10 @@ def segment_trajectory(t_s: Array, T_world_obj: Array, params: Params,
     t_s = np.asarray(t_s, dtype=float)
     T_world_obj = np.asarray(T_world_obj, dtype=float)
     check_motion(t_s, T_world_obj, params, source)
-    t0 = time.perf_counter()
     ends, kept, calls = segment_boundaries(T_world_obj, params)
-    t1 = time.perf_counter()
     segments = make_segments(t_s, T_world_obj, ends, params)
-    t2 = time.perf_counter()
     stats = {"mode": params.mode, "n_samples": int(t_s.shape[0]), "n_kept": int(kept.shape[0]),
-             "n_segments": len(segments), "nearest_calls": calls,
-             "segment_time_s": t1 - t0, "fit_time_s": t2 - t1}
+             "n_segments": len(segments), "nearest_calls": calls}
     return segments, kept, stats
 
 

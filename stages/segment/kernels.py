@@ -15,25 +15,29 @@ The method (METHOD.md section 2, kinlib ``getNearestPoseOnScrew`` / ``getScrewSe
 Both search strategies call the same ``_nearest`` so they can only differ in *which*
 ``(s, e)`` they evaluate, never in a number:
 
-* ``faithful``: every ``e = s+1, s+2, ...`` is evaluated over all its ``k`` (kinlib's loops;
-  ``sum L_i^2`` nearest calls for segments of ``L_i`` samples, quadratic in N for one long
-  segment, i.e. the O(N^3) of the issue when one counts the per-call ScLERP samples over a
-  screw whose cost grows with N as kinlib's does).
-* ``fast``: exponential probing ``e = s+1, s+2, s+4, ...`` until ``P`` fails, bisection
-  between the last passing and the first failing probe, then a confirmation sweep over every
-  ``e`` before that boundary. When the candidate segment is short (at most ``exact_below``
-  samples, where a full check of every ``e`` costs no more than the watch list) the sweep
-  evaluates ``P`` fully and the result is exact. Otherwise it checks, for each ``e``, the end
-  sample, the ``watch`` samples with the smallest margins seen in the passing probes, every
-  sample that made a probe fail, and every sample closer to its predecessor than two search
-  tolerances plus ``min_dt_step`` times the path length (such a pair can stop at the same
-  probe of the nearest-pose search, i.e. stagnate, for any screw), and the two samples before
-  the end and any others within ``tail_m`` of the end pose (noisy samples around the end project onto the bracket edge at
-  ``t ~ 1`` together). A failure found this way is a real failure of ``P`` (a failing
-  ``k`` fails the whole predicate), so the sweep can only move the boundary earlier, to where
-  the faithful loop stops. Cost: ``O(L log L + L * watch)`` per segment. It equals the
-  faithful result whenever ``P(s, .)`` first fails at a sample the sweep watches; the tests
-  check equality on every bundled recording and on the synthetic trajectories.
+* ``faithful``: every ``e = s+1, s+2, ...`` is evaluated over all its ``k`` (kinlib's three
+  nested loops: ``sum L_i^2 / 2`` nearest-pose searches for segments of ``L_i`` samples,
+  quadratic in N for long segments; the issue's O(N^3) counts the loops over start, end and
+  sample).
+* ``fast``: the faithful loop for the first ``exact_below`` end indices (a segment that ends
+  there is found exactly, at the faithful cost). A longer segment is then probed
+  exponentially (``e = s + 2 exact_below, s + 4 exact_below, ...``) until ``P`` fails,
+  bisected between the last passing and the first failing probe, and confirmed by a sweep
+  over every unprobed ``e`` before that boundary, in increasing order, that checks for each
+  ``e`` a watch list: the end sample; the ``watch`` samples with the smallest margins in the
+  passing probes and any with a margin below ``watch_margin`` (up to ``watch_max``; a sample
+  whose ``t`` advance changed sign between probes counts as the riskiest); every sample that
+  made a probe fail; every sample closer to its predecessor than two search tolerances plus
+  ``min_dt_step`` times the path length (such a pair can stop at the same probe of the
+  nearest-pose search, or advance by less than ``min_dt_step``, whatever the screw); and the
+  two samples before the end plus any others within ``tail_m`` of it (noisy samples around
+  the end pose project together onto the bracket edge at ``t ~ 1``).
+
+  A failure found on the watch list is a real failure of ``P`` (one failing ``k`` fails the
+  predicate), so the sweep only moves the boundary earlier, towards where the faithful loop
+  stops. Cost ``O(L log L + L * |watch|)`` per segment. The result equals the faithful one
+  whenever ``P(s, .)`` first fails on a watched sample; the tests check equality on every
+  bundled recording, the real pouring recordings and the synthetic trajectories.
 
 Screw of ``(s, e)``: body twist ``[v; w] = log(G_s^-1 G_e)`` (short way); along it the origin
 moves as ``p(t) = p_s + R_s (t v + B(t) [w] v + C(t) [w]^2 v)`` with
@@ -448,7 +452,11 @@ def segment_faithful(P, Q, R, prm, iprm):
 
 @nb.njit(cache=True)
 def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max, exact_below, tail_m):
-    """Probe, bisect and confirm (see module docstring). Returns (ends, nearest-call count)."""
+    """Sequential start, probe, bisect and confirm (see module docstring).
+
+    Returns:
+        (end indices, nearest-call count).
+    """
     n = P.shape[0]
     n_coarse = iprm[1]
     last_passing = iprm[3] != 0
@@ -466,98 +474,103 @@ def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max, exact_below
     probed = np.zeros(n, dtype=np.bool_)
     watch_max = max(watch_max, watch)
     ks = np.empty(watch_max + 64 + n, dtype=np.int64)
+    fail_ks = np.empty(64, dtype=np.int64)
+    probed_list = np.empty(128, dtype=np.int64)
     calls = np.zeros(1, dtype=np.int64)
     ends = np.empty(n, dtype=np.int64)
     n_ends = 0
     s = 0
     while True:
-        lo = s
+        # -- the first exact_below end indices: the faithful loop itself (exact, cheapest)
+        e_seq = s
         hi = -1
-        step = 1
-        n_fail_k = 0
-        fail_ks = np.empty(64, dtype=np.int64)
-        probed_list = np.empty(128, dtype=np.int64)
-        n_probed = 0
-
-        # -- exponential probing, then bisection
-        while True:
-            e = min(s + step, n - 1)
-            kf = _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr, calls)
-            probed[e] = True
-            probed_list[n_probed] = e
-            n_probed += 1
-            if kf >= 0:
+        for e in range(s + 1, min(s + max(exact_below, 1), n - 1) + 1):
+            if _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
+                           calls) >= 0:
                 hi = e
-                if n_fail_k < 64:
-                    fail_ks[n_fail_k] = kf
-                    n_fail_k += 1
                 break
-            _update_risk(s, e, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt, incr)
-            lo = e
-            if e == n - 1:
-                break
-            step *= 2
+            e_seq = e
         if hi >= 0:
-            while hi - lo > 1:
-                mid = (lo + hi) // 2
-                kf = _check_full(P, Q, R, s, mid, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
+            e_b = hi
+        elif e_seq == n - 1:
+            e_b = n  # no failure up to the last sample
+        else:
+            # -- a long segment: exponential probing from e_seq, then bisection
+            _update_risk(s, e_seq, s, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt,
+                         incr)
+            lo = e_seq
+            step = 2 * (e_seq - s)
+            n_fail_k = 0
+            n_probed = 0
+            while True:
+                e = min(s + step, n - 1)
+                kf = _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
                                  calls)
-                probed[mid] = True
-                probed_list[n_probed] = mid
+                probed[e] = True
+                probed_list[n_probed] = e
                 n_probed += 1
                 if kf >= 0:
-                    hi = mid
-                    if n_fail_k < 64:
-                        fail_ks[n_fail_k] = kf
-                        n_fail_k += 1
-                else:
-                    _update_risk(s, mid, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r,
-                                 min_dt, incr)
-                    lo = mid
-            e_b = hi
-        else:
-            e_b = n  # no failure up to the last sample
+                    hi = e
+                    fail_ks[n_fail_k] = kf
+                    n_fail_k += 1
+                    break
+                _update_risk(s, e, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt,
+                             incr)
+                lo = e
+                if e == n - 1:
+                    break
+                step *= 2
+            if hi >= 0:
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    kf = _check_full(P, Q, R, s, mid, prm, iprm, c, grid, pq, t_arr, dp_arr,
+                                     dr_arr, calls)
+                    probed[mid] = True
+                    probed_list[n_probed] = mid
+                    n_probed += 1
+                    if kf >= 0:
+                        hi = mid
+                        if n_fail_k < 64:
+                            fail_ks[n_fail_k] = kf
+                            n_fail_k += 1
+                    else:
+                        _update_risk(s, mid, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r,
+                                     min_dt, incr)
+                        lo = mid
+                e_b = hi
+            else:
+                e_b = n
 
-        # -- confirmation sweep over the end indices that were not probed
-        if e_b - 1 > s + 1:
+            # -- confirmation sweep over the unprobed end indices beyond e_seq
+            top = min(e_b, n)
             nk = 0
-            m_all = e_b - 1 - s
-            if m_all > 0:
-                order = np.argsort(risk[s + 1:e_b])
-                for j in range(min(m_all, watch_max)):
-                    k = s + 1 + order[j]
-                    if j >= watch and risk[k] >= watch_margin:
-                        break
-                    ks[nk] = k
-                    nk += 1
+            order = np.argsort(risk[s + 1:top])
+            for j in range(min(top - 1 - s, watch_max)):
+                k = s + 1 + order[j]
+                if j >= watch and risk[k] >= watch_margin:
+                    break
+                ks[nk] = k
+                nk += 1
             for j in range(n_fail_k):
                 ks[nk] = fail_ks[j]
                 nk += 1
             # pairs that can share a nearest t whatever the screw: closer than two search
-            # tolerances plus the stagnation step along the path (both can stop at one probe)
+            # tolerances plus the stagnation step along the path
             path = 0.0
-            for k in range(s + 1, e_b):
+            for k in range(s + 1, top):
                 path += _pair_dist(P, Q, k, cost_mode)
             close = 2.0 * tol_m + min_dt * path
-            for k in range(s + 2, e_b):
+            for k in range(s + 2, top):
                 if _pair_dist(P, Q, k, cost_mode) < close:
                     ks[nk] = k
                     nk += 1
-            if e_b - s > exact_below:
-                for e in range(s + 2, e_b):
-                    if not probed[e] and _check_subset(P, Q, R, s, e, ks, nk, prm, iprm, c,
-                                                       grid, pq, calls, tail_m):
-                        e_b = e
-                        break
-            # a short candidate (also one the subset sweep just shortened): check fully
-            if e_b - s <= exact_below:
-                for e in range(s + 2, e_b):
-                    if not probed[e] and _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq,
-                                                     t_arr, dp_arr, dr_arr, calls) >= 0:
-                        e_b = e
-                        break
-        for j in range(n_probed):
-            probed[probed_list[j]] = False
+            for e in range(e_seq + 1, top):
+                if not probed[e] and _check_subset(P, Q, R, s, e, ks, nk, prm, iprm, c, grid,
+                                                   pq, calls, tail_m):
+                    e_b = e
+                    break
+            for j in range(n_probed):
+                probed[probed_list[j]] = False
 
         if e_b >= n:
             ends[n_ends] = n - 1

@@ -52,9 +52,9 @@ class Params:
             end index between its probes (see :mod:`stages.segment.kernels`).
         fast_watch_margin: ... plus every sample whose normalised margin is below this ...
         fast_watch_max: ... up to this many samples in all.
-        fast_exact_below: fast mode: a candidate segment of at most this many (kept) samples
-            is confirmed by checking every end index fully (exact, and no dearer than the
-            watch list for short segments).
+        fast_exact_below: fast mode: the first this-many end indices of every segment are
+            checked one by one as the faithful loop does (exact; for short segments that is
+            also the cheapest); only longer segments are probed, bisected and confirmed.
         fast_tail_m: fast mode: the sweep also re-checks the samples within this distance [m]
             of each end pose.
         roi_mode: ``"fixed"`` radius per task kind, or ``"scale"``: ``roi_scale_alpha`` times

@@ -18,10 +18,13 @@ interpolated target ``q(t)`` (and ``qd(t)``) under the URDF effort limits (87 N 
   ``open`` switches the vacuum off.
 
 After the trajectory the last target is held until ``hold_until_s`` (sim time), e.g. release
-time + settling time. Contacts of the robot (and pad extension) and of the handled object
-with anything are checked every ``contact_check_every`` ticks and merged into
+time + settling time. A trajectory whose last gripper event is ``close`` gets an implicit
+``open`` at its end (recorded with that reason): nothing stays attached to the robot.
+Contacts of the robot (and pad extension) and of the handled object with anything are
+checked every ``contact_check_every`` ticks and merged into
 :class:`~stages.simulate.model.ContactEpisode` records; joint states and object poses are
 recorded at ``record_hz``.
+
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.simulate.model import GRIPPER_ACTIONS, ContactEpisode, ExecutionTrace, GripEvent
-from stages.simulate.world import PAD_ID, ROBOT_ID, SimWorld, pose_from_pq, pq_from_pose
+from stages.simulate.world import PAD_ID, ROBOT_ID, SimWorld, pq_from_pose
 
 Array = NDArray[np.float64]
 
@@ -181,6 +184,12 @@ class _Vacuum:
         return None
 
 
+def _poses_from_pq(pq: Array) -> Array:
+    """(..., 7) position + ``quat_xyzw`` rows -> (..., 4, 4) poses (one batched conversion)."""
+    return se3.make_T(se3.R_from_quat_xyzw(pq[..., 3:7]), pq[..., :3]) if pq.size else \
+        np.zeros(pq.shape[:-1] + (4, 4))
+
+
 def _contacts(world: SimWorld, handled: str | None) -> dict[tuple[str, str, str], tuple]:
     """Contacts of the robot, the pad and the handled object: key (a, link_a, b) -> data."""
     pb, c = world.pb, world.cid
@@ -270,6 +279,9 @@ def execute(
     t0_sim = world.time_s
     n_traj = int(math.ceil((t_s[-1] - t_s[0]) / dt - 1e-9))
     events = sorted(((float(te), a) for te, a in gripper), key=lambda e: e[0])
+    implicit_open = bool(events) and events[-1][1] == "close"
+    if implicit_open:  # never leave an object attached to the robot after its trajectory
+        events.append((float(t_s[-1]), "open"))
     release_traj = [te for te, a in events if a == "open"]
     end_sim = t0_sim + n_traj * dt
     if release_traj:
@@ -285,6 +297,8 @@ def execute(
     qd_tgt[tau > t_s[-1]] = 0.0
     # tick at which each event fires: the first tick whose trajectory time reaches it
     ev_tick = [(max(0, int(math.ceil((te - t_s[0]) / dt - 1e-9)) - 1), a) for te, a in events]
+    implicit_detail = "the trajectory ended with the gripper closed: released at its end"
+
 
     forces = world.effort_limits.tolist()
     kp = [float(p.position_gain)] * 7
@@ -297,6 +311,7 @@ def execute(
     if vacuum is not None and world.pad is not None:
         pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 0, physicsClientId=c)
 
+    q_list, qd_list = q_tgt.tolist(), qd_tgt.tolist()
     grip_events: list[GripEvent] = []
     contacts = _ContactLog()
     rec_t: list[float] = []
@@ -325,7 +340,9 @@ def execute(
                                              force=float(p.finger_force_n),
                                              maxVelocity=float(p.finger_speed_mps),
                                              physicsClientId=c)
-                grip_events.append(GripEvent(t_now - dt, action))
+                grip_events.append(GripEvent(
+                    t_now - dt, action,
+                    implicit_detail if implicit_open and ev_i == len(ev_tick) else ""))
                 if action == "close":
                     grip_ref_tick = k + int(round(p.grip_settle_s / dt))
                 else:
@@ -337,13 +354,14 @@ def execute(
                     if ev.action == "vacuum_on":
                         grip_ref_tick = k + int(round(p.grip_settle_s / dt))
                 else:
-                    ev = vacuum.off(t_now - dt)
+                    ev = vacuum.off(t_now - dt, detail=implicit_detail
+                                    if implicit_open and ev_i == len(ev_tick) else "")
                     holding = False
                     t_release = t_now - dt
                 grip_events.append(ev)
         pb.setJointMotorControlArray(
             world.robot, world.arm_joints, pb.POSITION_CONTROL,
-            targetPositions=q_tgt[k].tolist(), targetVelocities=qd_tgt[k].tolist(),
+            targetPositions=q_list[k], targetVelocities=qd_list[k],
             forces=forces, positionGains=kp, velocityGains=kv, physicsClientId=c)
         world.step()
         if vacuum is not None:
@@ -361,9 +379,8 @@ def execute(
             rec_t.append(t_now)
             rec_q.append(world.joint_positions())
             rec_qt.append(q_tgt[k])
-            rec_T.append(np.stack([
-                pose_from_pq(*pb.getBasePositionAndOrientation(b, physicsClientId=c))
-                for b in bodies]) if bodies else np.zeros((0, 4, 4)))
+            rec_T.append([v for b in bodies for part in
+                          pb.getBasePositionAndOrientation(b, physicsClientId=c) for v in part])
             if holding and held_body is not None:
                 rec_held.append(se3.inv(world.T_world_tcp()) @ world.T_world_obj(handled))
             else:
@@ -374,7 +391,8 @@ def execute(
     return ExecutionTrace(
         t_s=np.asarray(rec_t), q=np.asarray(rec_q), q_target=np.asarray(rec_qt),
         object_ids=tuple(obj_ids),
-        T_world_objs=np.asarray(rec_T).reshape(len(rec_t), len(obj_ids), 4, 4),
+        T_world_objs=_poses_from_pq(np.asarray(rec_T, dtype=float).reshape(
+            len(rec_t), len(obj_ids), 7)),
         T_tcp_held=np.asarray(rec_held).reshape(len(rec_t), 4, 4), T_tcp_ref=T_tcp_ref,
         contacts=contacts.finish(), grip_events=tuple(grip_events),
         t_release_s=t_release, t_grip_ref_s=t_grip_ref, t_end_s=world.time_s,

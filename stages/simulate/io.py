@@ -215,7 +215,9 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     from pipeline.artifacts import open_rrd
     from stages.common.panda_assets import ros_package_path
 
-    os.environ.setdefault("ROS_PACKAGE_PATH", ros_package_path())
+    share, cur = ros_package_path(), os.environ.get("ROS_PACKAGE_PATH", "")
+    if share not in cur.split(os.pathsep):  # Rerun resolves package:// meshes through it
+        os.environ["ROS_PACKAGE_PATH"] = os.pathsep.join(p for p in (cur, share) if p)
     root = f"/{planner}/sim"
     frame_prefix = f"{planner}/sim/"
     with open_rrd(path, recording_id) as rec:

@@ -10,6 +10,7 @@ DIRECT world per unit, started and closed here), and writes the MCAP and the ``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -132,7 +133,7 @@ class SimulateStage(Stage):
             rows.append({
                 "index": r.index, "status": r.status,
                 "pos err [mm]": f"{m['pos_err_m'] * 1e3:.2f}" if "pos_err_m" in m else "",
-                "yaw err [deg]": (f"{m['yaw_err_rad'] * 57.29577951308232:.2f}"
+                "yaw err [deg]": (f"{math.degrees(m['yaw_err_rad']):.2f}"
                                   if "yaw_err_rad" in m else ""),
                 "reason": r.reason,
             })

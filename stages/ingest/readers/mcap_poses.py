@@ -8,6 +8,8 @@ message's own stamp (``time_source = "header"``) or the MCAP log time (``"log_ti
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,6 +58,7 @@ def read_mcap(source: SourceSpec) -> PoseStream:
                                  f"schema {sch.name if sch else None!r} is not one of "
                                  f"{list(POSE_SCHEMAS)}")
             channel, schema = chans[topic]
+            assert schema is not None  # topic is in `poses`, which requires a schema
             rows = _decode_all(reader, topic, schema.name, channel.message_encoding, path,
                                source.time_source)
     except InputError:
@@ -76,13 +79,13 @@ def read_mcap(source: SourceSpec) -> PoseStream:
     return make_stream(source, t_s, vals[:, :3], q_wxyz, line, unit_label="message")
 
 
-def _decode_all(reader: object, topic: str, schema_name: str, encoding: str, path: object,
+def _decode_all(reader: Any, topic: str, schema_name: str, encoding: str, path: Path,
                 time_source: str) -> list[tuple[int, tuple[float, ...]]]:
     rows: list[tuple[int, tuple[float, ...]]] = []
     if schema_name == POSE_STAMPED_NAME:
         if encoding != "cdr":
             raise InputError(path, f"topic {topic}", f"PoseStamped must be CDR, got {encoding!r}")
-        for k, (_s, _c, msg) in enumerate(reader.iter_messages(topics=[topic])):  # type: ignore[attr-defined]
+        for k, (_s, _c, msg) in enumerate(reader.iter_messages(topics=[topic])):
             try:
                 sec, nsec, _fid, p, q = decode_pose_stamped(msg.data)
             except ValueError as exc:
@@ -91,7 +94,7 @@ def _decode_all(reader: object, topic: str, schema_name: str, encoding: str, pat
             rows.append((int(t), (*p, *q)))
         return rows
     if encoding == "json":
-        for k, (_s, _c, msg) in enumerate(reader.iter_messages(topics=[topic])):  # type: ignore[attr-defined]
+        for k, (_s, _c, msg) in enumerate(reader.iter_messages(topics=[topic])):
             try:
                 d = json.loads(msg.data)
                 ts, pose = d.get("timestamp", {}), d["pose"]
@@ -108,10 +111,12 @@ def _decode_all(reader: object, topic: str, schema_name: str, encoding: str, pat
     from mcap_protobuf.decoder import DecoderFactory
 
     dec = DecoderFactory()
-    decoder = None
-    for _k, (s, _c, msg) in enumerate(reader.iter_messages(topics=[topic])):  # type: ignore[attr-defined]
+    decoder: Any = None
+    for s, _c, msg in reader.iter_messages(topics=[topic]):
         if decoder is None:
             decoder = dec.decoder_for("protobuf", s)
+            if decoder is None:
+                raise InputError(path, f"topic {topic}", "no protobuf schema to decode with")
         m = decoder(msg.data)
         p, q = m.pose.position, m.pose.orientation
         t = msg.log_time if time_source == "log_time" else (

@@ -56,7 +56,7 @@ def _resolve(source: SourceSpec, table: Table, roles: tuple[str, ...],
     for role in roles:
         ref = cols.get(role)
         if ref is None:
-            raise InputError(source.sidecar, "[source.columns]",
+            raise InputError(source.sidecar or source.file, "[source.columns]",
                              f"no column given for role {role!r}")
         if table.header:
             if isinstance(ref, int):
@@ -69,11 +69,12 @@ def _resolve(source: SourceSpec, table: Table, roles: tuple[str, ...],
                                  f"{list(table.header)}")
         else:
             if not isinstance(ref, int):
-                raise InputError(source.sidecar, "[source.columns]",
+                raise InputError(source.sidecar or source.file, "[source.columns]",
                                  f"the file has no header: give column {role!r} as a 0-based "
                                  f"index, not {ref!r}")
             idx = ref
-        n = len(table.header) if table.header else count_fields(table.lines[int(table.kept[0])], delimiter)
+        first = table.lines[int(table.kept[0])]
+        n = len(table.header) if table.header else count_fields(first, delimiter)
         if not 0 <= idx < n:
             raise InputError(source.file, f"line {table.line[0]}",
                              f"column index {idx} ({role}) out of range: rows have {n} fields")
