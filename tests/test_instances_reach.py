@@ -16,7 +16,7 @@ from stages.instances.base import Q_HAND_UP, panda_reach
 from stages.instances.core import build_instances
 from stages.instances.params import Params, parse_base, parse_layout
 
-CONFIG = Path(__file__).resolve().parents[1] / "docs" / "config" / "instances.toml"
+CONFIG = Path(__file__).resolve().parents[1] / "pipeline.toml"
 #: The activities' base tables for the layouts that move the base (the rest: fixed at 0).
 BASES = {
     "wall_long_36": {"policy": "every_k", "k": 3, "x": 0.0, "y": -0.4662,

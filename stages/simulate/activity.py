@@ -182,6 +182,8 @@ def simulate_activity(
                 res = metrics.tile_result(i, oid, goals[oid], T_final, T_after, trace, hold,
                                           params, t_start)
                 traces[i] = [trace, hold]
+            if params.sleep_after_settle and params.enable_sleeping:
+                world.sleep_resting()
             wall += time.perf_counter() - w0
             results.append(res)
             placed.append(oid)

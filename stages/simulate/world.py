@@ -345,6 +345,23 @@ class SimWorld:
         link_name = self.link_names.get(link, f"link{link}") if body == self.robot else "base"
         return obj_id, link_name, role
 
+    def sleep_resting(self) -> int:
+        """Put every movable object that is at rest to sleep now; return how many.
+
+        At rest: speed below ``sleep_speed_tol_mps`` and spin below ``sleep_spin_tol_radps``.
+        Sleeping objects wake when something touches them (Bullet island activation).
+        """
+        pb, c, p = self.pb, self.cid, self.params
+        n = 0
+        for oid in self.object_ids():
+            v, w = pb.getBaseVelocity(self.bodies[oid], physicsClientId=c)
+            if (float(np.linalg.norm(v)) < p.sleep_speed_tol_mps
+                    and float(np.linalg.norm(w)) < p.sleep_spin_tol_radps):
+                pb.changeDynamics(self.bodies[oid], -1,
+                                  activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=c)
+                n += 1
+        return n
+
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
         """Disconnect the client (idempotent)."""
