@@ -247,11 +247,16 @@ def _meta_str(v: Any) -> str:
     return v if isinstance(v, str) else dumps_canonical(v).decode()
 
 
-class _JsonDecoderFactory:  # duck-typed mcap DecoderFactory
-    def decoder_for(self, message_encoding: str, schema: Any) -> Any:
-        if message_encoding != JSON_ENCODING:
-            return None
-        return lambda data: json.loads(data)
+def _json_decoder_factory() -> Any:
+    from mcap.decoder import DecoderFactory
+
+    class _JsonDecoderFactory(DecoderFactory):
+        def decoder_for(self, message_encoding: str, schema: Any) -> Any:
+            if message_encoding != JSON_ENCODING:
+                return None
+            return lambda data: json.loads(data)
+
+    return _JsonDecoderFactory()
 
 
 class McapReader:
@@ -278,7 +283,7 @@ class McapReader:
         from mcap_protobuf.decoder import DecoderFactory
 
         with open(self.path, "rb") as f:
-            yield make_reader(f, decoder_factories=[DecoderFactory(), _JsonDecoderFactory()])
+            yield make_reader(f, decoder_factories=[DecoderFactory(), _json_decoder_factory()])
 
     def _fail(self, exc: Exception) -> InputError:
         return InputError(self.path, None, f"damaged MCAP file ({type(exc).__name__}: {exc})")

@@ -24,7 +24,10 @@ class Params:
         velocity_gain: PyBullet POSITION_CONTROL velocity gain.
         joint_force_scale: multiplier on the URDF effort limits (87 / 12 N m); 1 = the URDF's.
         finger_force_n: force limit of each finger motor [N] (Franka Hand: 70 N continuous).
-        finger_open_m: finger joint target when open [m] (URDF upper limit 0.04).
+        finger_open_m: finger joint target when open [m] (URDF upper limit 0.04). 0.035 =
+            a 70 mm opening (brick breadth + 9.6 mm a side), as a Franka Hand is commanded
+            to a width: fully open (80 mm) the finger mounts stick out 66 mm from the TCP and
+            catch the neighbours in a pile with 40 mm gaps.
         finger_closed_m: finger joint target when closing [m] (0 = fully closed; on a brick
             the fingers stop on its faces and press with ``finger_force_n``).
         finger_speed_mps: finger joint speed limit [m/s] (URDF velocity 0.2; Franka 0.05 per
@@ -103,7 +106,7 @@ class Params:
     velocity_gain: float = 1.0
     joint_force_scale: float = 1.0
     finger_force_n: float = 70.0
-    finger_open_m: float = 0.04
+    finger_open_m: float = 0.035
     finger_closed_m: float = 0.0
     finger_speed_mps: float = 0.2
     finger_friction: float = 1.0
