@@ -59,20 +59,31 @@ def ros_package_path() -> str:
     return str(share_dir())
 
 
-def _rewritten_text() -> str:
-    text = urdf_path().read_text()
-    return text.replace("package://example-robot-data/", str(package_dir()) + "/")
-
-
 @functools.cache
-def urdf_for_pybullet() -> Path:
-    """A copy of the Panda URDF with absolute mesh paths, cached in the temp dir by content hash."""
-    text = _rewritten_text()
+def urdf_copy(robot_name: str | None = None, absolute_meshes: bool = True) -> Path:
+    """A copy of the Panda URDF, written once to the temp dir (named by content hash).
+
+    Args:
+        robot_name: rename the ``<robot>`` (e.g. so two stages' robots do not share Rerun
+            entity paths when their recordings are merged); None keeps ``panda``.
+        absolute_meshes: rewrite ``package://`` mesh URIs to absolute paths (PyBullet needs
+            this; Rerun resolves ``package://`` through :func:`ros_package_path`).
+    """
+    text = urdf_path().read_text()
+    if absolute_meshes:
+        text = text.replace("package://example-robot-data/", str(package_dir()) + "/")
+    if robot_name is not None:
+        text = text.replace('<robot name="panda"', f'<robot name="{robot_name}"', 1)
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    out = Path(tempfile.gettempdir()) / f"panda_abs_{digest}.urdf"
+    out = Path(tempfile.gettempdir()) / f"{robot_name or 'panda'}_{digest}.urdf"
     if not out.exists():
         fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".urdf.tmp")
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, out)
     return out
+
+
+def urdf_for_pybullet() -> Path:
+    """A copy of the Panda URDF with absolute mesh paths (what PyBullet loads)."""
+    return urdf_copy(None, absolute_meshes=True)

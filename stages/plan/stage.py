@@ -18,7 +18,6 @@ Rerun recording (recording id = the activity; entities under ``/<planner>/plan/.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -153,21 +152,9 @@ RERUN_ROBOT_NAME = "panda_plan"
 
 def _rerun_urdf() -> Path:
     """The Panda URDF (absolute mesh paths) with its robot renamed :data:`RERUN_ROBOT_NAME`."""
-    import hashlib
-    import tempfile
-
     from stages.common import panda_assets
 
-    text = panda_assets.urdf_for_pybullet().read_text().replace(
-        '<robot name="panda"', f'<robot name="{RERUN_ROBOT_NAME}"', 1)
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    out = Path(tempfile.gettempdir()) / f"{RERUN_ROBOT_NAME}_{digest}.urdf"
-    if not out.exists():
-        fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".urdf.tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, out)
-    return out
+    return panda_assets.urdf_copy(RERUN_ROBOT_NAME)
 
 
 def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Params) -> None:
