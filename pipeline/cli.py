@@ -81,7 +81,8 @@ class _Bar:
 @click.option("--dry-run", is_flag=True, help="Only say what would run.")
 @click.option("-j", "--jobs", type=int, default=1, show_default=True,
               help="Independent units run in this many worker processes.")
-@click.option("--suite", default=None, help="Experiment suite from pipeline.toml (default: project.default_suite).")
+@click.option("--suite", default=None,
+              help="Experiment suite from pipeline.toml (default: project.default_suite).")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
 @click.option("--wait", "wait_s", type=float, default=0.0,
@@ -150,14 +151,14 @@ def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
     project, params = runner.load_project(root, suite)
     graph = runner.build_graph(project, params)
     st = runner.evaluate(graph, list(graph.nodes), runner._load_hashcache(root))
-    rows = [{"unit": n, "stale": s.stale, "reasons": s.reasons} for n, s in st.items()]
     if as_json:
+        rows = [{"unit": n, "stale": s.stale, "reasons": s.reasons} for n, s in st.items()]
         click.echo(json.dumps(rows, indent=1))
         return
-    for r in rows:
-        state = "stale     " if r["stale"] else "up-to-date"
-        why = f"  ({'; '.join(r['reasons'])})" if r["reasons"] else ""
-        click.echo(f"{state} {r['unit']}{why}")
+    for n, s in st.items():
+        state = "stale     " if s.stale else "up-to-date"
+        why = f"  ({'; '.join(s.reasons)})" if s.reasons else ""
+        click.echo(f"{state} {n}{why}")
 
 
 @cli.command("verify")

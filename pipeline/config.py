@@ -95,7 +95,8 @@ def expand_suite(suite: Mapping[str, Any], where: str) -> list[dict[str, Any]]:
                 raise ConfigError(f"{mw}: {k!r} must be a non-empty list")
         rows = m.get("table_rows")
         cols = m.get("table_columns")
-        for key, lst, ref in (("table_rows", rows, "recordings"), ("table_columns", cols, "layouts")):
+        for key, lst, ref in (("table_rows", rows, "recordings"),
+                              ("table_columns", cols, "layouts")):
             if lst is not None and len(lst) != len(m[ref]):
                 raise ConfigError(f"{mw}: {key!r} must have one entry per item of {ref!r}")
         fmt = m.get("name_format", DEFAULT_NAME_FORMAT)

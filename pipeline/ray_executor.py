@@ -247,7 +247,7 @@ def _ray_messages_to_stderr() -> None:
 
 
 def _connect(address: str | None, jobs: int) -> None:
-    quiet = {"logging_level": logging.WARNING, "log_to_driver": True}
+    quiet: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": True}
     addr = address or os.environ.get("RAY_ADDRESS")
     try:
         if addr:

@@ -175,7 +175,7 @@ def evaluate(graph: Graph, node_ids: Sequence[str], hashes: cache.HashCache,
 # ----------------------------------------------------------------------------- lock
 @contextlib.contextmanager
 def project_lock(root: Path, wait_s: float = 0.0) -> Iterator[None]:
-    """Exclusive lock on the project: a second ``pipeline run`` waits up to ``wait_s`` then refuses."""
+    """Exclusive project lock: a second ``pipeline run`` waits up to ``wait_s``, then refuses."""
     path = root / "outputs" / LOCK_NAME
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)

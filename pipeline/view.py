@@ -50,7 +50,7 @@ def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.
     # sequence timelines count steps; duration timelines are integer nanoseconds
     rng = (AbsoluteTimeRange(min=int(lo), max=int(hi) + 1) if is_seq else
            AbsoluteTimeRange(min=int(lo * 1e9), max=int(hi * 1e9)))
-    bp = rrb.Blueprint(rrb.TimePanel(timeline=timeline, time_selection=rng,
+    bp = rrb.Blueprint(rrb.TimePanel(timeline=timeline, time_selection=rng,  # type: ignore[arg-type]
                                      loop_mode="selection", play_state="playing"))
     bp.save(RERUN_APP_ID, str(out))
     return out

@@ -38,7 +38,9 @@ class Params:
         finger_spinning_friction: torsional friction of the pads (Bullet's
             ``spinningFriction``, a length [m] times the normal force), combined by
             product with the object's ``spinning_friction``; it keeps the brick from
-            pivoting about the finger axis.
+            pivoting about the finger axis. 1.0 x 0.01 = a 10 mm torsional radius, the upper
+            end for an 18 mm rubber pad; with 0.5 and pad friction 1.0 a brick turned by up to
+            2 degrees in the grasp during a 90-degree carry (see README).
         brick_mass_kg: brick mass [kg]: 0.0508 x 0.0508 x 0.1016 m of clay at ~1900 kg/m^3
             gives 0.50 kg.
         brick_friction: lateral friction of bricks (with each other, the ground, the pile).
@@ -109,8 +111,8 @@ class Params:
     finger_open_m: float = 0.035
     finger_closed_m: float = 0.0
     finger_speed_mps: float = 0.2
-    finger_friction: float = 1.0
-    finger_spinning_friction: float = 0.5
+    finger_friction: float = 1.2
+    finger_spinning_friction: float = 1.0
     brick_mass_kg: float = 0.5
     brick_friction: float = 0.7
     tile_mass_kg: float = 0.4
