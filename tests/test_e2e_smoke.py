@@ -1,0 +1,95 @@
+"""End to end: the reduced `smoke` suite (one short wall, one 1x1 ceiling, both planners)
+through every real stage, then the cache, a parameter change, the report's numbers and the
+failure audit checked against the records they came from."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+SUITE = "smoke"
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("e2e")
+    shutil.copy(ROOT / "pipeline.toml", p / "pipeline.toml")
+    shutil.copytree(ROOT / "recordings", p / "recordings",
+                    ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    return p
+
+
+def run(project: Path, *args: str) -> dict:
+    r = CliRunner().invoke(cli, ["--root", str(project), "run", *args, "--suite", SUITE,
+                                 "--json"], catch_exceptions=False)
+    assert r.exit_code in (0, 1, 2), r.output
+    return json.loads(r.stdout)
+
+
+@pytest.mark.slow
+def test_smoke_suite_end_to_end(project: Path) -> None:
+    from stages.plan.io import read_plan
+    from stages.simulate.io import read_results
+
+    out = run(project, "all")
+    assert not [r for r in out["ran"] if not r["ok"]], out["ran"]
+    stages_ran = {r["unit"].split("/")[0] for r in out["ran"]}
+    assert stages_ran == {"ingest", "segment", "instances", "plan", "simulate", "report"}
+
+    rep = project / "outputs" / "report" / SUITE
+    placements = pd.read_parquet(rep / "placements.parquet")
+    summary = pd.read_csv(rep / "summary.csv")
+    cfg_acts = {"smoke_wall-brick_demo_1", "smoke_ceiling-tile_demo_1"}
+    assert set(summary["activity"]) == cfg_acts
+    # every number of the report comes from the simulate and plan records
+    for act in cfg_acts:
+        for planner in ("sclerp_sew", "sclerp"):
+            results = read_results(project / f"outputs/simulate/{act}/{planner}.mcap")
+            plan = read_plan(project / f"outputs/plan/{act}/{planner}.mcap")
+            rows = placements[(placements["activity"] == act) & (placements["planner"] == planner)]
+            assert len(rows) == len(plan.instances)
+            by_index = {r.index: r for r in results}
+            ok = [bool(ip.status == "success" and by_index[ip.index].status == "success")
+                  for ip in plan.instances]
+            assert rows.sort_values("instance")["success"].tolist() == ok
+            first_fail = next((i for i, v in enumerate(ok) if not v), len(ok))
+            s = summary[(summary["activity"] == act) & (summary["planner"] == planner)].iloc[0]
+            assert s["placed_before_first_failure"] == first_fail
+            assert s["successes"] == sum(ok)
+            for _, row in rows.iterrows():
+                r = by_index[int(row["instance"])]
+                if "pos_err_m" in r.metrics and r.metrics["pos_err_m"] is not None:
+                    assert row["pos_err_m"] == pytest.approx(r.metrics["pos_err_m"])
+    t1 = pd.read_csv(rep / "table1.csv")
+    assert set(t1["planner"]) == {"sclerp_sew", "sclerp"}
+    assert "Demo 1" in (rep / "table1.md").read_text()
+    html = (rep / "index.html").read_text()
+    assert "data:image/png;base64," in html and "Failure audit" in html
+    audit = json.loads((rep / "audit.json").read_text())
+    assert len(audit) == int((~placements["success"].astype(bool)).sum())
+    for a in audit:
+        assert a["view"].startswith(f"pipeline view {a['activity']}")
+
+    # nothing changed: nothing runs
+    again = run(project, "all")
+    assert again["ran"] == [] and len(again["up_to_date"]) == len(out["ran"])
+
+    # one simulate parameter: only simulate and report rerun
+    cfg = project / "pipeline.toml"
+    text = cfg.read_text()
+    assert "\nsettle_s = 1.0\n" in text
+    cfg.write_text(text.replace("\nsettle_s = 1.0\n", "\nsettle_s = 1.2\n"))
+    third = run(project, "all")
+    assert {r["unit"].split("/")[0] for r in third["ran"]} <= {"simulate", "report"}
+    assert {r["unit"].split("/")[0] for r in third["ran"]} >= {"simulate"}
+
+    v = CliRunner().invoke(cli, ["--root", str(project), "verify"])
+    assert v.exit_code == 0, v.output
