@@ -155,8 +155,9 @@ def read_manifest(path: Path) -> dict[str, Any] | None:
         return None
 
 
-#: Output suffixes that are leaves: never inputs, bytes not deterministic (Rerun files).
-LEAF_SUFFIXES = (".rrd",)
+#: Output suffixes that are leaves: never inputs, bytes not deterministic (Rerun files and
+#: wall-clock timing measurements).
+LEAF_SUFFIXES = (".rrd", ".timing.json")
 
 
 def is_leaf(rel: str) -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -59,8 +60,11 @@ def test_stage_writes_plan_csv_and_rrd(tmp_path):
     summary = stage.run(unit, params, io)
     assert summary["success"] == 2 and summary["failures"] == ["2:transit:unreachable"]
 
-    mcap, csv, rrd = (tmp_outs[r] for r in unit.outs)
+    mcap, csv, rrd, timing = (tmp_outs[r] for r in unit.outs)
     plan = read_plan(mcap)
+    times = json.loads(timing.read_text())["instance_time_s"]
+    assert set(times) == {"0", "1", "2"} and all(t >= 0 for t in times.values())
+    assert all(np.isnan(g.time_s) for p in plan.instances for g in p.legs)  # not in the MCAP
     assert [p.status for p in plan.instances] == ["success", "success", "failed"]
     assert plan.instances[2].failure.kind == "unreachable"
     legs = plan.instances[0].legs

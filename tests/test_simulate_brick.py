@@ -97,15 +97,16 @@ def test_world_is_shared_between_placements(wall_run):
 
 
 def test_knocking_a_placed_brick_is_a_failure_at_the_first_contact():
-    # brick 1 is planned to land 4 cm to the side of brick 0's centre (they overlap by 1 cm):
-    # it comes down on brick 0's edge and shoves it
+    # brick 1's goal is clear of brick 0, but its plan carries it only 3 cm above the ground
+    # (lower than brick 0 is tall) straight through brick 0's place
     g0 = se3.trans(0.50, 0.20, H / 2)
-    g1 = se3.trans(0.50, 0.24, H / 2)
+    g1 = se3.trans(0.50, 0.32, H / 2)
     insts = [TaskInstance(0, 1, 1, 1, PILE[0], g0, np.eye(4), BRICK_SIZE_M, "p"),
              TaskInstance(1, 2, 1, 1, PILE[1], g1, np.eye(4), BRICK_SIZE_M, "p")]
     motions = {}
-    for inst in insts:
-        t, q, g = brick_pick_place(np.eye(4), inst.T_world_O1, inst.T_world_O2)
+    for inst, approach_m in zip(insts, (0.08, 0.03), strict=True):
+        t, q, g = brick_pick_place(np.eye(4), inst.T_world_O1, inst.T_world_O2,
+                                   approach_m=approach_m)
         motions[inst.index] = PlannedMotion(inst.index, t, q, None, tuple(g))
     run = simulate_activity("brick", insts, [], motions, {}, Params())
     r0, r1 = run.results

@@ -68,7 +68,10 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_
     with McapWriter(path, meta=meta) as w:
         w.json(TOPIC_ACTIVITY, plan.header_dict(), 0, "plan.Activity")
         for p, t0 in zip(plan.instances, offsets, strict=True):
-            w.json(TOPIC_INSTANCE, p.to_dict(), _ns(t0), "plan.Instance")
+            rec = p.to_dict()
+            for leg in rec["legs"]:  # wall-clock time: a measurement, kept out of the bytes
+                leg.pop("time_s", None)
+            w.json(TOPIC_INSTANCE, rec, _ns(t0), "plan.Instance")
             if p.failure is not None:
                 w.json(TOPIC_FAILURE, p.failure.to_dict(), _ns(t0), "plan.Failure")
             tr = p.trajectory
@@ -81,6 +84,20 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_
                 w.frame_transforms(TOPIC_TOOL, tn, [("world", "panda_link0", p.T_world_base),
                                                     ("panda_link0", "panda_hand_tcp", T)])
                 w.joint_states(TOPIC_JOINTS, tn, list(joint_names), tr.q[k].tolist())
+
+
+def write_timing(path: str | Path, plan: ActivityPlan) -> None:
+    """Planning wall-clock times (a leaf file, never a cache input; see docs/DECISIONS.md)."""
+    import json
+
+    data = {
+        "activity": plan.activity, "planner": plan.planner,
+        "instance_time_s": {str(p.index): round(sum(g.time_s for g in p.legs), 6)
+                            for p in plan.instances},
+        "legs": {str(p.index): {g.name: round(g.time_s, 6) for g in p.legs}
+                 for p in plan.instances},
+    }
+    Path(path).write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
 def read_plan(path: str | Path) -> ActivityPlan:

@@ -82,7 +82,8 @@ class LegPlan:
         status: ``"success"`` or a failure kind.
         failure: the failure record, or None.
         iterations: planner iterations (0 for joint legs).
-        time_s: planning wall time [s].
+        time_s: planning wall time [s] (NaN when read from an MCAP: timings live in the
+            plan's ``.timing.json`` leaf so the MCAP stays deterministic).
         T_base_goal: (4, 4) the leg's tool goal.
         mode: (M,) 1 (RMRC) or 2 (SEW self-motion) per row (all 1 for joint legs).
         episodes: (E, 2) first/last row of each Mode 2 episode.
@@ -125,7 +126,7 @@ class LegPlan:
         return cls(
             d["name"], d["kind"], _arr(d["q"]).reshape(-1, 7), d["status"],
             None if d["failure"] is None else Failure.from_dict(d["failure"]),
-            int(d["iterations"]), float(d["time_s"]), _arr(d["T_base_goal"]),
+            int(d["iterations"]), float(d.get("time_s", np.nan)), _arr(d["T_base_goal"]),
             np.asarray(d["mode"], dtype=np.int8),
             np.asarray(d["episodes"], dtype=np.int64).reshape(-1, 2),
             float(d["pos_err_m"]), float(d["rot_err_chordal"]),

@@ -31,9 +31,9 @@ OUT_DIR = "outputs/plan"
 TIMELINE = "plan_step"
 
 
-def unit_outs(activity: str, planner: str) -> tuple[str, str, str]:
+def unit_outs(activity: str, planner: str) -> tuple[str, str, str, str]:
     base = f"{OUT_DIR}/{activity}/{planner}"
-    return (f"{base}.mcap", f"{base}.csv", f"{base}.rrd")
+    return (f"{base}.mcap", f"{base}.csv", f"{base}.rrd", f"{base}.timing.json")
 
 
 def build_tasks(segmentation, acts) -> list:
@@ -96,7 +96,7 @@ class PlanStage(Stage):
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
         from stages.common.robot import load_panda
         from stages.instances.io import read_instances
-        from stages.plan.io import write_csv, write_plan_mcap
+        from stages.plan.io import write_csv, write_plan_mcap, write_timing
         from stages.plan.planner import plan_activity
         from stages.plan.rmrc import RmrcPlanner
         from stages.segment.io import read_segmentation
@@ -113,11 +113,12 @@ class PlanStage(Stage):
                                  T_obj_tcp, tasks, params, progress=prog)
         for f in plan.failures():
             io.log.warning("instance %d, leg %s: %s: %s", f.instance, f.leg, f.kind, f.message)
-        mcap, csv, rrd = unit_outs(spec["activity"], spec["planner"])
+        mcap, csv, rrd, timing = unit_outs(spec["activity"], spec["planner"])
         fk = RmrcPlanner(panda, params.rmrc).tool_poses
         write_plan_mcap(io.out(mcap), plan, io.meta, fk, panda.joint_names,
                         stride=params.mcap_stride)
         rows = write_csv(io.out(csv), plan)
+        write_timing(io.out(timing), plan)
         log_rerun(io.out(rrd), unit.recording_id, plan, acts, panda, params)
         return {"instances": len(plan.instances), "success": plan.n_success,
                 "before_first_failure": plan.n_before_first_failure,

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.simulate.model import GRIPPER_ACTIONS, ContactEpisode, ExecutionTrace, GripEvent
-from stages.simulate.world import PAD_ID, ROBOT_ID, SimWorld, pq_from_pose
+from stages.simulate.world import SimWorld, pq_from_pose
 
 Array = NDArray[np.float64]
 
@@ -200,22 +200,25 @@ def _contacts(world: SimWorld, handled: str | None) -> dict[tuple[str, str, str]
     if handled is not None:
         sources.append(world.bodies[handled])
     fingers = set(world.finger_joints)
+    robot = world.robot
+    held = world.bodies[handled] if handled is not None else -2
+    skip_b = {robot, world.pad if world.pad is not None else -2}
+    support = {b for b, (_i, role) in world.roles.items() if role in ("ground", "table")}
     for body_a in sources:
         for pt in pb.getContactPoints(bodyA=body_a, physicsClientId=c):
             b_body, link_a, link_b = pt[2], pt[3], pt[4]
-            distance, force = float(pt[8]), float(pt[9])
+            distance, force = pt[8], pt[9]
             if distance > 0.0 and force <= 0.0:
                 continue
+            if body_a == robot:  # cheap integer filters first (this runs every check)
+                if b_body == held and link_a in fingers:
+                    continue  # the grasp itself
+                if link_a == -1 and b_body in support:
+                    continue  # the base stands on its support
+            elif body_a == held and b_body in skip_b:
+                continue  # seen from the robot's / pad's side already
             a_id, a_link, _ = world.name_of(body_a, link_a)
             b_id, _, b_role = world.name_of(b_body, link_b)
-            if body_a == world.robot:
-                if link_a == -1 and b_role in ("ground", "table"):
-                    continue  # the base stands on its support
-                if handled is not None and b_id == handled and link_a in fingers:
-                    continue  # the grasp itself
-            if handled is not None and body_a == world.bodies[handled] and b_id in (
-                    ROBOT_ID, PAD_ID):
-                continue  # seen from the robot's side already
             key = (a_id, a_link, b_id)
             depth = max(0.0, -distance)
             prev = seen.get(key)

@@ -99,6 +99,17 @@ def grasp_slip(trace: ExecutionTrace) -> tuple[float, float, float]:
     return float(d_pos.max()), float(np.max(d_rot)), float(trace.t_s[held][k])
 
 
+def first_slip_time(trace: ExecutionTrace, tol_m: float) -> float:
+    """First recorded time the held object drifted more than ``tol_m`` from the grasp
+    reference (NaN if never)."""
+    held = ~np.isnan(trace.T_tcp_held[:, 0, 0]) if len(trace.t_s) else np.zeros(0, bool)
+    if not np.any(held) or np.isnan(trace.T_tcp_ref[0, 0]):
+        return float("nan")
+    d = np.linalg.norm(trace.T_tcp_held[held][:, :3, 3] - trace.T_tcp_ref[:3, 3], axis=1)
+    k = np.flatnonzero(d > tol_m)
+    return float(trace.t_s[held][k[0]]) if len(k) else float("nan")
+
+
 def displacements(T_before: Array, T_after: Array) -> tuple[Array, Array]:
     """Per-object position [m] and rotation [rad] change between two (n, 4, 4) snapshots.
 
@@ -150,7 +161,7 @@ def brick_result(
         The :class:`PlacementResult` (``metrics`` holds every number).
     """
     e = pose_errors(T_world_final, T_world_goal, params.brick_yaw_symmetric)
-    slip_pos, slip_rot, t_slip = grasp_slip(trace)
+    slip_pos, slip_rot, _t_slip = grasp_slip(trace)
     d_prev, r_prev = displacements(T_prev_before, T_prev_after)
     disturbed = [prev_ids[i] for i in range(len(prev_ids))
                  if d_prev[i] > params.disturb_pos_tol_m or r_prev[i] > params.disturb_rot_tol_rad]
@@ -160,19 +171,20 @@ def brick_result(
     arm_pile = [c for c in arm if c.role_b in PILE_ROLES or (c.role_b == "brick"
                                                             and c.body_b not in prev_set)]
     reasons: list[str] = []
-    t_event = float("nan")
+    moments: list[float] = []  # when each problem began; the record keeps the earliest
     if math.isnan(trace.t_grip_ref_s):
         reasons.append("no grasp: the gripper never closed on the brick")
     elif slip_pos > params.grasp_lost_m:
         reasons.append(f"grasp lost: the brick slipped {slip_pos:.3f} m in the gripper")
-        t_event = t_slip
+        moments.append(first_slip_time(trace, params.grasp_lost_m))
     if disturbed:
         k = int(np.argmax(d_prev))
         reasons.append(f"knocked the wall: {len(disturbed)} placed brick(s) moved, largest "
                        f"{prev_ids[k]} by {d_prev[k]:.4f} m / {math.degrees(r_prev[k]):.2f} deg")
         hits = [c.t_start_s for c in trace.contacts if c.body_b in disturbed]
-        if math.isnan(t_event):
-            t_event = min(hits) if hits else trace.t_release_s
+        moments.append(min(hits) if hits else trace.t_release_s)
+    moments = [m for m in moments if not math.isnan(m)]
+    t_event = min(moments) if moments else float("nan")
     if e["pos_err_m"] >= params.pos_tol_m:
         reasons.append(f"position error {e['pos_err_m']:.4f} m >= {params.pos_tol_m} m")
     if e["yaw_err_rad"] >= params.yaw_tol_rad:
