@@ -58,7 +58,8 @@ def test_mcap_channels_and_metadata(tile_mcap) -> None:
     summ = {c["topic"]: c for c in r.summary()["channels"]}
     assert summ[DEMO_TOPIC]["messages"] == 1 and summ[REPORT_TOPIC]["messages"] == 1
     assert summ[POSE_TOPIC]["schema"] == "foxglove.PoseInFrame"
-    assert summ[POSE_TOPIC]["messages"] == rep["samples_out"]
+    stride = Params().mcap_pose_stride
+    assert summ[POSE_TOPIC]["messages"] == -(-rep["samples_out"] // stride)  # ceil
     assert summ[SCENE_TOPIC]["schema"] == "foxglove.SceneUpdate"
     meta = r.metadata()
     assert int(meta["ingest_cleaning"]["samples_out"]) == rep["samples_out"]
@@ -68,9 +69,9 @@ def test_mcap_channels_and_metadata(tile_mcap) -> None:
     assert len(report["filled_indices"]) == rep["cleaning"]["samples_filled"]
     # Foxglove poses carry demo time and the same positions as /demonstration.
     demo = read_demonstration(out)
-    t_ns, msg = r.messages(POSE_TOPIC)[100]
-    assert t_ns == round(demo.t_s[100] * 1e9)
-    assert msg.pose.position.z == pytest.approx(demo.T_world_obj[100, 2, 3])
+    t_ns, msg = r.messages(POSE_TOPIC)[100]  # every stride-th sample
+    assert t_ns == round(demo.t_s[100 * stride] * 1e9)
+    assert msg.pose.position.z == pytest.approx(demo.T_world_obj[100 * stride, 2, 3])
 
 
 def test_mcap_is_byte_identical_for_identical_input(tmp_path: Path, tile_mcap) -> None:

@@ -29,7 +29,8 @@ class Params:
         size_ratio_max: the sidecar's object size may differ from the kind's nominal size by
             at most this factor (beyond it: a unit mistake is reported).
         mcap_pose_stride: write every n-th cleaned sample as a foxglove.PoseInFrame (the full
-            arrays always go to /demonstration).
+            arrays always go to /demonstration). Default 3: 24-30 Hz for Foxglove's 3D view,
+            a third of the writing time of a full-rate copy.
     """
 
     quat_norm_tol: float = 0.01
@@ -43,7 +44,7 @@ class Params:
     max_speed_m_s: float = 5.0
     min_samples: int = 10
     size_ratio_max: float = 10.0
-    mcap_pose_stride: int = 1
+    mcap_pose_stride: int = 3
 
     def __post_init__(self) -> None:
         for name in ("quat_norm_tol", "hold_min_s", "max_gap_s", "task_pose_tol_m",

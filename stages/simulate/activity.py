@@ -195,14 +195,4 @@ def simulate_activity(
                        sim_time_s=sim_time, wall_time_s=wall)
 
 
-def motion_from_arrays(index: int, t_s: Any, q: Any, gripper: Sequence[Sequence[Any]],
-                       qd: Any = None) -> PlannedMotion:
-    """Build a :class:`PlannedMotion` from lists (e.g. decoded JSON)."""
-    return PlannedMotion(
-        index=int(index), t_s=np.asarray(t_s, dtype=float), q=np.asarray(q, dtype=float),
-        qd=None if qd is None else np.asarray(qd, dtype=float),
-        gripper=tuple((float(t), str(a)) for t, a in gripper))
-
-
-__all__ = ["ActivityRun", "PlannedMotion", "motion_from_arrays", "object_id",
-           "simulate_activity"]
+__all__ = ["ActivityRun", "PlannedMotion", "object_id", "simulate_activity"]
