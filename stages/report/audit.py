@@ -30,7 +30,8 @@ def audit(root: Path, suite: str | None = None) -> list[dict[str, Any]]:
     """Audit rows of a suite from the current outputs (needs plan and simulate outputs)."""
     from pipeline import runner
     from pipeline.errors import PipelineError
-    from stages.report.load import load_placements, unit_paths
+    from stages.report.load import load_placements
+    from stages.report.paths import unit_paths
 
     project, _ = runner.load_project(root, suite)
     missing = [p for a in project.activities for pl in a["planners"]

@@ -16,16 +16,7 @@ import numpy as np
 import pandas as pd
 
 from stages.report.core import PLACEMENT_COLUMNS
-
-
-def unit_paths(activity: str, planner: str) -> dict[str, str]:
-    """Project-relative paths of one activity/planner's artifacts."""
-    return {
-        "instances": f"outputs/instances/{activity}.mcap",
-        "plan": f"outputs/plan/{activity}/{planner}.mcap",
-        "plan_timing": f"outputs/plan/{activity}/{planner}.timing.json",
-        "simulate": f"outputs/simulate/{activity}/{planner}.mcap",
-    }
+from stages.report.paths import unit_paths
 
 
 def _timings(path: Path) -> dict[int, float]:

@@ -24,7 +24,7 @@ class ReportStage(Stage):
     upstream = ("instances", "plan", "simulate")
 
     def units(self, project: Project, params: Params) -> list[Unit]:
-        from stages.report.load import unit_paths
+        from stages.report.paths import unit_paths
 
         if not project.activities:
             return []
