@@ -203,3 +203,20 @@ def test_all_configured_layouts_pass_the_checks(cfg):
     for name, table in cfg["layouts"].items():
         spec = parse_layout(name, table, Params())
         check_goals(spec, goals_of(spec), Params())
+
+
+def test_rack_back_ends_leaves_no_overhanging_end_brick():
+    """With racked-back ends every brick's centre of mass lies over the course below."""
+    from stages.instances.layouts import straight_wall
+
+    size = (0.1016, 0.0508, 0.0508)
+    plain = straight_wall(np.eye(4), 3, 4, size, 0.002, 0.0, 0.0518)
+    racked = straight_wall(np.eye(4), 3, 4, size, 0.002, 0.0, 0.0518, rack_back=True)
+    assert len(plain.T_world_obj) == 12 and len(racked.T_world_obj) == 11
+    x = racked.T_world_obj[:, 0, 3]
+    k = racked.ijk[:, 2]
+    lo, hi = x[k == 1].min() - size[0] / 2, x[k == 1].max() + size[0] / 2
+    assert np.all((x[k == 2] > lo) & (x[k == 2] < hi))  # centres over course 1
+    # without it the last brick of course 2 has its centre beyond course 1's end
+    xp, kp = plain.T_world_obj[:, 0, 3], plain.ijk[:, 2]
+    assert xp[kp == 2].max() > xp[kp == 1].max() + size[0] / 2

@@ -37,11 +37,11 @@ def goals_of(spec: LayoutSpec) -> layouts.Goals:
         if spec.shape == "straight":
             return layouts.straight_wall(B, spec.courses, spec.bricks_per_course,
                                          spec.object_size_m, spec.gap_l_m, spec.gap_h_m,
-                                         spec.stretcher_offset_m)
+                                         spec.stretcher_offset_m, spec.rack_back_ends)
         if spec.shape == "arc":
             return layouts.arc_wall(B, spec.courses, spec.bricks_per_course, spec.object_size_m,
                                     spec.radius_m, np.radians(spec.arc_deg), spec.gap_h_m,
-                                    spec.stretcher_offset_m)
+                                    spec.stretcher_offset_m, spec.rack_back_ends)
         if spec.shape == "corner":
             return layouts.corner_wall(B, spec.courses, spec.bricks_per_course,
                                        spec.before_corner, spec.object_size_m, spec.gap_l_m,

@@ -91,6 +91,23 @@ def _yaw_poses(p: Array, yaw_rad: Array) -> Array:
     return T
 
 
+def _course_grid(courses: int, per_course: int, offset_m: float,
+                 rack_back: bool) -> tuple[IntArray, IntArray]:
+    """(course k, index i) of every brick in build order.
+
+    With ``rack_back`` and a stretcher offset, even courses hold ``per_course - 1`` bricks
+    (the wall's ends are "racked back"): otherwise the last brick of an offset course would
+    overhang the course below by delta and, at delta = l / 2, tip over (its centre of mass
+    sits on the edge of its support).
+    """
+    kk, ii = (a.ravel() for a in np.meshgrid(np.arange(1, courses + 1),
+                                             np.arange(1, per_course + 1), indexing="ij"))
+    if rack_back and offset_m > 0.0:
+        keep = ~((kk % 2 == 0) & (ii == per_course))
+        kk, ii = kk[keep], ii[keep]
+    return kk, ii
+
+
 def straight_wall(
     T_world_B: Array,
     courses: int,
@@ -99,6 +116,7 @@ def straight_wall(
     gap_l_m: float,
     gap_h_m: float,
     offset_m: float,
+    rack_back: bool = False,
 ) -> Goals:
     """Straight wall along B's x.
 
@@ -112,6 +130,7 @@ def straight_wall(
         gap_l_m: joint gap along the course eps_l [m].
         gap_h_m: joint gap between courses eps_h [m].
         offset_m: stretcher offset delta of even courses [m].
+        rack_back: even courses one brick shorter (no overhanging end brick).
 
     Example:
         >>> g = straight_wall(np.eye(4), 2, 2, (0.1016, 0.0508, 0.0508), 0.002, 0.0, 0.0518)
@@ -122,8 +141,7 @@ def straight_wall(
                [0.1554, 0.    , 0.0508]])
     """
     l, _, h = size_m
-    kk, ii = (a.ravel() for a in np.meshgrid(np.arange(1, courses + 1),
-                                             np.arange(1, per_course + 1), indexing="ij"))
+    kk, ii = _course_grid(courses, per_course, offset_m, rack_back)
     x = delta(kk, offset_m) + (ii - 1) * (l + gap_l_m)
     z = (kk - 1) * (h + gap_h_m)
     p_B = np.stack([x, np.zeros_like(x), z], axis=1)
@@ -141,6 +159,7 @@ def arc_wall(
     arc_rad: float,
     gap_h_m: float,
     offset_m: float,
+    rack_back: bool = False,
 ) -> Goals:
     """Circular wall starting at B, turning left (``arc_rad > 0``) or right about a centre.
 
@@ -158,6 +177,7 @@ def arc_wall(
         arc_rad: signed angle from the first to the last brick of a course [rad].
         gap_h_m: joint gap between courses eps_h [m].
         offset_m: stretcher offset delta of even courses, along the arc [m].
+        rack_back: even courses one brick shorter (no overhanging end brick).
 
     Example:
         >>> g = arc_wall(np.eye(4), 1, 3, (0.1016, 0.0508, 0.0508), 0.5, np.pi / 2, 0.0, 0.0)
@@ -167,8 +187,7 @@ def arc_wall(
     h = size_m[2]
     sign = 1.0 if arc_rad >= 0 else -1.0
     theta = abs(arc_rad) / (per_course - 1)
-    kk, ii = (a.ravel() for a in np.meshgrid(np.arange(1, courses + 1),
-                                             np.arange(1, per_course + 1), indexing="ij"))
+    kk, ii = _course_grid(courses, per_course, offset_m, rack_back)
     phi = np.asarray(sign * ((ii - 1) * theta + delta(kk, offset_m) / radius_m), dtype=float)
     # In B's frame: centre at (0, sign r); brick at centre + R(phi) (0, -sign r).
     p_B = np.stack([sign * radius_m * np.sin(phi),

@@ -12,7 +12,9 @@ Layout keys (lengths in metres, angles in degrees):
 * walls (``shape`` = "straight" | "arc" | "corner" | "polyline"): ``courses`` (alpha),
   ``gap_l_m``, ``gap_h_m`` (eps_l, eps_h), ``pile`` (a table, :class:`PileSpec`).
   straight / arc / corner: ``start`` = {x, y, z, yaw_deg} (B: the centre of brick (1,1,1)),
-  ``bricks_per_course`` (beta). straight / arc: ``stretcher_offset_m`` (delta). arc:
+  ``bricks_per_course`` (beta). straight / arc: ``stretcher_offset_m`` (delta),
+  ``rack_back_ends`` (default false, the paper's equations; true: offset courses one brick
+  shorter, so no end brick overhangs the course below by delta and tips over). arc:
   ``radius_m``, ``arc_deg`` (signed: positive turns left). corner: ``before_corner`` (c),
   ``turn`` ("left" | "right"). polyline: ``vertices_m`` (list of [x, y]), ``closed``,
   ``z_m`` (course-1 brick centre height), ``stretcher_offset_m`` (at open starts).
@@ -160,6 +162,7 @@ class LayoutSpec:
     gap_l_m: float = 0.0
     gap_h_m: float = 0.0
     stretcher_offset_m: float = 0.0
+    rack_back_ends: bool = False
     radius_m: float = 0.0
     arc_deg: float = 0.0
     before_corner: int = 1
@@ -229,9 +232,10 @@ class BaseSpec:
 _COMMON = ("kind", "shape", "object_size_m")
 _WALL = ("courses", "gap_l_m", "gap_h_m", "pile")
 _KEYS = {
-    "straight": _COMMON + _WALL + ("start", "bricks_per_course", "stretcher_offset_m"),
+    "straight": _COMMON + _WALL + ("start", "bricks_per_course", "stretcher_offset_m",
+                                   "rack_back_ends"),
     "arc": _COMMON + _WALL + ("start", "bricks_per_course", "stretcher_offset_m", "radius_m",
-                              "arc_deg"),
+                              "arc_deg", "rack_back_ends"),
     "corner": _COMMON + _WALL + ("start", "bricks_per_course", "before_corner", "turn"),
     "polyline": _COMMON + _WALL + ("vertices_m", "closed", "z_m", "stretcher_offset_m"),
     "ceiling": _COMMON + ("n", "m", "frame_pose", "frame", "stack"),
@@ -339,6 +343,11 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
                                        2 if shape in ("arc", "corner") else 1)
     if shape in ("straight", "arc", "polyline"):
         kw["stretcher_offset_m"] = _num(table, "stretcher_offset_m", 0.0, where, minimum=0.0)
+    if shape in ("straight", "arc"):
+        rb = table.get("rack_back_ends", False)
+        if not isinstance(rb, bool):
+            raise _err(where, f"rack_back_ends must be true or false, got {rb!r}")
+        kw["rack_back_ends"] = rb
     if shape == "arc":
         kw["radius_m"] = _num(table, "radius_m", 0.0, where, minimum=0.0, strict=True)
         kw["arc_deg"] = _num(table, "arc_deg", 0.0, where)
