@@ -17,7 +17,12 @@ VR would make them, and written in the formats real VR tools export:
 * **Headset**: 72 or 90 Hz with timing jitter, occasional dropped frames and short bursts of
   them, the occasional repeated frame, random quaternion signs.
 * **Task geometry**: bricks 0.1016 x 0.0508 x 0.0508 m from a pile to beside / on top of a
-  reference brick; tiles 0.302 x 0.302 x 0.014 m from a stand up through a T-bar frame
+  reference brick, set down the way a bricklayer does it next to a neighbour: lifted
+  vertically clear of the pile, carried over the top, brought in right above the target with
+  the bottom face about 3-4 cm above the neighbours' tops, then lowered vertically (the last
+  9 cm) and released just above the support, so the constant-screw segments extracted from
+  the take keep clear of the neighbouring bricks even where they cut the path's corners;
+  tiles 0.302 x 0.302 x 0.014 m from a stand up through a T-bar frame
   (``stages.common.ceiling``): lift, yaw about 45 degrees and tilt steeply about the tile's own
   x axis so its section fits the opening's diagonal, slide up along the tile plane, level by
   rotating about the (lowest) trailing edge above the webs, yaw back, lower between the webs
@@ -66,6 +71,8 @@ FINE_TREMOR_SCALE = 0.25
 #: Clearances [m] the demonstrator keeps around the frame when crossing it.
 TILE_BELOW_CLEAR_M = 0.03
 TILE_ABOVE_WEB_CLEAR_M = 0.012
+#: The transport's apex is at least this far above the lifted brick [m].
+APEX_OVER_LIFT_M = 0.03
 #: Release height above the support [m]: the object drops this far when let go.
 RELEASE_DROP_M = 0.0015
 
@@ -274,9 +281,17 @@ def brick_demo(p: dict, style: Style) -> tuple[Take, dict]:
 
     lift = p["lift_m"]
     yaw_change = float(np.degrees(se3.log_so3(T_O1[:3, :3].T @ T_O2[:3, :3])[2]))
-    pre = -p["approach_back_m"] * d + np.array([0.0, 0.0, 0.065])
+    # The brick is set down the way a bricklayer does it next to a neighbour: it comes in
+    # above the target with its bottom face clear of the neighbouring bricks' tops, stops
+    # right above its place and is lowered (nearly) vertically over the last few cm. The
+    # descent is long enough that a constant-screw approximation of the path (which cuts the
+    # corner above the target by up to the segmentation tolerance) still keeps the brick
+    # above the neighbours while it overlaps them.
+    above = p["above_m"]
+    pre = -p["approach_back_m"] * d + np.array([0.0, 0.0, above + p["pre_rise_m"]])
     apex = 0.5 * (T_O1[:3, 3] + T_O2[:3, 3] + pre) + np.array([0.0, 0.0, p["apex_m"]])
-    apex[2] = T_O2[2, 3] + p["apex_m"]
+    # over the top: above both the lifted brick and the target (the pile may be the higher)
+    apex[2] = max(T_O2[2, 3] + p["apex_m"], T_O1[2, 3] + lift + APEX_OVER_LIFT_M)
     T_apex = T_O1 @ se3.rot_z(np.radians(0.5 * yaw_change))
     T_apex[:3, 3] = apex
     legs = [
@@ -289,11 +304,12 @@ def brick_demo(p: dict, style: Style) -> tuple[Take, dict]:
         legs.append(Leg(at(T_O2, pre + np.array([0.0, 0.0, -0.005]) + 0.02 * np.cross(
             [0.0, 0.0, 1.0], d), 0.5 * p["yaw_err_deg"]), 0.6, 0.2))
     legs += [
-        # align: slide in above the target, then lower and release just above it
-        Leg(at(T_O2, np.array([*p["residual_xy_m"], 0.05]), p["residual_yaw_deg"]), 1.0, 0.3,
-            fine=True),
+        # align: move in right above the target (clear of the neighbours), then lower it
+        # vertically and release just above its place
+        Leg(at(T_O2, np.array([*p["residual_xy_m"], above]), p["residual_yaw_deg"]), 1.0,
+            0.35, fine=True),
         Leg(at(T_O2, np.array([*p["residual_xy_m"], RELEASE_DROP_M]), p["residual_yaw_deg"]),
-            1.3, 0.35, fine=True),
+            1.5, 0.35, fine=True),
     ]
     T_rest = T_O2 @ se3.rot_z(np.radians(p["residual_yaw_deg"]))
     T_rest[:3, 3] = T_O2[:3, 3] + np.array([*p["residual_xy_m"], 0.0])
@@ -587,7 +603,8 @@ def _writer(name: str) -> Callable[[Take, Style, np.random.Generator], bytes]:
 
 
 # ----------------------------------------------------------------------------- the demos
-_BRICK_COMMON = dict(time_scale=1.35, lift_m=0.08, apex_m=0.11, approach_back_m=0.06,
+_BRICK_COMMON = dict(time_scale=1.35, lift_m=0.10, apex_m=0.14, approach_back_m=0.06,
+                     above_m=0.09, pre_rise_m=0.015,
                      hold_before_s=0.6, hold_after_s=1.4, hesitate_s=0.4, lift_tilt_deg=0.0)
 _TILE_COMMON = dict(frame_xyz=(0.42, 0.0, 0.78), frame_yaw_deg=0.0, lift_m=0.10,
                     hold_before_s=0.6, hold_after_s=1.6, hesitate_s=0.5, slide_slowness=1.0,
@@ -611,7 +628,7 @@ DEMOS: tuple[DemoSpec, ...] = (
              dict(_BRICK_COMMON, pile_xy=(0.38, -0.40), pile_yaw_deg=15.0,
                   ref_xyz=(0.55, -0.02, _H / 2), wall_yaw_deg=90.0,
                   offset_in_ref=(_L + BRICK_GAP_M, 0.0, 0.0), approach_deg=60.0,
-                  apex_m=0.14, yaw_err_deg=-6.0, residual_xy_m=(-0.0015, 0.0010),
+                  apex_m=0.17, yaw_err_deg=-6.0, residual_xy_m=(-0.0015, 0.0010),
                   residual_yaw_deg=-0.6, hesitate_s=0.7)),
     DemoSpec("brick_demo_3", "brick", Style(seed=303, rate_hz=90, speed=0.8, tremor_mm=0.6,
                                              repeat_prob=0.02, flip_prob=0.03),
@@ -620,7 +637,8 @@ DEMOS: tuple[DemoSpec, ...] = (
              dict(_BRICK_COMMON, pile_xy=(0.45, -0.32), pile_yaw_deg=-10.0,
                   ref_xyz=(0.50, 0.15, _H / 2), wall_yaw_deg=0.0,
                   offset_in_ref=((_L + BRICK_GAP_M) / 2, 0.0, _H + COURSE_GAP_M),
-                  approach_deg=-30.0, apex_m=0.16, lift_tilt_deg=3.0, yaw_err_deg=3.0,
+                  approach_deg=-30.0, apex_m=0.26, above_m=0.085, lift_tilt_deg=3.0,
+                  yaw_err_deg=3.0,
                   residual_xy_m=(0.0007, 0.0011), residual_yaw_deg=0.3, correction=True)),
     DemoSpec("brick_demo_4", "brick", Style(seed=404, rate_hz=72, speed=1.0, tremor_mm=1.0,
                                              flip_prob=0.02),

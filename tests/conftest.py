@@ -30,3 +30,12 @@ def real_data() -> Path:
     if not SHARED_REAL.is_dir():
         pytest.skip("../shared/data/real is not present")
     return SHARED_REAL
+
+
+# Property tests: in CI, a fixed seed and no example database, so every run draws the same
+# examples (a failure found locally is then reproduced by the seed, not by luck).
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("ci", derandomize=True, database=None)
+if os.environ.get("CI"):
+    _hyp_settings.load_profile("ci")

@@ -143,6 +143,16 @@ def test_open_polylines_are_sound(runs, courses, gap_l, frac, yaw0):
     g = layouts.polyline_wall(V, H / 2, False, courses, BRICK, gap_l, 0.0, frac * L)
     size = np.tile(BRICK, (len(g.ijk), 1))
     assume(len(checks.find_overlaps(g.T_world_obj, size, 1e-7)) == 0)
+    # A run that is not a whole number of bricks long leaves a hole wider than a joint
+    # before its end corner in course 1; a brick of course 2 can then bridge it unsupported.
+    # Such plans are rejected by the layout checks (test_unsupported_brick_names_layout_...);
+    # the soundness property is about plans whose runs close up to their corners.
+    pitch = L + gap_l
+    for r, (length, _turn) in enumerate(runs[:-1]):
+        a = 0.0 if r == 0 else -B_ / 2  # course 1: open start, or the run owns its start corner
+        e = length - B_ / 2 - gap_l
+        n = int(np.floor((e - a + gap_l) / pitch + layouts.FIT_EPS_M))
+        assume(e - (a + n * pitch - gap_l) <= gap_l + 1e-9)
     _assert_sound(g, 0.0)
 
 

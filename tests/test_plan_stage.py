@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.stage import Project, UnitIO
-from stages.common import se3
+from stages.common import grasp, se3
 from stages.plan.io import CSV_COLUMNS, read_plan
 from stages.plan.params import Params
 from stages.plan.stage import PlanStage
@@ -71,7 +71,8 @@ def test_stage_writes_plan_csv_and_rrd(tmp_path):
     assert [g.name for g in legs] == ["transit", "approach", "guide_1", "guide_2", "guide_3",
                                       "retreat"]
     assert all(g.iterations > 0 for g in legs[1:])
-    np.testing.assert_allclose(plan.T_obj_tcp, se3.rot_x(np.pi), atol=1e-15)
+    np.testing.assert_allclose(plan.T_obj_tcp, se3.trans(0, 0, grasp.BRICK_GRASP_HEIGHT_M)
+                               @ se3.rot_x(np.pi), atol=1e-15)
 
     # the CSV replays both successful instances back to back on one clock
     table = np.loadtxt(csv, delimiter=",", skiprows=1)

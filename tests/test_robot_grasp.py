@@ -15,7 +15,8 @@ OPENING_M = 0.278  # CeilingFrameSpec: pitch 0.310 - face 0.032
 def test_brick_grasp_points_down_with_fingers_across_the_breadth():
     T = grasp.T_obj_tcp("brick", BRICK)
     se3.check_pose(T)
-    np.testing.assert_allclose(T[:3, 3], 0.0)  # TCP at the brick centre
+    # TCP on the brick's vertical axis, just above its centre (clears the pile's neighbours)
+    np.testing.assert_allclose(T[:3, 3], [0.0, 0.0, grasp.BRICK_GRASP_HEIGHT_M])
     np.testing.assert_allclose(T[:3, 2], [0, 0, -1], atol=1e-15)  # tool z = -object z
     assert abs(T[:3, 1] @ [0, 1, 0]) == pytest.approx(1.0)  # fingers close along object y
     # the fingers' closing span is the 0.0508 m breadth

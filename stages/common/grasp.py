@@ -5,10 +5,20 @@ centre, x along the length ``l``, y along the breadth ``b``, z along the height 
 docs/ARCHITECTURE.md). With a rigid grasp the tool follows ``T_world_tcp = T_world_obj @
 T_obj_tcp``, so the plan stage turns every guiding pose of the object into a tool target.
 
-Brick (parallel-jaw gripper, from above, at the centre):
+Brick (parallel-jaw gripper, from above, just above the centre):
     tool z = -object z (the hand points down), tool y = -object y (the fingers, which close
     along tool y, close across the 0.0508 m breadth), tool x = object x; the TCP (the point
-    between the fingertips) is at the brick centre. ``T_obj_tcp = rot_x(pi)``.
+    between the fingertips, the middle of the 18.5 mm rubber tips) is
+    :data:`BRICK_GRASP_HEIGHT_M` = 0.004 m above the brick centre:
+    ``T_obj_tcp = trans(0, 0, 0.004) rot_x(pi)``. Why not at the centre: the Panda finger's
+    screw-mount block (its widest part, 66 mm from the TCP axis when open) reaches down to
+    24 mm above the TCP, i.e. 1.4 mm *below* the top of a brick gripped at its centre, and
+    picking from a pile (bricks 40 mm apart) it scraped the neighbouring brick's top
+    (PyBullet: 50-95 N, 0.4-0.7 mm contacts at every pick). 4 mm higher it clears the
+    neighbours' tops by 2.6 mm, and the palm the brick top by 16 mm. Why not higher: the
+    brick hangs from the pinch line, so its centre of mass below it makes a pendulum; with
+    10 mm it swung 2-3 degrees in the fingers in the fast wrist turns of an arc wall and
+    landed with yaw errors above the 2-degree threshold (with 4 mm: below 1.5 degrees).
 
 Tile (vacuum pad on the bottom face, on a short extension):
     A hand pinching the tile's edge would be trapped above the seated tile (the tile is larger
@@ -31,10 +41,10 @@ Tile (vacuum pad on the bottom face, on a short extension):
 
 Example:
     >>> T_obj_tcp("brick", (0.1016, 0.0508, 0.0508)).round(6)
-    array([[ 1.,  0.,  0.,  0.],
-           [ 0., -1., -0.,  0.],
-           [ 0.,  0., -1.,  0.],
-           [ 0.,  0.,  0.,  1.]])
+    array([[ 1.   ,  0.   ,  0.   ,  0.   ],
+           [ 0.   , -1.   , -0.   ,  0.   ],
+           [ 0.   ,  0.   , -1.   ,  0.004],
+           [ 0.   ,  0.   ,  0.   ,  1.   ]])
     >>> T_obj_tcp("tile", (0.302, 0.302, 0.014))[:3, 3].round(4)
     array([ 0.   , -0.091, -0.057])
 """
@@ -48,6 +58,8 @@ from stages.common import se3
 
 Array = NDArray[np.float64]
 
+#: Height [m] of the brick grasp's TCP above the brick centre (along the object's z).
+BRICK_GRASP_HEIGHT_M = 0.004
 #: Length [m] of the pad extension: pad face = TCP + this along tool z.
 TILE_PAD_EXTENSION_M = 0.05
 #: Distance [m] from the trailing edge to the pad centre, measured in the tile plane.
@@ -84,7 +96,10 @@ def T_obj_tcp(
     if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
         raise ValueError(f"object_size_m must be 3 positive lengths, got {object_size_m!r}")
     if kind == "brick":
-        return se3.rot_x(np.pi)
+        if not 0.0 <= BRICK_GRASP_HEIGHT_M < size[2] / 2.0:
+            raise ValueError(f"brick height {size[2]} too small for the grasp height "
+                             f"{BRICK_GRASP_HEIGHT_M}")
+        return se3.trans(0.0, 0.0, BRICK_GRASP_HEIGHT_M) @ se3.rot_x(np.pi)
     if kind == "tile":
         if trailing_edge not in TILE_EDGES:
             raise ValueError(f"trailing_edge {trailing_edge!r} not in {sorted(TILE_EDGES)}")
