@@ -3,7 +3,7 @@
 Run: ``python bench/bench_simulate.py`` (add ``--quick`` to skip the 36-brick wall).
 
 Inputs are real: the task instances come from the instances stage core (layouts of
-``docs/config/instances.toml``), the trajectories from the plan stage core
+``pipeline.toml``), the trajectories from the plan stage core
 (``stages.plan.planner.plan_activity``, planner ``sclerp_sew``) with a simple lift-carry-lower
 guide (the bench has no demonstration), and the simulation is the stage's own
 ``simulate_activity`` + ``write_simulate_mcap``.
@@ -41,7 +41,7 @@ def _instances(layout: str, base: dict | None):
     from stages.instances.params import Params as InstancesParams
     from stages.instances.stage import build_from_tables
 
-    cfg = tomllib.loads((ROOT / "docs/config/instances.toml").read_text())
+    cfg = tomllib.loads((ROOT / "pipeline.toml").read_text())
     names = {f.name for f in dataclasses.fields(InstancesParams)}
     kw = {k: tuple(v) if isinstance(v, list) else v
           for k, v in cfg["stages"]["instances"].items() if k in names}

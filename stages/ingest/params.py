@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Params:
-    """Ingest parameters (defaults: docs/config/ingest.toml).
+    """Ingest parameters (defaults: pipeline.toml [stages.ingest]).
 
     Attributes:
         quat_norm_tol: largest accepted ``| |q| - 1 |`` of a raw quaternion; within it the

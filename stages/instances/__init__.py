@@ -6,7 +6,7 @@ pile and the tile station), :mod:`.base` (fixed / every_k / auto base policies),
 :mod:`.core` (``build_instances``), :mod:`.params` (``Params`` and the ``[layouts.*]``
 schema), :mod:`.io` (MCAP / .rrd, ``read_instances``), :mod:`.stage` (the shell).
 
-Workspace choices of the bundled layouts (docs/config/instances.toml; all are parameters):
+Workspace choices of the bundled layouts (pipeline.toml [layouts.*]; all are parameters):
 
 * The Panda base (``panda_link0``) at the world origin facing +x, bricks on the ground
   (course-1 centres at z = h/2 = 0.0254 m).

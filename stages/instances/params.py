@@ -3,7 +3,7 @@
 ``Params`` is the ``[stages.instances]`` section. A ``[layouts.<name>]`` table becomes a
 :class:`LayoutSpec` through :func:`parse_layout`, an activity's ``base`` table a
 :class:`BaseSpec` through :func:`parse_base`; both raise ``InputError`` naming the table and
-the offending key. docs/config/instances.toml holds the project's layouts.
+the offending key. pipeline.toml holds the project's layouts.
 
 Layout keys (lengths in metres, angles in degrees):
 

@@ -2,7 +2,7 @@
 
 Every physical constant the simulation uses is here, with its unit in the name and the reason
 for its value in the comment; the code has no other literals. Defaults are documented in
-``stages/simulate/README.md`` and ``docs/config/simulate.toml``.
+``stages/simulate/README.md`` and ``pipeline.toml ([stages.simulate])``.
 """
 
 from __future__ import annotations
