@@ -45,8 +45,10 @@ def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.
 
     out = root / "outputs" / "view" / f"focus_{timeline}_{at_s:.3f}.rbl"
     out.parent.mkdir(parents=True, exist_ok=True)
-    lo, hi = max(0.0, at_s - window_s / 2), at_s + window_s / 2
     is_seq = timeline.endswith("step") or timeline == "instance"
+    if is_seq and timeline != "instance":
+        window_s = 50.0  # steps, not seconds: a few dozen planner rows around the moment
+    lo, hi = max(0.0, at_s - window_s / 2), at_s + window_s / 2
     # sequence timelines count steps; duration timelines are integer nanoseconds
     rng = (AbsoluteTimeRange(min=int(lo), max=int(hi) + 1) if is_seq else
            AbsoluteTimeRange(min=int(lo * 1e9), max=int(hi * 1e9)))

@@ -49,6 +49,12 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
     timing = _timings(root / paths["plan_timing"])
     table = activity.get("table") or {}
     rows: list[dict[str, Any]] = []
+    # the plan .rrd puts every planned row of every leg on one plan_step counter
+    step_end: dict[int, int] = {}
+    step = 0
+    for ip in plan.instances:
+        step += sum(len(leg.q) for leg in ip.legs)
+        step_end[ip.index] = step - 1
     for ti, ip in zip(inst.instances, plan.instances, strict=False):
         r = results.get(ti.index)
         fail_leg = ip.failure.leg if ip.failure is not None else None
@@ -56,7 +62,7 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
         sim_status = r.status if r is not None else "not_attempted"
         if ip.status != "success":
             cause = _plan_cause(ip.failure) or f"not planned ({ip.status})"
-            tl, tt = "instance", float(ti.index)
+            tl, tt = "plan_step", float(max(step_end.get(ip.index, 0), 0))
         elif r is not None and r.status != "success":
             cause = f"sim: {r.reason}"
             tl, tt = "sim_time", float(r.t_event_s)
