@@ -15,7 +15,7 @@ from stages.instances.base import auto_bases, panda_reach
 from stages.instances.core import build_instances
 from stages.instances.params import BaseSpec, Params, parse_base, parse_layout
 
-CONFIG = Path(__file__).resolve().parents[1] / "docs" / "config" / "instances.toml"
+CONFIG = Path(__file__).resolve().parent / "data" / "instances_reference_layouts.toml"
 LONG_WALL_BASE = {"policy": "every_k", "k": 3, "x": 0.0, "y": -0.4662, "line_yaw_deg": 90.0,
                   "step_m": 0.3108}
 

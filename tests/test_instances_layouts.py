@@ -15,7 +15,7 @@ from stages.instances.params import Params, parse_layout
 
 BRICK = (0.1016, 0.0508, 0.0508)
 L, B_, H = BRICK
-CONFIG = Path(__file__).resolve().parents[1] / "docs" / "config" / "instances.toml"
+CONFIG = Path(__file__).resolve().parent / "data" / "instances_reference_layouts.toml"
 
 
 @pytest.fixture(scope="module")

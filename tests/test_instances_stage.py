@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import tomllib
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from stages.instances.io import (
 from stages.instances.params import Params
 from stages.instances.stage import InstancesStage
 
-CONFIG = Path(__file__).resolve().parents[1] / "docs" / "config" / "instances.toml"
+CONFIG = Path(__file__).resolve().parent / "data" / "instances_reference_layouts.toml"
 
 
 @pytest.fixture(scope="module")
@@ -145,11 +146,18 @@ def test_read_instances_rejects_a_damaged_file(tmp_path):
         read_instances(p)
 
 
+def _instances_tables(text: str) -> str:
+    """The ``[stages.instances]`` and ``[layouts.*]`` tables of pipeline.toml, as text."""
+    blocks = re.split(r"(?m)^(?=\[)", text)
+    return "".join(b for b in blocks
+                   if b.startswith(("[stages.instances]", "[layouts.")))
+
+
 def test_the_runner_runs_the_stage_and_then_finds_it_fresh(tmp_path, monkeypatch):
     from pipeline import runner
 
     monkeypatch.setenv("PIPELINE_STAGES", "stages.instances.stage:InstancesStage")
-    toml = CONFIG.read_text() + """
+    toml = _instances_tables(CONFIG.read_text()) + """
 [[suites.default.activities]]
 name = "wall_l3_d1"
 recording = "brick_demo_1"

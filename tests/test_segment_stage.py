@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -133,9 +134,9 @@ def test_runner_runs_ingest_then_segment(tmp_path: Path) -> None:
     from pipeline.runner import run
 
     shutil.copytree(ROOT / "recordings" / "brick_demo_1", tmp_path / "recordings" / "brick_demo_1")
-    (tmp_path / "pipeline.toml").write_text(
-        (ROOT / "docs" / "config" / "segment.toml").read_text()
-        + "\n[suites.default]\nactivities = []\n")
+    text = (ROOT / "pipeline.toml").read_text()
+    segment = next(b for b in re.split(r"(?m)^(?=\[)", text) if b.startswith("[stages.segment]"))
+    (tmp_path / "pipeline.toml").write_text(segment + "\n[suites.default]\nactivities = []\n")
     run(tmp_path, ["segment"])
     seg = read_segmentation(tmp_path / "outputs" / "segment" / "brick_demo_1.mcap")
     assert len(seg.segments) >= 2 and [g.object_id for g in seg.groups] == ["O1", "O2"]
