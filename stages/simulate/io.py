@@ -22,10 +22,7 @@ went wrong, so the viewer can jump to it).
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -186,21 +183,12 @@ def read_results(path: str | Path) -> list[PlacementResult]:
 
 
 # ------------------------------------------------------------------------------ Rerun
-@functools.cache
 def _rerun_urdf() -> Path:
     """The Panda URDF with its robot renamed ``panda_sim`` (so its Rerun entities do not
-    collide with other stages' robot), written once to the temp dir by content hash."""
-    from stages.common.panda_assets import urdf_path
+    collide with other stages' robot); mesh URIs stay ``package://`` (ROS_PACKAGE_PATH)."""
+    from stages.common.panda_assets import urdf_copy
 
-    text = urdf_path().read_text().replace('<robot name="panda"', '<robot name="panda_sim"', 1)
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    out = Path(tempfile.gettempdir()) / f"panda_sim_{digest}.urdf"
-    if not out.exists():
-        fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".urdf.tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, out)
-    return out
+    return urdf_copy("panda_sim", absolute_meshes=False)
 
 
 def _quat_xyzw(T: np.ndarray) -> np.ndarray:
