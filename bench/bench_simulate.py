@@ -1,6 +1,8 @@
 """Benchmark of the simulate stage: speed vs real time, peak memory for a 36-brick wall.
 
-Run: ``python bench/bench_simulate.py`` (add ``--quick`` to skip the 36-brick wall).
+Run: ``python bench/bench_simulate.py`` (add ``--quick`` to skip the 36-brick wall;
+``--set maximal_coordinates=true`` etc. overrides ``[stages.simulate]`` parameters, to
+measure an option).
 
 Inputs are real: the task instances come from the instances stage core (layouts of
 ``pipeline.toml``), the trajectories from the plan stage core
@@ -35,6 +37,10 @@ sys.path.insert(0, str(ROOT))
 from stages.common import se3  # noqa: E402
 from stages.common.grasp import T_obj_tcp  # noqa: E402
 from stages.common.robot import load_panda  # noqa: E402
+from stages.simulate.params import Params  # noqa: E402
+
+#: The simulation parameters of every run here (defaults, or ``--set`` overrides).
+PARAMS = Params()
 
 
 def _instances(layout: str, base: dict | None):
@@ -64,11 +70,10 @@ def _plan(acts, lift_m: float = 0.12):
 def _bare_tick_us(n: int = 2000) -> float:
     """CPU cost of one tick of a bare Panda under position control (reference)."""
     from stages.simulate.model import WorldSpec
-    from stages.simulate.params import Params
     from stages.simulate.world import SimWorld
 
     panda = load_panda()
-    with SimWorld(WorldSpec((), (), np.eye(4), panda.q_neutral), Params()) as w:
+    with SimWorld(WorldSpec((), (), np.eye(4), panda.q_neutral), PARAMS) as w:
         pb = w.pb
         t0 = time.process_time()
         for _ in range(n):
@@ -81,7 +86,6 @@ def _bare_tick_us(n: int = 2000) -> float:
 
 def one_brick() -> None:
     from stages.simulate.activity import simulate_activity
-    from stages.simulate.params import Params
     from stages.simulate.stage import plan_to_motions
 
     acts = _instances("wall_long_36", None)
@@ -96,7 +100,7 @@ def one_brick() -> None:
     motions, reasons = plan_to_motions(plan, {})
     best = None
     for _ in range(3):
-        run = simulate_activity("brick", [inst], [], motions, reasons, Params())
+        run = simulate_activity("brick", [inst], [], motions, reasons, PARAMS)
         tr = run.traces[inst.index][0]
         cand = (run.sim_time_s / tr.wall_time_s, run.sim_time_s / tr.cpu_time_s, run, tr)
         best = cand if best is None or cand[1] > best[1] else best
@@ -106,7 +110,7 @@ def one_brick() -> None:
     print(f"   result: {r.status} pos_err={r.metrics['pos_err_m'] * 1e3:.2f} mm "
           f"yaw_err={r.metrics['yaw_err_deg']:.2f} deg slip={r.metrics['slip_pos_m'] * 1e3:.2f} mm")
     print(f"   sim time {run.sim_time_s:.2f} s in {tr.n_steps} ticks of "
-          f"{Params().dt_s * 1e3:.3f} ms")
+          f"{PARAMS.dt_s * 1e3:.3f} ms")
     print(f"   wall {tr.wall_time_s:.3f} s -> {rtf_wall:.1f}x real time (wall clock)")
     print(f"   cpu  {tr.cpu_time_s:.3f} s -> {rtf_cpu:.1f}x real time (process CPU)  "
           f"[target >= 20x]")
@@ -115,7 +119,6 @@ def one_brick() -> None:
 def wall_36() -> None:
     from stages.simulate.activity import simulate_activity
     from stages.simulate.io import log_rerun, write_simulate_mcap
-    from stages.simulate.params import Params
     from stages.simulate.stage import plan_to_motions
 
     t0 = time.perf_counter()
@@ -126,13 +129,13 @@ def wall_36() -> None:
     motions, reasons = plan_to_motions(plan, dict(acts.unreachable))
     t1, c1 = time.perf_counter(), time.process_time()
     run = simulate_activity(acts.kind, acts.instances, acts.static_boxes, motions, reasons,
-                            Params())
+                            PARAMS)
     wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "wall36.mcap"
         t2 = time.perf_counter()
         write_simulate_mcap(p, run, "sclerp_sew", {"stage": "simulate"},
-                            dataclasses.asdict(Params()))
+                            dataclasses.asdict(PARAMS))
         t_mcap, size_mb = time.perf_counter() - t2, p.stat().st_size / 1e6
         rrd = Path(d) / "wall36.rrd"
         t3 = time.perf_counter()
@@ -145,6 +148,16 @@ def wall_36() -> None:
     for r in run.results:
         if r.status != "success":
             print(f"     instance {r.index}: {r.status}: {r.reason}")
+    att = [r.metrics for r in run.results if r.status != "not_attempted" and r.metrics]
+    if att:  # the grasp must hold by friction: slip in the fingers and placement errors
+        slip = np.array([m["slip_pos_m"] for m in att]) * 1e3
+        slip_deg = np.degrees([m["slip_rot_rad"] for m in att])
+        pos = np.array([m["pos_err_m"] for m in att]) * 1e3
+        yaw = np.array([m["yaw_err_deg"] for m in att])
+        print(f"   slip in the grasp: median {np.median(slip):.2f} mm / max {slip.max():.2f} mm, "
+              f"median {np.median(slip_deg):.2f} deg / max {slip_deg.max():.2f} deg; "
+              f"pos err median {np.median(pos):.2f} / max {pos.max():.2f} mm; yaw err median "
+              f"{np.median(yaw):.2f} / max {yaw.max():.2f} deg")
     print(f"   sim time {run.sim_time_s:.1f} s, wall {wall:.1f} s ({run.sim_time_s / wall:.1f}x), "
           f"cpu {cpu:.1f} s ({run.sim_time_s / cpu:.1f}x)")
     print(f"   MCAP {size_mb:.1f} MB written in {t_mcap:.2f} s; .rrd {rrd_mb:.1f} MB in "
@@ -155,12 +168,20 @@ def wall_36() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 36-brick wall")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [stages.simulate] parameter (TOML value), repeatable")
     args = ap.parse_args()
+    global PARAMS
+    over = tomllib.loads("\n".join(args.set))
+    if over:
+        PARAMS = dataclasses.replace(PARAMS, **over)
+        print(f"parameters overridden: {over}")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus; bare Panda tick "
           f"{_bare_tick_us():.0f} us CPU (reference)")
     one_brick()
     if not args.quick:
         wall_36()
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ VR would make them, and written in the formats real VR tools export:
   9 cm) and released just above the support, so the constant-screw segments extracted from
   the take keep clear of the neighbouring bricks even where they cut the path's corners;
   tiles 0.302 x 0.302 x 0.014 m from a stand up through a T-bar frame
-  (``stages.common.ceiling``): lift, yaw about 45 degrees and tilt steeply about the tile's own
+  (``stages.common.ceiling``): lift, yaw about 45 degrees and tilt about 40 degrees about the tile's own
   x axis so its section fits the opening's diagonal, slide up along the tile plane, level by
   rotating about the (lowest) trailing edge above the webs, yaw back, lower between the webs
   and release just above the flanges (it drops onto them).
@@ -71,6 +71,9 @@ FINE_TREMOR_SCALE = 0.25
 #: Clearances [m] the demonstrator keeps around the frame when crossing it.
 TILE_BELOW_CLEAR_M = 0.03
 TILE_ABOVE_WEB_CLEAR_M = 0.012
+#: The levelled tile is turned back (yaw) this far above the webs [m]: a constant-screw
+#: segment may merge the turn with up to ~15 mm (segment max_pos_m) of the descent after it.
+TILE_HOVER_CLEAR_M = 0.04
 #: The transport's apex is at least this far above the lifted brick [m].
 APEX_OVER_LIFT_M = 0.03
 #: Release height above the support [m]: the object drops this far when let go.
@@ -334,7 +337,10 @@ def tile_demo(p: dict, style: Style) -> tuple[Take, dict]:
     z_mid = spec.flange_thickness_m / 2.0
     half_extent_z = (b / 2.0) * u[2] + (h / 2.0) * abs(n[2])
     web_top = spec.flange_thickness_m + spec.web_height_m
-    lateral = np.array([*p["lateral_err_m"], 0.0])
+    # the slot (where the tilted plane cuts the grid) sits slot_offset_m back from the centre
+    # along the slide's horizontal direction, midway in the room the flanges and webs leave
+    u_h = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
+    lateral = np.array([*p["lateral_err_m"], 0.0]) - p.get("slot_offset_m", 0.0) * u_h
     s_a = (-TILE_BELOW_CLEAR_M - half_extent_z - z_mid) / u[2]
     s_b = (web_top + TILE_ABOVE_WEB_CLEAR_M + half_extent_z - z_mid) / u[2]
     line0 = np.array([0.0, 0.0, z_mid]) + lateral
@@ -349,7 +355,7 @@ def tile_demo(p: dict, style: Style) -> tuple[Take, dict]:
     edge_point = line0 + s_b * u - (b / 2.0) * u - (h / 2.0) * n
     T_level = T_wF @ rot_about_line(edge_point, R_tilt[:, 0], -th) @ se3.make_T(
         R_tilt, line0 + s_b * u)
-    z_hover = web_top + TILE_ABOVE_WEB_CLEAR_M + h / 2.0
+    z_hover = web_top + TILE_HOVER_CLEAR_M + h / 2.0
     res = np.array([*p["residual_xy_m"], 0.0])
     yaw_res = np.radians(p["residual_yaw_deg"])
     R_res = se3.rot_z(yaw_res)[:3, :3]
@@ -608,7 +614,7 @@ _BRICK_COMMON = dict(time_scale=1.35, lift_m=0.10, apex_m=0.14, approach_back_m=
                      hold_before_s=0.6, hold_after_s=1.4, hesitate_s=0.4, lift_tilt_deg=0.0)
 _TILE_COMMON = dict(frame_xyz=(0.42, 0.0, 0.78), frame_yaw_deg=0.0, lift_m=0.10,
                     hold_before_s=0.6, hold_after_s=1.6, hesitate_s=0.5, slide_slowness=1.0,
-                    transport_tilt_deg=25.0, below_drop_m=0.10, below_offset_m=(0.0, 0.0),
+                    transport_tilt_deg=25.0, below_drop_m=0.10, slot_offset_m=0.017, below_offset_m=(0.0, 0.0),
                     yawback_err_m=(0.004, -0.003), yawback_err_deg=2.0)
 _L, _B, _H = BRICK_SIZE_M
 
@@ -651,34 +657,34 @@ DEMOS: tuple[DemoSpec, ...] = (
                   hold_after_s=1.0)),
     DemoSpec("tile_demo_1", "tile", Style(seed=505, rate_hz=72, speed=0.9, tremor_mm=0.6,
                                            flip_prob=0.02),
-             "unity_log", "Ceiling tile lifted, yawed 45 deg, tilted 70 deg and pushed up "
+             "unity_log", "Ceiling tile lifted, yawed 45 deg, tilted 40 deg and pushed up "
              "through a 1 x 1 T-bar frame, levelled above the webs, lowered onto the flanges; "
              "Quest 2 log at 72 Hz.",
              dict(_TILE_COMMON, stand_xyz=(0.36, -0.32, 0.30), stand_yaw_deg=0.0,
-                  yaw_deg=45.0, tilt_deg=70.0, lateral_err_m=(0.003, -0.002),
+                  yaw_deg=45.0, tilt_deg=40.0, lateral_err_m=(0.003, -0.002),
                   residual_xy_m=(0.0004, -0.0003), residual_yaw_deg=0.05, correction=True)),
     DemoSpec("tile_demo_2", "tile", Style(seed=606, rate_hz=90, speed=1.1, tremor_mm=0.8),
-             "mcap_ros2", "Ceiling tile, steeper tilt (75 deg), yaw 42 deg, approached from the "
+             "mcap_ros2", "Ceiling tile, steeper tilt (43 deg), yaw 44 deg, approached from the "
              "robot's left; MCAP with ROS 2 PoseStamped at 90 Hz.",
              dict(_TILE_COMMON, stand_xyz=(0.30, 0.34, 0.32), stand_yaw_deg=10.0,
-                  yaw_deg=42.0, tilt_deg=75.0, lateral_err_m=(-0.004, 0.002),
+                  yaw_deg=44.0, tilt_deg=43.0, lateral_err_m=(-0.004, 0.002),
                   residual_xy_m=(-0.0003, 0.0002), residual_yaw_deg=-0.04,
                   below_offset_m=(-0.05, 0.03), hesitate_s=0.8, yawback_err_deg=-2.5)),
     DemoSpec("tile_demo_3", "tile", Style(seed=707, rate_hz=90, speed=0.85, tremor_mm=0.5,
                                            flip_prob=0.03),
-             "unreal_quat", "Ceiling tile, shallower tilt (62 deg), yaw 48 deg, slow careful "
+             "unreal_quat", "Ceiling tile, shallower tilt (37 deg), yaw 46 deg, slow careful "
              "slide with a pause mid-way; Unreal CSV with quaternions at 90 Hz.",
              dict(_TILE_COMMON, stand_xyz=(0.44, -0.30, 0.28), stand_yaw_deg=-5.0,
-                  yaw_deg=48.0, tilt_deg=62.0, lateral_err_m=(0.0, 0.004),
+                  yaw_deg=46.0, tilt_deg=37.0, lateral_err_m=(0.0, 0.004),
                   residual_xy_m=(0.0002, 0.0004), residual_yaw_deg=0.06, slide_slowness=1.4,
                   mid_pause_s=0.5)),
     DemoSpec("tile_demo_4", "tile", Style(seed=808, rate_hz=72, speed=1.2, tremor_mm=0.9,
                                            repeat_prob=0.015, flip_prob=0.02),
-             "csv_plain", "Ceiling tile, quick confident demonstration (tilt 68 deg, yaw 45 "
+             "csv_plain", "Ceiling tile, quick confident demonstration (tilt 41 deg, yaw 45 "
              "deg) under a frame turned 15 deg; headerless CSV at 72 Hz.",
              dict(_TILE_COMMON, frame_xyz=(0.45, 0.05, 0.80), frame_yaw_deg=15.0,
                   stand_xyz=(0.34, -0.30, 0.30), stand_yaw_deg=15.0, yaw_deg=45.0,
-                  tilt_deg=68.0, lateral_err_m=(0.002, 0.002), residual_xy_m=(-0.0004, 0.0),
+                  tilt_deg=41.0, lateral_err_m=(0.002, 0.002), residual_xy_m=(-0.0004, 0.0),
                   residual_yaw_deg=0.03, correction=True, hesitate_s=0.3)),
 )
 

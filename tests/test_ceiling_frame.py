@@ -26,9 +26,9 @@ def _boxes_arrays(boxes):
 def test_default_spec_is_the_bundled_frame():
     s = CeilingFrameSpec()
     assert (s.pitch_m, s.face_width_m, s.flange_thickness_m, s.web_height_m,
-            s.web_thickness_m) == (0.310, 0.032, 0.003, 0.035, 0.004)
+            s.web_thickness_m) == (0.314, 0.036, 0.003, 0.035, 0.004)
     assert s.opening_m == pytest.approx(0.278)
-    assert s.web_clear_m == pytest.approx(0.306)
+    assert s.web_clear_m == pytest.approx(0.310)
     assert CeilingFrameSpec.from_dict(s.to_dict()) == s
 
 
@@ -71,8 +71,8 @@ def test_opening_between_flanges_of_a_1x1_frame():
 
 def test_cell_centres_hand_values_2x2():
     c = cell_centres_frame(CeilingFrameSpec(), 2, 2)
-    np.testing.assert_allclose(c[:, :2], [[-0.155, -0.155], [-0.155, 0.155],
-                                          [0.155, -0.155], [0.155, 0.155]])
+    np.testing.assert_allclose(c[:, :2], [[-0.157, -0.157], [-0.157, 0.157],
+                                          [0.157, -0.157], [0.157, 0.157]])
 
 
 def test_seat_poses_rest_on_the_flanges_and_clear_the_webs():
@@ -114,4 +114,4 @@ def test_tile_fit():
     spec = CeilingFrameSpec()
     assert tile_fit_problem(spec, TILE) is None
     assert "fall through" in tile_fit_problem(spec, (0.278, 0.302, 0.014))
-    assert "webs" in tile_fit_problem(spec, (0.302, 0.306, 0.014))
+    assert "webs" in tile_fit_problem(spec, (0.302, 0.310, 0.014))

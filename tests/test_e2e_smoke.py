@@ -68,6 +68,14 @@ def test_smoke_suite_end_to_end(project: Path) -> None:
                 r = by_index[int(row["instance"])]
                 if "pos_err_m" in r.metrics and r.metrics["pos_err_m"] is not None:
                     assert row["pos_err_m"] == pytest.approx(r.metrics["pos_err_m"])
+    # the bundled tile demonstration, transferred to the smoke ceiling, installs its tile:
+    # inserted without a frame collision (robot, pad rod or tile) and stably supported
+    tile = read_results(project / "outputs/simulate/smoke_ceiling-tile_demo_1/sclerp_sew.mcap")
+    assert [r.status for r in tile] == ["success"], [r.reason for r in tile]
+    m = tile[0].metrics
+    assert m["supported"] is True and not m["collided"]
+    assert not [c for c in m["frame_contacts"] if c["collision"]]
+    assert m["pos_err_m"] < 0.01
     t1 = pd.read_csv(rep / "table1.csv")
     assert set(t1["planner"]) == {"sclerp_sew", "sclerp"}
     assert "Demo 1" in (rep / "table1.md").read_text()

@@ -47,7 +47,7 @@ def test_demonstration_round_trip_is_exact(tile_mcap) -> None:
     np.testing.assert_array_equal(demo.t_s, ref.t_s)
     np.testing.assert_array_equal(demo.T_world_obj, ref.T_world_obj)
     np.testing.assert_array_equal(demo.T_world_O2, ref.T_world_O2)
-    assert demo.frame == ref.frame and demo.frame["pitch_m"] == 0.31
+    assert demo.frame == ref.frame and demo.frame["pitch_m"] == 0.314
     assert demo.cleaning == ref.cleaning
     assert demo.t_s[0] == 0.0
 

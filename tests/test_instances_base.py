@@ -83,24 +83,38 @@ def test_every_k_long_wall_gantry(cfg):
 
 
 def test_every_k_ceiling_moves_after_each_tile(cfg):
-    acts = _build(cfg, "ceiling_2x2", {"policy": "every_k", "k": 1, "line_yaw_deg": 90.0,
-                                       "step_m": 0.31})
-    ys = [round(i.T_world_base[1, 3], 6) for i in acts.instances]
-    assert ys == [0.0, 0.31, 0.0, 0.31]
-    # every tile straight in front of its base
+    acts = _build(cfg, "ceiling_2x2", {"policy": "every_k", "k": 1, "line_yaw_deg": 0.0,
+                                       "step_m": 0.314})
+    xs = [round(i.T_world_base[0, 3], 6) for i in acts.instances]
+    assert xs == [0.0, 0.0, 0.314, 0.314]
+    # every tile 0.40 m in front of its base and 0.157 m to the side (position 1's geometry)
     rel = [se3.inv(i.T_world_base) @ i.T_world_O2 for i in acts.instances]
-    np.testing.assert_allclose([r[1, 3] for r in rel], 0.0, atol=1e-12)
-    # one magazine station: every tile is picked at the same pose, top of the magazine first
+    np.testing.assert_allclose([r[:2, 3] for r in rel], [[0.40, -0.157], [0.40, 0.157]] * 2,
+                               atol=1e-12)
+    # one magazine station travelling with the base (frame "base"), top of the magazine first
     for i in acts.instances:
-        np.testing.assert_allclose(i.T_world_O1[:3, 3], [0.15, -0.36, 0.42], atol=1e-12)
+        np.testing.assert_allclose((se3.inv(i.T_world_base) @ i.T_world_O1)[:3, 3],
+                                   [0.30, 0.50, 0.55], atol=1e-12)
     assert [i.source for i in acts.instances] == [f"tile_stack:stack0:level={q}"
                                                   for q in (3, 2, 1, 0)]
-    rails = [b for b in acts.static_boxes if b.role == "tile_stack"]
-    assert len(rails) == 2
-    # rails under the tile's +-x edges, up to its bottom face, clear of the pad (at x = 0)
-    for b in rails:
-        assert abs(b.T_world_box[0, 3] - 0.15) == pytest.approx(0.151 - 0.01)
-        assert b.T_world_box[2, 3] + b.size_m[2] / 2 == pytest.approx(0.42 - 0.007)
+    stations = {tuple(np.round(i.T_world_O1[:3, 3], 9)) for i in acts.instances}
+    racks = [b for b in acts.static_boxes if b.role == "tile_stack"]
+    assert len(racks) == 4 * len(stations)  # two rails and two posts per station
+    for b in racks:
+        T_base = next(i.T_world_base for i in acts.instances
+                      if np.allclose(i.T_world_O1[:3, 3], i.T_world_base[:3, 3]
+                                     + [0.30, 0.50, 0.55], atol=1e-9)
+                      and abs(b.T_world_box[0, 3] - i.T_world_O1[0, 3]) < 0.2)
+        p = (se3.inv(T_base) @ b.T_world_box)[:3, 3] - [0.30, 0.50, 0.0]
+        # under the tile's +-x edges, clear of the pad (at x = 0); rails up to its bottom face,
+        # posts only at the back (+y), so the front and the space under the tile stay free
+        assert abs(p[0]) == pytest.approx(0.151 - 0.01)
+        if "_rail_" in b.id:
+            assert p[2] + b.size_m[2] / 2 == pytest.approx(0.55 - 0.007)
+            assert b.size_m[2] == pytest.approx(0.02) and abs(p[1]) < 1e-9
+        else:
+            assert "_post_" in b.id and p[1] == pytest.approx(0.151 + 0.01)
+            assert p[2] - b.size_m[2] / 2 == pytest.approx(0.0)
 
 
 def test_auto_needs_a_robot(cfg):

@@ -185,16 +185,17 @@ def test_polyline_rejects_a_non_right_angle_corner():
 
 def test_ceiling_1x2_and_2x2_hand_values(cfg):
     g = _goals(cfg, "ceiling_1x2_p1")
-    np.testing.assert_allclose(g.T_world_obj[:, :3, 3], [[0.40, -0.155, 0.810],
-                                                        [0.40, 0.155, 0.810]], atol=1e-12)
+    np.testing.assert_allclose(g.T_world_obj[:, :3, 3], [[0.40, -0.157, 0.810],
+                                                        [0.40, 0.157, 0.810]], atol=1e-12)
     g = _goals(cfg, "ceiling_2x2")
     np.testing.assert_allclose(g.T_world_obj[:, :3, 3],
-                               [[0.245, 0.0, 0.81], [0.245, 0.31, 0.81],
-                                [0.555, 0.0, 0.81], [0.555, 0.31, 0.81]], atol=1e-12)
+                               [[0.40, -0.157, 0.81], [0.40, 0.157, 0.81],
+                                [0.714, -0.157, 0.81], [0.714, 0.157, 0.81]], atol=1e-12)
     np.testing.assert_array_equal(g.ijk, [[1, 1, 1], [1, 2, 1], [2, 1, 1], [2, 2, 1]])
-    g = _goals(cfg, "ceiling_1x2_p4")  # yawed 90 degrees: the two cells along world -x
-    np.testing.assert_allclose(g.T_world_obj[:, :3, 3], [[0.555, 0.0, 0.86],
-                                                        [0.245, 0.0, 0.86]], atol=1e-12)
+    g = _goals(cfg, "ceiling_1x2_p4")  # yawed 45 degrees: the two cells along a diagonal
+    c = 0.157 / np.sqrt(2.0)
+    np.testing.assert_allclose(g.T_world_obj[:, :3, 3], [[0.40 + c, -c, 0.86],
+                                                        [0.40 - c, c, 0.86]], atol=1e-12)
 
 
 def test_all_configured_layouts_pass_the_checks(cfg):

@@ -32,8 +32,8 @@ MIN_TRANSIT_AXIS_DIST_M = 0.22
 BASES = {
     "wall_long_36": {"policy": "every_k", "k": 3, "x": 0.0, "y": -0.4662,
                      "line_yaw_deg": 90.0, "step_m": 0.3108},
-    "ceiling_2x2": {"policy": "every_k", "k": 1, "x": 0.0, "y": 0.0, "line_yaw_deg": 90.0,
-                    "step_m": 0.31},
+    "ceiling_2x2": {"policy": "every_k", "k": 1, "x": 0.0, "y": 0.0, "line_yaw_deg": 0.0,
+                    "step_m": 0.314},
 }
 
 

@@ -120,10 +120,10 @@ def test_ceiling_frame_is_in_the_artifact(tmp_path, cfg):
     summary, outs = _run(tmp_path, project, unit)
     got = read_instances(outs["outputs/instances/ceil.mcap"])
     assert got.kind == "tile" and len(got.instances) == 2
-    assert got.frame["n"] == 1 and got.frame["m"] == 2 and got.frame["pitch_m"] == 0.31
+    assert got.frame["n"] == 1 and got.frame["m"] == 2 and got.frame["pitch_m"] == 0.314
     roles = sorted({b.role for b in got.static_boxes})
     assert roles == ["frame_runner", "frame_tee", "tile_stack"]
-    assert summary["static_boxes"] == len(got.static_boxes) == 14 + 2
+    assert summary["static_boxes"] == len(got.static_boxes) == 14 + 4
     static = McapReader(outs["outputs/instances/ceil.mcap"]).messages(TOPIC_STATIC)[0][1]
     assert {e.id for e in static.entities} == {b.id for b in got.static_boxes}
 

@@ -89,15 +89,26 @@ def test_brick_instances_from_the_bundled_demo_reach_their_goals(panda):
 
 @pytest.mark.slow
 def test_tile_demo_needs_self_motion(panda):
-    """The paper's tile result: the baseline stops at a joint limit, sclerp_sew installs it."""
+    """The paper's tile result on position 1 (the first cell, from the station of
+    pipeline.toml): the baseline stops at a joint limit, sclerp_sew installs the tile."""
+    import tomllib
+
+    from stages.instances.params import Params as InstancesParams
+    from stages.instances.stage import build_from_tables
+
     d, seg = demo_guiding_poses("tile_demo_1")
-    G_demo = _task(0, seg, np.eye(4), d.T_world_O1, d.T_world_O2)
-    edge = grasp.trailing_edge_of(G_demo.T_world_G, d.object_size_m)
+    cfg = tomllib.loads((ROOT / "pipeline.toml").read_text())
+    acts = build_from_tables("p1", "ceiling_1x2_p1", cfg["layouts"]["ceiling_1x2_p1"], None,
+                             InstancesParams())
+    inst = acts.instances[0]
+    task = _task(0, seg, inst.T_world_base, inst.T_world_O1, inst.T_world_O2)
+    edge = grasp.trailing_edge_of(_task(0, seg, np.eye(4), d.T_world_O1, d.T_world_O2).T_world_G,
+                                  d.object_size_m)
     T_obj_tcp = grasp.T_obj_tcp("tile", d.object_size_m, trailing_edge=edge)
     out = {}
     for planner in ("sclerp_sew", "sclerp"):
         out[planner] = plan_activity(panda, "t", planner, "tile", d.object_size_m, T_obj_tcp,
-                                     [G_demo], Params()).instances[0]
+                                     [task], Params()).instances[0]
     assert out["sclerp_sew"].status == "success"
     assert any(len(g.episodes) for g in out["sclerp_sew"].legs)
     f = out["sclerp"].failure

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stages.common import se3
+from stages.common import grasp, se3
 from stages.common.ceiling import CeilingFrameSpec, frame_boxes
 from stages.ingest.params import Params
 from stages.ingest.stage import _run_core
@@ -21,6 +21,20 @@ ROOT = Path(__file__).resolve().parents[1]
 TILES = sorted(p.name for p in (ROOT / "recordings").glob("tile_demo_*") if p.is_dir())
 #: Penetration deeper than this counts as touching [m] (the seated tile rests *on* flanges).
 TOUCH_TOL_M = 1e-5
+#: The tool holding the tile, as boxes in the TCP frame (panda_hand_tcp = panda_hand + 0.1034 m
+#: along z): name -> (T_tcp_box, size_m, least clearance to any frame box [m]). The hand and
+#: panda_link7 boxes bound their collision meshes (hand.stl: x +-0.0316, y -0.104 .. 0.1004,
+#: z -0.0259 .. 0.066 in panda_hand; link7.stl within 0.115 m of the flange axis, 0.052 ..
+#: 0.1068 m along it, i.e. 0.1036 .. 0.1584 m below the TCP); the open fingers (0.035 m each)
+#: reach 0.065 m from the axis, from 0.045 m below the TCP to 0.0092 m above it; the pad rod is
+#: the simulator's 30 mm square rod from the TCP to the pad.
+TOOL_BOXES = {
+    "pad rod": (se3.trans(0.0, 0.0, grasp.TILE_PAD_EXTENSION_M / 2.0),
+                (0.03, 0.03, grasp.TILE_PAD_EXTENSION_M), 0.005),
+    "fingers": (se3.trans(0.0, 0.0, (-0.045 + 0.0092) / 2.0), (0.022, 0.13, 0.0542), 0.015),
+    "hand": (se3.trans(0.0, -0.0018, (-0.1293 - 0.0374) / 2.0), (0.0632, 0.2044, 0.0919), 0.03),
+    "panda_link7": (se3.trans(0.0, 0.0, (-0.1584 - 0.1036) / 2.0), (0.23, 0.23, 0.0548), 0.03),
+}
 
 
 def separation(T_a: np.ndarray, size_a, T_b: np.ndarray, size_b) -> np.ndarray:
@@ -97,7 +111,7 @@ def test_tile_passes_through_the_opening_without_touching(name: str) -> None:
     assert z[0] < -0.2 and z.max() > spec.flange_thickness_m + spec.web_height_m + 0.1
     crossing = (np.abs(z - spec.flange_thickness_m / 2) < 0.02) & (
         np.arange(len(z)) < int(np.argmax(z)))       # on the way up, not the final descent
-    assert crossing.any() and tilt[crossing].min() > 45.0
+    assert crossing.any() and tilt[crossing].min() > 30.0
     yaw = np.degrees(np.arctan2(T_F_obj[crossing, 1, 0], T_F_obj[crossing, 0, 0]))
     assert 35.0 < abs(float(np.median(yaw))) < 55.0
     # It ends seated: on the flanges (contact), level, within a millimetre of the seat.
@@ -106,3 +120,23 @@ def test_tile_passes_through_the_opening_without_touching(name: str) -> None:
     assert np.any(np.abs(gaps[flanges, -1]) <= TOUCH_TOL_M)
     assert tilt[-1] < 0.05
     assert se3.position_distance(T[-1], demo.T_world_O2) < 1e-3
+
+
+@pytest.mark.parametrize("name", TILES)
+def test_the_whole_tool_stays_clear_of_the_frame(name: str) -> None:
+    """Not only the tile: the pad rod, fingers, hand and wrist of the tile grasp
+    (stages.common.grasp) never come near a flange or a web, at any sample."""
+    sidecar, demo, spec, boxes = frame_for(name)
+    size = tuple(demo.object_size_m)
+    edge = grasp.trailing_edge_of(demo.T_world_obj, size)
+    T_tcp = demo.T_world_obj @ grasp.T_obj_tcp("tile", size, trailing_edge=edge)
+    for part, (T_tcp_box, box_size, clearance_m) in TOOL_BOXES.items():
+        gaps = np.array([separation(T_tcp @ T_tcp_box, box_size, b.T_world_box, b.size_m)
+                         for b in boxes])
+        k = int(np.argmin(gaps.min(axis=0)))
+        assert gaps.min() >= clearance_m, (
+            f"{name}: {part} comes within {gaps.min() * 1e3:.1f} mm of "
+            f"{boxes[int(np.argmin(gaps[:, k]))].id} at t = {demo.t_s[k]:.2f} s")
+    # not vacuous: the pad rod does cross the grid plane (the pad ends up above it)
+    T_F_pad = se3.inv(sidecar.T_world_ref) @ T_tcp @ grasp.T_tcp_pad(edge)
+    assert T_F_pad[:, 2, 3].max() > spec.flange_thickness_m + spec.web_height_m

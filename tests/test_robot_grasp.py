@@ -27,14 +27,23 @@ def test_brick_grasp_points_down_with_fingers_across_the_breadth():
 def test_tile_pad_is_on_the_bottom_face_near_the_trailing_edge_inside_the_opening(edge):
     T = grasp.T_obj_tcp("tile", TILE, trailing_edge=edge)
     se3.check_pose(T)
-    np.testing.assert_allclose(T[:3, 2], [0, 0, 1])  # tool z up into the tile
+    axis, sign = grasp.TILE_EDGES[edge]
+    e = np.zeros(3)
+    e[axis] = sign
+    # the rod (tool z) leans the pad tilt from the tile normal, the TCP towards the edge
+    assert np.degrees(np.arccos(T[2, 2])) == pytest.approx(np.degrees(grasp.TILE_PAD_TILT_RAD))
+    assert T[:3, 2] @ e == pytest.approx(-np.sin(grasp.TILE_PAD_TILT_RAD))
+    # the hand's wide axis (tool y) runs along the trailing edge
+    assert abs(T[:3, 1] @ e) < 1e-12 and abs(T[2, 1]) < 1e-12
     pad = T[:3, 3] + grasp.TILE_PAD_EXTENSION_M * T[:3, 2]
     assert pad[2] == pytest.approx(-TILE[2] / 2)  # pad on the bottom face
-    axis, sign = grasp.TILE_EDGES[edge]
     dist_to_edge = TILE[axis] / 2 - sign * pad[axis]
     assert dist_to_edge == pytest.approx(grasp.TILE_PAD_EDGE_INSET_M)
     # a seated tile overlaps each flange by (0.302 - 0.278)/2; the pad stays over the opening
     assert dist_to_edge > (TILE[axis] - OPENING_M) / 2 + 0.02
+    # the pad face frame seen from the TCP agrees with T_obj_tcp
+    T_pad = T @ grasp.T_tcp_pad(edge)
+    np.testing.assert_allclose(T_pad, grasp.tile_pad_face(TILE, trailing_edge=edge), atol=1e-12)
 
 
 def test_trailing_edge_is_the_lowest_edge_at_the_steepest_tilt():

@@ -12,7 +12,7 @@ import numpy as np
 
 from stages.common import se3
 from stages.common.grasp import T_obj_tcp
-from stages.common.robot import load_panda
+from stages.common.robot import Q_TILE_READY, load_panda
 
 BRICK_SIZE_M = (0.1016, 0.0508, 0.0508)
 TILE_SIZE_M = (0.302, 0.302, 0.014)
@@ -89,7 +89,6 @@ def brick_pick_place(T_world_base: np.ndarray, T_world_O1: np.ndarray, T_world_O
 
 
 def tile_lift(T_world_base: np.ndarray, T_world_tile0: np.ndarray, T_world_tile1: np.ndarray,
-              pad_extension_m: float | None = None,
               ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, str]]]:
     """Hold a tile at its start pose with the vacuum and move it in a straight line to T1."""
     panda = load_panda()
@@ -97,7 +96,8 @@ def tile_lift(T_world_base: np.ndarray, T_world_tile0: np.ndarray, T_world_tile1
     T_base_world = se3.inv(T_world_base)
     a = T_base_world @ T_world_tile0 @ G
     b = T_base_world @ T_world_tile1 @ G
-    q0 = panda.ik(a, panda.q_neutral).q
-    legs = joint_path([a, a, b], q0, samples_per_leg=20)
+    ik = panda.ik(a, Q_TILE_READY, restarts=32)
+    assert ik.ok, "tile start pose out of reach"
+    legs = joint_path([a, a, b], ik.q, samples_per_leg=20)
     t_s, q, ends = timed(legs, [0.5, 3.0], [0.0, 0.5])
     return t_s, q, [(0.0, "close")]

@@ -39,16 +39,18 @@ class CeilingFrameSpec:
         face_width_m: flange (face) width [m]; opening = pitch - face = 0.278 m by default.
         flange_thickness_m: flange thickness [m]; a seated tile's bottom is at this height.
         web_height_m: height of the web above the flange [m].
-        web_thickness_m: web thickness [m]; web-to-web space = pitch - web = 0.306 m.
+        web_thickness_m: web thickness [m]; web-to-web space = pitch - web = 0.310 m (4 mm
+            each side of a 0.302 m tile: with 2 mm the tile, lowered along a transferred
+            constant-screw segment, touched a web in simulation).
 
     Example:
         >>> spec = CeilingFrameSpec()
         >>> round(spec.opening_m, 3), round(spec.web_clear_m, 3)
-        (0.278, 0.306)
+        (0.278, 0.31)
     """
 
-    pitch_m: float = 0.310
-    face_width_m: float = 0.032
+    pitch_m: float = 0.314
+    face_width_m: float = 0.036
     flange_thickness_m: float = 0.003
     web_height_m: float = 0.035
     web_thickness_m: float = 0.004
@@ -115,8 +117,8 @@ def cell_centres_frame(spec: CeilingFrameSpec, n: int, m: int) -> Array:
 
     Example:
         >>> cell_centres_frame(CeilingFrameSpec(), 1, 2)
-        array([[ 0.   , -0.155,  0.   ],
-               [ 0.   ,  0.155,  0.   ]])
+        array([[ 0.   , -0.157,  0.   ],
+               [ 0.   ,  0.157,  0.   ]])
     """
     _check_grid(n, m)
     ii, jj = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
@@ -147,7 +149,7 @@ def seat_poses(
         >>> T_world_frame = se3.trans(0.5, 0.0, 0.8)
         >>> T = seat_poses(CeilingFrameSpec(), 1, 2, T_world_frame, (0.302, 0.302, 0.014))
         >>> T[1, :3, 3].round(4)
-        array([0.5  , 0.155, 0.81 ])
+        array([0.5  , 0.157, 0.81 ])
     """
     T_world_frame = se3.check_pose(np.asarray(T_world_frame, dtype=float), "T_world_frame")
     p_frame = cell_centres_frame(spec, n, m)
@@ -173,7 +175,7 @@ def frame_boxes(spec: CeilingFrameSpec, n: int, m: int, T_world_frame: Array) ->
     Example:
         >>> boxes = frame_boxes(CeilingFrameSpec(), 1, 2, np.eye(4))
         >>> len(boxes), boxes[0].id, boxes[0].size_m
-        (14, 'runner_j0_flange', (0.342, 0.032, 0.003))
+        (14, 'runner_j0_flange', (0.35, 0.036, 0.003))
     """
     from stages.instances.model import Box
 

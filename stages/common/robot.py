@@ -37,6 +37,12 @@ Array = NDArray[np.float64]
 ACCEL_LIMIT_RAD_S2 = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 #: The usual "ready" configuration (also the benchmark's q0).
 Q_NEUTRAL = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+#: Where a ceiling activity starts: the hand pointing up (the tile grasp's tool z leaning 15
+#: degrees), TCP at about (0.30, 0.0, 0.45) m, every joint >= 0.5 rad inside its limits and
+#: every link well below a ceiling frame at 0.78-0.85 m. From Q_NEUTRAL (hand down, the wrist
+#: housing a few cm under such a frame) the first free transit to a tile pre-grasp swung
+#: panda_link6 into the frame's flanges (PyBullet).
+Q_TILE_READY = np.array([0.66, 1.21, -0.62, -2.57, -0.93, 0.52, 0.65])
 
 
 @dataclass(frozen=True)

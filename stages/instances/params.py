@@ -138,6 +138,7 @@ class TileStackSpec:
         mode: "magazine" or "row".
         spacing_m: centre spacing of stations in a row [m].
         rail_width_m: width of the two rails under the tile's +-x edges [m].
+        rail_height_m: height of the rails; posts carry them at their back (+y) ends [m].
         frame: "world" or "base".
     """
 
@@ -145,6 +146,7 @@ class TileStackSpec:
     mode: str = "magazine"
     spacing_m: float = 0.36
     rail_width_m: float = 0.02
+    rail_height_m: float = 0.02
     frame: str = "world"
 
 
@@ -402,6 +404,8 @@ def _stack(table: Any, where: str) -> TileStackSpec:
         spacing_m=_num(table, "spacing_m", d.spacing_m, where, minimum=0.0, strict=True),
         rail_width_m=_num(table, "rail_width_m", d.rail_width_m, where, minimum=0.0,
                           strict=True),
+        rail_height_m=_num(table, "rail_height_m", d.rail_height_m, where, minimum=0.0,
+                           strict=True),
         frame=_choice(table, "frame", d.frame, ("world", "base"), where),
     )
 

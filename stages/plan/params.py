@@ -97,13 +97,17 @@ class Params:
         min_leg_angle_rad: see ``min_leg_length_m`` [rad].
         ik_pos_tol_m: IK tolerance for free-motion goals [m].
         ik_rot_tol_rad: IK tolerance for free-motion goals [rad].
+        ik_restarts: when the pre-grasp IK from the current configuration fails, this many
+            seeded random starts are tried and the solution farthest from the joint limits
+            (largest smallest margin) is taken.
         free_step_rad: joint-space interpolation step of free motions [rad].
         velocity_scale: fraction of the URDF velocity limits used by time scaling.
         accel_scale: fraction of the datasheet acceleration limits used by time scaling.
         sample_dt_s: sampling period of the timed trajectory [s].
         gripper_dwell_s: the robot holds still this long at each gripper event [s].
         toppra_gridpoints: toppra grid size per timed segment (at most).
-        q_start: start configuration of an activity (None: the Panda's ready pose).
+        q_start: start configuration of an activity (None: the ready pose of its kind,
+            :func:`stages.plan.planner.ready_pose`).
         tile_trailing_edge: tile grasp: the edge the vacuum pad sits near (``"auto"``: the
             lowest edge at the demonstration's steepest tilt, see
             :func:`stages.common.grasp.trailing_edge_of`; or ``"+x"``, ``"-x"``, ``"+y"``,
@@ -118,6 +122,7 @@ class Params:
     min_leg_angle_rad: float = 1e-3
     ik_pos_tol_m: float = 1e-6
     ik_rot_tol_rad: float = 1e-5
+    ik_restarts: int = 32
     free_step_rad: float = 0.05
     velocity_scale: float = 0.9
     accel_scale: float = 0.9
@@ -143,5 +148,7 @@ class Params:
         if self.rmrc.sew_normal not in ("elbow_axis", "cross"):
             raise ValueError(f"rmrc.sew_normal {self.rmrc.sew_normal!r} is not 'elbow_axis' "
                              "or 'cross'")
+        if int(self.ik_restarts) != self.ik_restarts or self.ik_restarts < 0:
+            raise ValueError(f"ik_restarts must be a whole number >= 0, got {self.ik_restarts}")
         if self.q_start is not None and len(self.q_start) != 7:
             raise ValueError(f"q_start must have 7 values, got {len(self.q_start)}")

@@ -112,6 +112,42 @@ def pre_grasp(task: PlanTask, T_obj_tcp: Array, params: Params) -> Array:
     return T_grasp @ se3.trans(0.0, 0.0, -params.approach_distance_m)
 
 
+def ready_pose(kind: str) -> Array:
+    """Where an activity starts when ``params.q_start`` is not set: the Panda's usual ready
+    pose for bricks (hand down), :data:`~stages.common.robot.Q_TILE_READY` (hand up, under
+    the frame) for tiles."""
+    from stages.common.robot import Q_NEUTRAL, Q_TILE_READY
+
+    return (Q_TILE_READY if kind == "tile" else Q_NEUTRAL).copy()
+
+
+def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
+    """IK of the pre-grasp: from ``q_start`` if that converges, else the best of the restarts.
+
+    The solution nearest the current configuration is the natural one (a short transit); when
+    the local attempt fails, ``params.ik_restarts`` seeded random starts are tried and the
+    solution with the largest smallest joint margin is taken (a solution the clipped DLS finds
+    *at* a joint limit would stop the next ScLERP leg at once).
+    """
+    tol = dict(pos_tol_m=params.ik_pos_tol_m, rot_tol_rad=params.ik_rot_tol_rad)
+    local = panda.ik(T_base_tcp, q_start, restarts=0, **tol)
+    if local.ok or params.ik_restarts == 0:
+        return local
+    rng = np.random.default_rng(0)
+    best, best_margin, iterations = local, -np.inf, local.iterations
+    for _ in range(int(params.ik_restarts)):
+        r = panda.ik(T_base_tcp, rng.uniform(panda.lower, panda.upper), restarts=0, **tol)
+        iterations += r.iterations
+        if not r.ok:
+            if not best.ok and r.pos_err_m + r.rot_err_rad < best.pos_err_m + best.rot_err_rad:
+                best = r
+            continue
+        margin = float(np.min(np.minimum(r.q - panda.lower, panda.upper - r.q)))
+        if margin > best_margin:
+            best, best_margin = r, margin
+    return dataclasses.replace(best, iterations=iterations)
+
+
 def _negligible(T_a: Array, T_b: Array, params: Params) -> bool:
     return bool(se3.position_distance(T_a, T_b) < params.min_leg_length_m
                 and se3.angle_distance(T_a, T_b) < params.min_leg_angle_rad)
@@ -165,7 +201,7 @@ def plan_instance(
     # 1. transit (joint space) to an IK solution of the pre-grasp
     T_pre = pre_grasp(task, T_obj_tcp, params)
     t0 = time.perf_counter()
-    ik = panda.ik(T_pre, q_start, pos_tol_m=params.ik_pos_tol_m, rot_tol_rad=params.ik_rot_tol_rad)
+    ik = pre_grasp_ik(panda, T_pre, q_start, params)
     if not ik.ok:
         p = T_pre[:3, 3]
         f = _failure(task.index, "transit", "unreachable", q_start, T_start,
@@ -287,7 +323,7 @@ def plan_activity(
         The :class:`ActivityPlan` (after a stop, the remaining instances are ``not_planned``).
     """
     leg_planner = make_leg_planner(panda, planner, params)
-    q = np.asarray(params.q_start if params.q_start is not None else panda.q_neutral, dtype=float)
+    q = np.asarray(params.q_start if params.q_start is not None else ready_pose(kind), dtype=float)
     plans: list[InstancePlan] = []
     stopped = False
     for task in tasks:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from stages.common.grasp import TILE_PAD_EXTENSION_M
+from stages.common import grasp
 from stages.common.robot import Q_NEUTRAL
 from stages.simulate import metrics
 from stages.simulate.execute import execute
@@ -26,6 +26,9 @@ from stages.simulate.params import Params
 from stages.simulate.world import SimWorld, deferred_objects
 
 Array = NDArray[np.float64]
+#: Height [m] of the vacuum cup between the end of the pad extension rod and the pad face
+#: (the rod leans from the tile normal, so its square end stops short of the tile).
+PAD_CUP_M = 0.008
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +98,7 @@ def simulate_activity(
     not_planned: Mapping[int, str],
     params: Params,
     on_result: Callable[[PlacementResult], None] | None = None,
+    T_tcp_pad: Array | None = None,
 ) -> ActivityRun:
     """Run every planned placement of an activity in one PyBullet world and judge each.
 
@@ -108,6 +112,10 @@ def simulate_activity(
         params: simulation parameters.
         on_result: called with each placement record as soon as it is judged (progress,
             logging); it must not touch the world.
+        T_tcp_pad: tiles: (4, 4) the vacuum pad face in the tool frame (from the plan's grasp,
+            :func:`stages.common.grasp.pad_in_tcp`); None: the default tile grasp's. The pad
+            extension rod runs along tool z from the TCP to ``PAD_CUP_M`` short of the pad
+            face (the cup).
 
     Returns:
         The :class:`ActivityRun`.
@@ -140,8 +148,12 @@ def simulate_activity(
     bases: dict[int, Array] = {}
     placed: list[str] = []
     wall = 0.0
+    if T_tcp_pad is None:
+        T_tcp_pad = grasp.T_tcp_pad()
+    T_tcp_pad = np.asarray(T_tcp_pad, dtype=float)
+    rod_m = float(T_tcp_pad[2, 3]) - PAD_CUP_M
     with SimWorld(spec, params, with_pad_extension=(kind == "tile"),
-                  pad_extension_m=TILE_PAD_EXTENSION_M) as world:
+                  pad_extension_m=rod_m) as world:
         for inst in instances:
             i = int(inst.index)
             oid = ids[i]
@@ -165,7 +177,7 @@ def simulate_activity(
             trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid,
                             hold="fingers" if kind == "brick" else "vacuum",
                             settle_after_release_s=params.settle_s,
-                            pad_extension_m=TILE_PAD_EXTENSION_M)
+                            T_tcp_pad=T_tcp_pad)
             T_final = world.T_world_obj(oid)
             if kind == "brick":
                 T_prev_after = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
@@ -177,7 +189,7 @@ def simulate_activity(
                 q_hold = trace.q_target[-1] if len(trace.q_target) else m.q[-1]
                 hold = execute(world, np.array([0.0, params.tile_support_hold_s]),
                                np.stack([q_hold, q_hold]), (), handled=oid, hold="vacuum",
-                               pad_extension_m=TILE_PAD_EXTENSION_M)
+                               T_tcp_pad=T_tcp_pad)
                 T_after = world.T_world_obj(oid)
                 res = metrics.tile_result(i, oid, goals[oid], T_final, T_after, trace, hold,
                                           params, t_start)

@@ -11,8 +11,8 @@ interpolated target ``q(t)`` (and ``qd(t)``) under the URDF effort limits (87 N 
 * brick (``hold="fingers"``): ``close`` drives both fingers toward ``finger_closed_m`` with at
   most ``finger_force_n`` each; the brick is then held only by finger contact and friction.
   ``open`` drives them back to ``finger_open_m``.
-* tile (``hold="vacuum"``): ``close`` switches the vacuum on: if the pad face
-  (``pad_extension_m`` beyond the TCP along tool z) touches the tile's bottom face, a fixed
+* tile (``hold="vacuum"``): ``close`` switches the vacuum on: if the pad face (``T_tcp_pad``
+  in the tool frame, from the plan's grasp) touches the tile's bottom face, a fixed
   constraint is created at the *current* relative pose (no snapping); it breaks (is removed)
   as soon as its force exceeds ``vacuum_max_force_n`` or its moment ``vacuum_max_moment_nm``.
   ``open`` switches the vacuum off.
@@ -23,7 +23,9 @@ time + settling time. A trajectory whose last gripper event is ``close`` gets an
 Contacts of the robot (and pad extension) and of the handled object with anything are
 checked every ``contact_check_every`` ticks and merged into
 :class:`~stages.simulate.model.ContactEpisode` records; joint states and object poses are
-recorded at ``record_hz``.
+recorded at ``record_hz``. Every ``sleep_check_s`` the objects at rest at this and the
+previous check (not the handled one while the gripper is closed) are put to sleep; Bullet
+wakes them when something touches them.
 
 """
 
@@ -42,6 +44,8 @@ from stages.simulate.model import GRIPPER_ACTIONS, ContactEpisode, ExecutionTrac
 from stages.simulate.world import SimWorld, pq_from_pose
 
 Array = NDArray[np.float64]
+#: Pad distance along tool z when no ``T_tcp_pad`` is given [m].
+DEFAULT_PAD_EXTENSION_M = 0.05
 
 
 def check_trajectory(t_s: Array, q: Array, qd: Array | None,
@@ -127,16 +131,16 @@ class _ContactLog:
 class _Vacuum:
     """The tile pad: a fixed constraint that breaks above a force / moment limit."""
 
-    def __init__(self, world: SimWorld, obj_id: str, pad_extension_m: float) -> None:
+    def __init__(self, world: SimWorld, obj_id: str, T_tcp_pad: Array) -> None:
         self.world = world
         self.obj_id = obj_id
-        self.pad_extension_m = pad_extension_m
+        self.T_tcp_pad = np.asarray(T_tcp_pad, dtype=float)
         self.cid: int | None = None
         self.over_s = 0.0
 
     def on(self, t_s: float) -> GripEvent:
         w, p = self.world, self.world.params
-        T_world_pad = w.T_world_tcp() @ se3.trans(0.0, 0.0, self.pad_extension_m)
+        T_world_pad = w.T_world_tcp() @ self.T_tcp_pad
         T_world_obj = w.T_world_obj(self.obj_id)
         l, b, h = w.sizes[self.obj_id]
         p_obj = (se3.inv(T_world_obj) @ T_world_pad)[:3, 3]
@@ -146,7 +150,8 @@ class _Vacuum:
         if not (inside and gap <= p.vacuum_attach_distance_m
                 and cos_angle >= math.cos(p.vacuum_attach_angle_rad)):
             return GripEvent(t_s, "vacuum_miss",
-                             f"pad {gap:.4f} m from the bottom face, inside={inside}, "
+                             f"pad {gap:.4f} m from the bottom face, inside={inside} (at "
+                             f"x={p_obj[0]:+.3f}, y={p_obj[1]:+.3f} m in the tile), "
                              f"angle={math.degrees(math.acos(min(1.0, cos_angle))):.1f} deg")
         pb = w.pb
         # constraint frames are relative to the hand's inertial (COM) frame
@@ -184,50 +189,87 @@ class _Vacuum:
         return None
 
 
+def _tcp_held(rows: Sequence[Sequence[float] | None]) -> Array:
+    """(N, 4, 4) ``T_tcp_obj`` from recorded TCP + object position / ``quat_xyzw`` rows.
+
+    ``None`` rows (nothing held) give NaN poses.
+    """
+    out = np.full((len(rows), 4, 4), np.nan)
+    held = [i for i, r in enumerate(rows) if r is not None]
+    if held:
+        pq = np.asarray([rows[i] for i in held], dtype=float).reshape(len(held), 2, 7)
+        out[held] = se3.inv(_poses_from_pq(pq[:, 0])) @ _poses_from_pq(pq[:, 1])
+    return out
+
+
 def _poses_from_pq(pq: Array) -> Array:
     """(..., 7) position + ``quat_xyzw`` rows -> (..., 4, 4) poses (one batched conversion)."""
     return se3.make_T(se3.R_from_quat_xyzw(pq[..., 3:7]), pq[..., :3]) if pq.size else \
         np.zeros(pq.shape[:-1] + (4, 4))
 
 
-def _contacts(world: SimWorld, handled: str | None) -> dict[tuple[str, str, str], tuple]:
-    """Contacts of the robot, the pad and the handled object: key (a, link_a, b) -> data."""
-    pb, c = world.pb, world.cid
-    seen: dict[tuple[str, str, str], tuple] = {}
-    sources = [world.robot]
-    if world.pad is not None:
-        sources.append(world.pad)
-    if handled is not None:
-        sources.append(world.bodies[handled])
-    fingers = set(world.finger_joints)
-    robot = world.robot
-    held = world.bodies[handled] if handled is not None else -2
-    skip_b = {robot, world.pad if world.pad is not None else -2}
-    support = {b for b, (_i, role) in world.roles.items() if role in ("ground", "table")}
-    for body_a in sources:
-        for pt in pb.getContactPoints(bodyA=body_a, physicsClientId=c):
-            b_body, link_a, link_b = pt[2], pt[3], pt[4]
-            distance, force = pt[8], pt[9]
-            if distance > 0.0 and force <= 0.0:
-                continue
-            if body_a == robot:  # cheap integer filters first (this runs every check)
-                if b_body == held and link_a in fingers:
-                    continue  # the grasp itself
-                if link_a == -1 and b_body in support:
-                    continue  # the base stands on its support
-            elif body_a == held and b_body in skip_b:
-                continue  # seen from the robot's / pad's side already
-            a_id, a_link, _ = world.name_of(body_a, link_a)
-            b_id, _, b_role = world.name_of(b_body, link_b)
-            key = (a_id, a_link, b_id)
-            depth = max(0.0, -distance)
-            prev = seen.get(key)
-            if prev is None or force > prev[2]:
-                depth = max(depth, prev[1]) if prev else depth
-                seen[key] = (b_role, depth, force, tuple(pt[6]))
-            else:
-                seen[key] = (prev[0], max(prev[1], depth), prev[2], prev[3])
-    return seen
+class _ContactScan:
+    """Contacts of the robot, the pad and the handled object: key (a, link_a, b) -> data.
+
+    Everything that does not change during one trajectory (the bodies queried, the filters,
+    the names of bodies and links) is looked up once here, not at every check: the check
+    runs every ``contact_check_every`` ticks.
+    """
+
+    def __init__(self, world: SimWorld, handled: str | None) -> None:
+        self.pb, self.cid, self.world = world.pb, world.cid, world
+        self.robot = world.robot
+        self.sources = [world.robot]
+        if world.pad is not None:
+            self.sources.append(world.pad)
+        if handled is not None:
+            self.sources.append(world.bodies[handled])
+        self.fingers = frozenset(world.finger_joints)
+        self.held = world.bodies[handled] if handled is not None else -2
+        self.skip_b = frozenset((world.robot, world.pad if world.pad is not None else -2))
+        self.support = frozenset(b for b, (_i, role) in world.roles.items()
+                                 if role in ("ground", "table"))
+        self.names: dict[tuple[int, int], tuple[str, str, str]] = {}
+
+    def _name(self, body: int, link: int) -> tuple[str, str, str]:
+        key = (body, link)
+        name = self.names.get(key)
+        if name is None:
+            name = self.names[key] = self.world.name_of(body, link)
+        return name
+
+    def __call__(self) -> dict[tuple[str, str, str], tuple]:
+        seen: dict[tuple[str, str, str], tuple] = {}
+        robot, held, fingers, support, skip_b = (self.robot, self.held, self.fingers,
+                                                 self.support, self.skip_b)
+        get_points, c, name = self.pb.getContactPoints, self.cid, self._name
+        for body_a in self.sources:
+            from_robot, from_held = body_a == robot, body_a == held
+            for pt in get_points(bodyA=body_a, physicsClientId=c):
+                b_body, link_a = pt[2], pt[3]
+                # cheap integer filters first, the most frequent (the grasp) first
+                if from_robot:
+                    if b_body == held and link_a in fingers:
+                        continue  # the grasp itself
+                    if link_a == -1 and b_body in support:
+                        continue  # the base stands on its support
+                elif from_held and b_body in skip_b:
+                    continue  # seen from the robot's / pad's side already
+                distance, force = pt[8], pt[9]
+                if distance > 0.0 and force <= 0.0:
+                    continue
+                link_b = pt[4]
+                a_id, a_link, _ = name(body_a, link_a)
+                b_id, _, b_role = name(b_body, link_b)
+                key = (a_id, a_link, b_id)
+                depth = max(0.0, -distance)
+                prev = seen.get(key)
+                if prev is None or force > prev[2]:
+                    depth = max(depth, prev[1]) if prev else depth
+                    seen[key] = (b_role, depth, force, tuple(pt[6]))
+                else:
+                    seen[key] = (prev[0], max(prev[1], depth), prev[2], prev[3])
+        return seen
 
 
 def execute(
@@ -241,7 +283,7 @@ def execute(
     hold: str = "fingers",
     hold_until_s: float = float("nan"),
     settle_after_release_s: float = 0.0,
-    pad_extension_m: float = 0.05,
+    T_tcp_pad: Array | None = None,
 ) -> ExecutionTrace:
     """Track one trajectory in the world, then hold its last target and settle.
 
@@ -256,7 +298,8 @@ def execute(
         hold: ``"fingers"`` (brick) or ``"vacuum"`` (tile), see the module docstring.
         hold_until_s: keep holding the last target until this sim time (NaN: no extra).
         settle_after_release_s: at least this long after the last release is simulated.
-        pad_extension_m: TCP-to-pad distance for the vacuum [m].
+        T_tcp_pad: (4, 4) the vacuum pad face in the tool frame (its z the tile's normal);
+            None: ``DEFAULT_PAD_EXTENSION_M`` straight along tool z.
 
     Returns:
         The :class:`~stages.simulate.model.ExecutionTrace`.
@@ -310,18 +353,32 @@ def execute(
     obj_ids = world.object_ids()
     bodies = [world.bodies[o] for o in obj_ids]
     held_body = world.bodies[handled] if handled is not None else None
-    vacuum = _Vacuum(world, handled, pad_extension_m) if (hold == "vacuum" and handled) else None
+    if T_tcp_pad is None:
+        T_tcp_pad = se3.trans(0.0, 0.0, DEFAULT_PAD_EXTENSION_M)
+    vacuum = _Vacuum(world, handled, T_tcp_pad) if (hold == "vacuum" and handled) else None
     if vacuum is not None and world.pad is not None:
         pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 0, physicsClientId=c)
 
     q_list, qd_list = q_tgt.tolist(), qd_tgt.tolist()
+    scan_contacts = _ContactScan(world, handled)
+    check_every = int(p.contact_check_every)
+    robot, arm_joints, position_control = world.robot, world.arm_joints, pb.POSITION_CONTROL
+    set_motors, step = pb.setJointMotorControlArray, world.step
+    get_base_pose, get_link_state, tcp_link = (pb.getBasePositionAndOrientation,
+                                               pb.getLinkState, world.tcp_link)
+    # resting objects are put to sleep during the motion too (not only after a placement):
+    # those at rest at two consecutive checks; never the handled one (sleeping it before the
+    # grasp made the grasp worse: wall yaw error +0.14 deg on average, see README)
+    sleep_every = (max(1, int(round(p.sleep_check_s / dt)))
+                   if p.enable_sleeping and p.sleep_check_s > 0.0 else 0)
+    resting_before: set[str] = set()
     grip_events: list[GripEvent] = []
     contacts = _ContactLog()
     rec_t: list[float] = []
     rec_q: list[Array] = []
     rec_qt: list[Array] = []
     rec_T: list[Array] = []
-    rec_held: list[Array] = []
+    rec_held: list[list[float] | None] = []  # TCP and object position + quat_xyzw, or None
     t_release = float("nan")
     t_grip_ref = float("nan")
     grip_ref_tick = -1
@@ -362,11 +419,10 @@ def execute(
                     holding = False
                     t_release = t_now - dt
                 grip_events.append(ev)
-        pb.setJointMotorControlArray(
-            world.robot, world.arm_joints, pb.POSITION_CONTROL,
-            targetPositions=q_list[k], targetVelocities=qd_list[k],
-            forces=forces, positionGains=kp, velocityGains=kv, physicsClientId=c)
-        world.step()
+        set_motors(robot, arm_joints, position_control, targetPositions=q_list[k],
+                   targetVelocities=qd_list[k], forces=forces, positionGains=kp,
+                   velocityGains=kv, physicsClientId=c)
+        step()
         if vacuum is not None:
             ev = vacuum.check(t_now)
             if ev is not None:
@@ -376,18 +432,25 @@ def execute(
             T_tcp_ref = se3.inv(world.T_world_tcp()) @ world.T_world_obj(handled)
             t_grip_ref = t_now
             holding = True
-        if (k + 1) % p.contact_check_every == 0 or k == n_ticks - 1:
-            contacts.update(t_now, _contacts(world, handled))
+        if (k + 1) % check_every == 0 or k == n_ticks - 1:
+            contacts.update(t_now, scan_contacts())
+        if sleep_every and (k + 1) % sleep_every == 0:
+            resting = world.resting_objects(() if handled is None else (handled,))
+            world.sleep_objects(o for o in resting if o in resting_before)
+            resting_before = set(resting)
         if (k + 1) % record_every == 0 or k == n_ticks - 1:
             rec_t.append(t_now)
             rec_q.append(world.joint_positions())
             rec_qt.append(q_tgt[k])
-            rec_T.append([v for b in bodies for part in
-                          pb.getBasePositionAndOrientation(b, physicsClientId=c) for v in part])
-            if holding and held_body is not None:
-                rec_held.append(se3.inv(world.T_world_tcp()) @ world.T_world_obj(handled))
+            rec_T.append([v for b in bodies for part in get_base_pose(b, physicsClientId=c)
+                          for v in part])
+            if holding and held_body is not None:  # raw; converted in one batch below
+                s_tcp = get_link_state(robot, tcp_link, computeForwardKinematics=1,
+                                       physicsClientId=c)
+                rec_held.append([*s_tcp[4], *s_tcp[5], *(v for part in get_base_pose(
+                    held_body, physicsClientId=c) for v in part)])
             else:
-                rec_held.append(nan44)
+                rec_held.append(None)
 
     if vacuum is not None and world.pad is not None:
         pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 1, physicsClientId=c)
@@ -396,7 +459,7 @@ def execute(
         object_ids=tuple(obj_ids),
         T_world_objs=_poses_from_pq(np.asarray(rec_T, dtype=float).reshape(
             len(rec_t), len(obj_ids), 7)),
-        T_tcp_held=np.asarray(rec_held).reshape(len(rec_t), 4, 4), T_tcp_ref=T_tcp_ref,
+        T_tcp_held=_tcp_held(rec_held), T_tcp_ref=T_tcp_ref,
         contacts=contacts.finish(), grip_events=tuple(grip_events),
         t_release_s=t_release, t_grip_ref_s=t_grip_ref, t_end_s=world.time_s,
         reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0,

@@ -95,9 +95,23 @@ class Params:
             rest (speed below ``sleep_speed_tol_mps``, spin below ``sleep_spin_tol_radps``) to
             sleep at once instead of waiting Bullet's 2 s deactivation time; a touch wakes it.
             The awake 36-brick wall costs ~2.2 ms a tick, asleep ~0.1 ms.
+        sleep_check_s: while a trajectory runs, every this long [s] the objects found at rest
+            at this and the previous check (the handled one only while released) are put to
+            sleep; 0 = only after each placement. Without it a pile or wall woken by a pick
+            or a placement stays awake until Bullet's own 2 s deactivation time (a woken
+            pile of 36 bricks costs ~1 ms a tick).
         sleep_speed_tol_mps: see ``sleep_after_settle`` [m/s].
         sleep_spin_tol_radps: see ``sleep_after_settle`` [rad/s].
         deterministic_overlapping_pairs: PyBullet flag for reproducible contact order.
+        maximal_coordinates: create the ground, the static boxes and the bricks as Bullet
+            rigid bodies (PyBullet ``useMaximalCoordinates``) instead of link-less
+            multibodies. Same rigid-box model; their contacts are solved as rigid-body rows
+            (the robot stays a multibody), which is cheaper: one brick placement -14 % step
+            time, the 36-brick wall -37 % (see README, speed). Tiles and the pad extension
+            stay multibodies: held by a fixed constraint on the hand a rigid body sags (the
+            pad extension 0.8 mm under its own 0.1 kg). Default off: a rigid brick knocked
+            by a falling one moves 1.2 um / turns 5e-5 rad (asleep or not), below the 0.1 mm
+            / 1e-4 rad that tests/test_simulate_world.py expects of a woken brick.
     """
 
     physics_hz: float = 240.0
@@ -149,9 +163,11 @@ class Params:
     seat_zone_angle_rad: float = 0.0873
     enable_sleeping: bool = True
     sleep_after_settle: bool = True
+    sleep_check_s: float = 0.25
     sleep_speed_tol_mps: float = 1e-3
     sleep_spin_tol_radps: float = 1e-2
     deterministic_overlapping_pairs: bool = True
+    maximal_coordinates: bool = False
 
     def __post_init__(self) -> None:
         positive = ("physics_hz", "gravity_mps2", "finger_force_n", "brick_mass_kg",
@@ -165,7 +181,7 @@ class Params:
             if int(getattr(self, name)) < 1:
                 raise ValueError(
                     f"[stages.simulate] {name} must be >= 1, got {getattr(self, name)}")
-        for name in ("settle_s", "grip_settle_s", "tile_support_hold_s"):
+        for name in ("settle_s", "grip_settle_s", "tile_support_hold_s", "sleep_check_s"):
             if float(getattr(self, name)) < 0.0:
                 raise ValueError(
                     f"[stages.simulate] {name} must be >= 0, got {getattr(self, name)}")

@@ -83,6 +83,7 @@ class SimulateStage(Stage):
         from pipeline.errors import InputError
         from stages.instances.io import read_instances
         from stages.plan.io import read_plan
+        from stages.common import grasp
         from stages.simulate.activity import simulate_activity
         from stages.simulate.execute import check_trajectory
         from stages.simulate.io import log_rerun, write_simulate_mcap
@@ -110,8 +111,10 @@ class SimulateStage(Stage):
                 elif r.status == "not_attempted":
                     io.log.info("instance %d not attempted: %s", r.index, r.reason)
 
+            T_tcp_pad = (grasp.pad_in_tcp(plan.T_obj_tcp, plan.object_size_m)
+                         if acts.kind == "tile" else None)
             run = simulate_activity(acts.kind, acts.instances, acts.static_boxes, motions,
-                                    reasons, params, on_result=on_result)
+                                    reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad)
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
                             dataclasses.asdict(params))
         log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run)

@@ -155,13 +155,17 @@ class SimWorld:
 
         plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
         gid = pb.createMultiBody(0.0, plane, -1, [0.0, 0.0, float(params.ground_z_m)],
+                                 useMaximalCoordinates=int(bool(params.maximal_coordinates)),
                                  physicsClientId=c)
         self._register(GROUND_ID, gid, "ground")
         self._set_contact(gid, params.static_friction)
 
         self.robot = pb.loadURDF(
             str(urdf_for_pybullet()), useFixedBase=True,
-            flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c,
+            # visual meshes are never rendered here (DIRECT, no camera); loading them into
+            # PyBullet's TinyRenderer took ~0.7 s of every world build
+            flags=pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_IGNORE_VISUAL_SHAPES,
+            physicsClientId=c,
         )
         self.roles[self.robot] = (ROBOT_ID, "robot")
         name_to_joint: dict[str, int] = {}
@@ -241,7 +245,12 @@ class SimWorld:
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(size / 2.0).tolist(),
                                         physicsClientId=c)
         pos, quat = pq_from_pose(se3.check_pose(np.asarray(T_world, dtype=float), obj_id))
-        body = pb.createMultiBody(float(mass_kg), shape, -1, pos, quat, physicsClientId=c)
+        # rigid bodies (cheaper contact rows), except the bodies that fixed constraints tie to
+        # the hand (pad extension, tiles): a rigid body on a multibody fixed constraint sags
+        # (the pad extension 0.8 mm under its 0.1 kg), a link-less multibody does not
+        maximal = bool(self.params.maximal_coordinates) and role not in ("tool", "tile")
+        body = pb.createMultiBody(float(mass_kg), shape, -1, pos, quat,
+                                  useMaximalCoordinates=int(maximal), physicsClientId=c)
         self._register(obj_id, body, role)
         self.sizes[obj_id] = (float(size[0]), float(size[1]), float(size[2]))
         self._set_contact(body, friction)
@@ -345,22 +354,40 @@ class SimWorld:
         link_name = self.link_names.get(link, f"link{link}") if body == self.robot else "base"
         return obj_id, link_name, role
 
+    def resting_objects(self, exclude: Iterable[str] = ()) -> list[str]:
+        """Ids of the movable objects at rest now, in spawn order (``exclude`` left out).
+
+        At rest: speed below ``sleep_speed_tol_mps`` and spin below ``sleep_spin_tol_radps``.
+        """
+        pb, c, p = self.pb, self.cid, self.params
+        v_tol2, w_tol2 = p.sleep_speed_tol_mps ** 2, p.sleep_spin_tol_radps ** 2
+        skip = set(exclude)
+        out = []
+        for oid in self.object_ids():
+            if oid in skip:
+                continue
+            v, w = pb.getBaseVelocity(self.bodies[oid], physicsClientId=c)
+            if (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < v_tol2
+                    and w[0] * w[0] + w[1] * w[1] + w[2] * w[2] < w_tol2):
+                out.append(oid)
+        return out
+
+    def sleep_objects(self, ids: Iterable[str]) -> None:
+        """Put these objects to sleep now (Bullet wakes them when something touches them)."""
+        pb, c = self.pb, self.cid
+        for oid in ids:
+            pb.changeDynamics(self.bodies[oid], -1, activationState=pb.ACTIVATION_STATE_SLEEP,
+                              physicsClientId=c)
+
     def sleep_resting(self) -> int:
         """Put every movable object that is at rest to sleep now; return how many.
 
-        At rest: speed below ``sleep_speed_tol_mps`` and spin below ``sleep_spin_tol_radps``.
-        Sleeping objects wake when something touches them (Bullet island activation).
+        At rest: see :meth:`resting_objects`. Sleeping objects wake when something touches
+        them (Bullet island activation).
         """
-        pb, c, p = self.pb, self.cid, self.params
-        n = 0
-        for oid in self.object_ids():
-            v, w = pb.getBaseVelocity(self.bodies[oid], physicsClientId=c)
-            if (float(np.linalg.norm(v)) < p.sleep_speed_tol_mps
-                    and float(np.linalg.norm(w)) < p.sleep_spin_tol_radps):
-                pb.changeDynamics(self.bodies[oid], -1,
-                                  activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=c)
-                n += 1
-        return n
+        ids = self.resting_objects()
+        self.sleep_objects(ids)
+        return len(ids)
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
