@@ -91,21 +91,21 @@ def test_every_k_ceiling_moves_after_each_tile(cfg):
     rel = [se3.inv(i.T_world_base) @ i.T_world_O2 for i in acts.instances]
     np.testing.assert_allclose([r[:2, 3] for r in rel], [[0.40, -0.157], [0.40, 0.157]] * 2,
                                atol=1e-12)
-    # one magazine station travelling with the base (frame "base"), top of the magazine first
+    # the station travels with the base (frame "base")
     for i in acts.instances:
         np.testing.assert_allclose((se3.inv(i.T_world_base) @ i.T_world_O1)[:3, 3],
                                    [0.30, 0.50, 0.55], atol=1e-12)
-    assert [i.source for i in acts.instances] == [f"tile_stack:stack0:level={q}"
-                                                  for q in (3, 2, 1, 0)]
+    # one magazine per base stop (the station rides with the base), top level first
+    assert [i.source for i in acts.instances] == [f"tile_stack:stack{k}:level={q}"
+                                                  for k in (0, 1) for q in (1, 0)]
     stations = {tuple(np.round(i.T_world_O1[:3, 3], 9)) for i in acts.instances}
     racks = [b for b in acts.static_boxes if b.role == "tile_stack"]
     assert len(racks) == 4 * len(stations)  # two rails and two posts per station
     for b in racks:
-        T_base = next(i.T_world_base for i in acts.instances
-                      if np.allclose(i.T_world_O1[:3, 3], i.T_world_base[:3, 3]
-                                     + [0.30, 0.50, 0.55], atol=1e-9)
-                      and abs(b.T_world_box[0, 3] - i.T_world_O1[0, 3]) < 0.2)
-        p = (se3.inv(T_base) @ b.T_world_box)[:3, 3] - [0.30, 0.50, 0.0]
+        stack = b.id.split("_")[0]  # "stack<k>": the magazine of base stop k
+        T_station = next(i.T_world_O1 for i in acts.instances
+                         if i.source.split(":")[1] == stack)
+        p = (se3.inv(T_station) @ b.T_world_box)[:3, 3] + [0.0, 0.0, 0.55]
         # under the tile's +-x edges, clear of the pad (at x = 0); rails up to its bottom face,
         # posts only at the back (+y), so the front and the space under the tile stay free
         assert abs(p[0]) == pytest.approx(0.151 - 0.01)

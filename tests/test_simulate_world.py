@@ -99,18 +99,19 @@ def test_resting_objects_sleep_and_wake_when_hit():
     panda = load_panda()
     size = (0.1016, 0.0508, 0.0508)
     base = ObjectSpec("base", "brick", size, se3.trans(0.6, 0.0, 0.0254), 0.5, 0.7)
-    # a second brick 2 cm above the first's far end: it falls on it once it is let go
-    drop = ObjectSpec("drop", "brick", size, se3.trans(0.64, 0.0, 0.0762 + 0.02), 0.5, 0.7)
-    spec = WorldSpec((), (base, drop), np.eye(4), panda.q_neutral, deferred=("drop",))
+    # a second brick on the ground 2 cm beside the first's end, sliding into it at 0.8 m/s
+    hit = ObjectSpec("hit", "brick", size, se3.trans(0.6 - 0.1016 - 0.02, 0.0, 0.0254), 0.5, 0.7)
+    spec = WorldSpec((), (base, hit), np.eye(4), panda.q_neutral, deferred=("hit",))
     with SimWorld(spec, Params()) as w:
         for _ in range(60):
             w.step()
         assert w.sleep_resting() == 1
         T0 = w.T_world_obj("base")
-        w.spawn("drop")
+        w.spawn("hit")
+        w.pb.resetBaseVelocity(w.bodies["hit"], [0.8, 0.0, 0.0], [0.0, 0.0, 0.0],
+                               physicsClientId=w.cid)
         for _ in range(240):
             w.step()
-        # the sleeping brick was woken by the impact and took part in it
-        assert w.T_world_obj("drop")[2, 3] < 0.0762 + 0.005
-        assert np.linalg.norm(w.T_world_obj("base")[:3, 3] - T0[:3, 3]) > 1e-4 or \
-            se3.angle_distance(w.T_world_obj("base"), T0) > 1e-4
+        # the sleeping brick was woken by the impact and pushed along (a sleeping body that
+        # stayed asleep would act as a fixed one)
+        assert w.T_world_obj("base")[0, 3] - T0[0, 3] > 1e-3

@@ -24,8 +24,8 @@ Contacts of the robot (and pad extension) and of the handled object with anythin
 checked every ``contact_check_every`` ticks and merged into
 :class:`~stages.simulate.model.ContactEpisode` records; joint states and object poses are
 recorded at ``record_hz``. Every ``sleep_check_s`` the objects at rest at this and the
-previous check (not the handled one while the gripper is closed) are put to sleep; Bullet
-wakes them when something touches them.
+previous check (never the handled one) are put to sleep; Bullet wakes them when something
+touches them.
 
 """
 

@@ -96,10 +96,11 @@ class Params:
             sleep at once instead of waiting Bullet's 2 s deactivation time; a touch wakes it.
             The awake 36-brick wall costs ~2.2 ms a tick, asleep ~0.1 ms.
         sleep_check_s: while a trajectory runs, every this long [s] the objects found at rest
-            at this and the previous check (the handled one only while released) are put to
-            sleep; 0 = only after each placement. Without it a pile or wall woken by a pick
-            or a placement stays awake until Bullet's own 2 s deactivation time (a woken
-            pile of 36 bricks costs ~1 ms a tick).
+            at this and the previous check (never the handled one) are put to sleep; 0 =
+            only after each placement. Without it a pile or wall woken by a pick or a
+            placement stays awake until Bullet's own 2 s deactivation time (a woken pile of
+            36 bricks costs ~1-2 ms a tick). Sleeping the handled brick too, before its
+            grasp, made the grasp worse (wall yaw error +0.14 degrees on average).
         sleep_speed_tol_mps: see ``sleep_after_settle`` [m/s].
         sleep_spin_tol_radps: see ``sleep_after_settle`` [rad/s].
         deterministic_overlapping_pairs: PyBullet flag for reproducible contact order.
@@ -167,7 +168,7 @@ class Params:
     sleep_speed_tol_mps: float = 1e-3
     sleep_spin_tol_radps: float = 1e-2
     deterministic_overlapping_pairs: bool = True
-    maximal_coordinates: bool = False
+    maximal_coordinates: bool = True
 
     def __post_init__(self) -> None:
         positive = ("physics_hz", "gravity_mps2", "finger_force_n", "brick_mass_kg",
