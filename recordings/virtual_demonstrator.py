@@ -23,10 +23,11 @@ VR would make them, and written in the formats real VR tools export:
   9 cm) and released just above the support, so the constant-screw segments extracted from
   the take keep clear of the neighbouring bricks even where they cut the path's corners;
   tiles 0.302 x 0.302 x 0.014 m from a stand up through a T-bar frame
-  (``stages.common.ceiling``): lift, yaw about 45 degrees and tilt about 40 degrees about the tile's own
-  x axis so its section fits the opening's diagonal, slide up along the tile plane, level by
-  rotating about the (lowest) trailing edge above the webs, yaw back, lower between the webs
-  and release just above the flanges (it drops onto them).
+  (``stages.common.ceiling``): lift, yaw about 45 degrees and tilt about 40 degrees about the
+  tile's own x axis so its section fits the opening's diagonal, slide up along the tile
+  plane, level by rotating about the (lowest) trailing edge above the webs, rise to 40 mm
+  above the webs and yaw back, lower between the webs and release just above the flanges
+  (it drops onto them).
 * **Formats**: Unity / Quest logs, Unreal CSV (rotator and quaternion), generic CSV (mm and
   ms, Y up; and a headerless one), TUM and an MCAP with ROS 2 ``geometry_msgs/PoseStamped``.
 
@@ -614,7 +615,8 @@ _BRICK_COMMON = dict(time_scale=1.35, lift_m=0.10, apex_m=0.14, approach_back_m=
                      hold_before_s=0.6, hold_after_s=1.4, hesitate_s=0.4, lift_tilt_deg=0.0)
 _TILE_COMMON = dict(frame_xyz=(0.42, 0.0, 0.78), frame_yaw_deg=0.0, lift_m=0.10,
                     hold_before_s=0.6, hold_after_s=1.6, hesitate_s=0.5, slide_slowness=1.0,
-                    transport_tilt_deg=25.0, below_drop_m=0.10, slot_offset_m=0.017, below_offset_m=(0.0, 0.0),
+                    transport_tilt_deg=25.0, below_drop_m=0.10, slot_offset_m=0.017,
+                    below_offset_m=(0.0, 0.0),
                     yawback_err_m=(0.004, -0.003), yawback_err_deg=2.0)
 _L, _B, _H = BRICK_SIZE_M
 

@@ -39,9 +39,9 @@ Tile (vacuum pad on the bottom face, on an angled extension):
     ~9 cm above the grid plane. With the rod along the tile normal (the former grasp) the rod
     left the grid plane next to the opening's far corner and hit the runner (-5 to -10 mm), and
     with a 0.05 m rod the hand itself rose into the grid (-30 to -40 mm). Leaning the rod 15
-    degrees keeps it 13-15 mm clear of every flange at the end of the slide, and (reversed) 15
-    degrees from vertical under the seated tile; 0.15 m keeps the fingers >= 33 mm and the hand
-    >= 75 mm below the flanges all the way. The hand's wide axis along the trailing edge keeps
+    degrees keeps it >= 7 mm clear of every flange and web all the way, and (reversed) 15
+    degrees from vertical under the seated tile; 0.15 m keeps the fingers >= 27 mm and the hand
+    >= 59 mm away from the frame all the way. The hand's wide axis along the trailing edge keeps
     its 0.2 m width horizontal while the tile is tilted (across it, it rose into the grid).
     The inset (0.06 m) keeps the pad clear of the 0.012 m the tile overlaps each flange (tile
     0.302 m, opening 0.278 m), so the pad releases a seated tile and withdraws down through the

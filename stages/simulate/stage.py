@@ -81,9 +81,9 @@ class SimulateStage(Stage):
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
         from pipeline.errors import InputError
+        from stages.common import grasp
         from stages.instances.io import read_instances
         from stages.plan.io import read_plan
-        from stages.common import grasp
         from stages.simulate.activity import simulate_activity
         from stages.simulate.execute import check_trajectory
         from stages.simulate.io import log_rerun, write_simulate_mcap
