@@ -29,4 +29,8 @@ class Params:
         "21 in its Table I).",
         "Bricks placed are counted until the first failure of any kind (planner or simulation); "
         "the paper counts until the planner first hits a joint limit.",
+        "The tile tool is ours (the paper does not say how its tile is held): a vacuum pad on a "
+        "0.15 m rod leaning 15 degrees, near the edge that goes up last; the demonstrations tilt "
+        "the tile about 40 degrees (docs/DECISIONS.md, 'Ceiling tiles'). A tile activity "
+        "succeeds when every tile is inserted without a frame collision and stays supported.",
     )

@@ -110,9 +110,9 @@ class Params:
             (the robot stays a multibody), which is cheaper: one brick placement -14 % step
             time, the 36-brick wall -37 % (see README, speed). Tiles and the pad extension
             stay multibodies: held by a fixed constraint on the hand a rigid body sags (the
-            pad extension 0.8 mm under its own 0.1 kg). Default off: a rigid brick knocked
-            by a falling one moves 1.2 um / turns 5e-5 rad (asleep or not), below the 0.1 mm
-            / 1e-4 rad that tests/test_simulate_world.py expects of a woken brick.
+            pad extension 0.8 mm under its own 0.1 kg). Default off: on the 120-degree arc
+            wall the rigid bricks turned > 2 degrees in the fingers in fast wrist turns (4
+            bricks placed instead of 15, brick demo 1).
     """
 
     physics_hz: float = 240.0
@@ -168,7 +168,7 @@ class Params:
     sleep_speed_tol_mps: float = 1e-3
     sleep_spin_tol_radps: float = 1e-2
     deterministic_overlapping_pairs: bool = True
-    maximal_coordinates: bool = True
+    maximal_coordinates: bool = False
 
     def __post_init__(self) -> None:
         positive = ("physics_hz", "gravity_mps2", "finger_force_n", "brick_mass_kg",
