@@ -39,13 +39,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from stages.common import se3
+from stages.common import grasp, se3
 from stages.simulate.model import GRIPPER_ACTIONS, ContactEpisode, ExecutionTrace, GripEvent
 from stages.simulate.world import SimWorld, pq_from_pose
 
 Array = NDArray[np.float64]
-#: Pad distance along tool z when no ``T_tcp_pad`` is given [m].
-DEFAULT_PAD_EXTENSION_M = 0.05
 
 
 def check_trajectory(t_s: Array, q: Array, qd: Array | None,
@@ -299,7 +297,7 @@ def execute(
         hold_until_s: keep holding the last target until this sim time (NaN: no extra).
         settle_after_release_s: at least this long after the last release is simulated.
         T_tcp_pad: (4, 4) the vacuum pad face in the tool frame (its z the tile's normal);
-            None: ``DEFAULT_PAD_EXTENSION_M`` straight along tool z.
+            None: the default tile grasp's (:func:`stages.common.grasp.T_tcp_pad`).
 
     Returns:
         The :class:`~stages.simulate.model.ExecutionTrace`.
@@ -354,7 +352,7 @@ def execute(
     bodies = [world.bodies[o] for o in obj_ids]
     held_body = world.bodies[handled] if handled is not None else None
     if T_tcp_pad is None:
-        T_tcp_pad = se3.trans(0.0, 0.0, DEFAULT_PAD_EXTENSION_M)
+        T_tcp_pad = grasp.T_tcp_pad()
     vacuum = _Vacuum(world, handled, T_tcp_pad) if (hold == "vacuum" and handled) else None
     if vacuum is not None and world.pad is not None:
         pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 0, physicsClientId=c)
