@@ -1,4 +1,4 @@
-"""The virtual demonstrator: regenerates the bundled (synthetic) VR recordings, byte-identically.
+"""The virtual demonstrator: regenerates the bundled (synthetic) VR recordings.
 
 There is no VR rig in this project, so the eight bundled demonstrations (four bricks, four
 ceiling tiles, like the paper's Demo 1-4) are made by this seeded script the way a person in
@@ -32,9 +32,12 @@ VR would make them, and written in the formats real VR tools export:
   ms, Y up; and a headerless one), TUM and an MCAP with ROS 2 ``geometry_msgs/PoseStamped``.
 
 Run ``python recordings/virtual_demonstrator.py`` to rewrite every recording folder; the output
-depends only on the seeds below (``--check`` compares instead of writing). Positions are in
-the canonical world frame of the Panda base (right-handed, Z up, metres): the robot stands at
-the origin facing +x.
+depends only on the seeds below (``--check`` compares instead of writing). On one machine a re-run
+is byte-identical; across machines (other CPUs, other numpy/scipy builds) the last bit of a float
+may differ, so ``--check`` and the tests compare the *decoded values*: text numbers within one
+unit of their last printed digit, MCAP poses within 1e-12 (see :func:`compare_files`).
+Positions are in the canonical world frame of the Panda base (right-handed, Z up, metres): the
+robot stands at the origin facing +x.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import io
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -704,6 +708,103 @@ def generate(spec: DemoSpec) -> dict[str, bytes]:
     }
 
 
+# ----------------------------------------------------------------------------- comparison
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+#: Decoded MCAP pose values agree within this (absolute, m or quaternion units).
+MCAP_VALUE_TOL = 1e-12
+#: Decoded MCAP log / header times agree within this many nanoseconds.
+MCAP_TIME_TOL_NS = 2
+
+
+def _last_digit_unit(token: str) -> float:
+    """Value of one unit in the last printed digit of a number token.
+
+    >>> _last_digit_unit("1.2345"), _last_digit_unit("12"), _last_digit_unit("1.5E-05")
+    (0.0001, 1.0, 1e-06)
+    """
+    mant, _, exp = token.lower().partition("e")
+    decimals = len(mant.split(".")[1]) if "." in mant else 0
+    return 10.0 ** (int(exp or 0) - decimals)
+
+
+def compare_text(a: bytes, b: bytes, max_report: int = 3) -> list[str]:
+    """Differences between two text exports beyond their printed precision.
+
+    Everything but numbers must match exactly; two numbers agree when they differ by at most
+    one unit of the last printed digit (a float that differs in its last bit may round the
+    other way when printed). A cut-off last line (the Unity logs end mid-row) is compared on
+    the part both files have.
+    """
+    la, lb = a.decode().split("\n"), b.decode().split("\n")
+    if len(la) != len(lb):
+        return [f"{len(la)} lines vs {len(lb)}"]
+    out: list[str] = []
+    for k, (x, y) in enumerate(zip(la, lb, strict=True)):
+        if x == y:
+            continue
+        last = k == len(la) - 1
+        if last:
+            n = min(len(x), len(y))
+            x, y = x[:n], y[:n]
+        tx, ty = _NUMBER.split(x), _NUMBER.split(y)
+        nx, ny = _NUMBER.findall(x), _NUMBER.findall(y)
+        if last:  # the cut may fall inside a number: drop the partial last token
+            nx, ny, tx, ty = nx[:-1], ny[:-1], tx[:-1], ty[:-1]
+        if tx != ty or len(nx) != len(ny):
+            out.append(f"line {k + 1}: text differs: {x[:60]!r} vs {y[:60]!r}")
+        else:
+            for u, v in zip(nx, ny, strict=True):
+                tol = 1.01 * max(_last_digit_unit(u), _last_digit_unit(v))
+                if abs(float(u) - float(v)) > tol:
+                    out.append(f"line {k + 1}: {u} vs {v} (tolerance {tol:g})")
+                    break
+        if len(out) >= max_report:
+            break
+    return out
+
+
+def _mcap_messages(data: bytes) -> list[tuple[str, int, int, int, str, tuple, tuple]]:
+    from mcap.reader import make_reader
+
+    from stages.ingest.readers.ros2_cdr import decode_pose_stamped
+
+    rows = []
+    for _schema, channel, msg in make_reader(io.BytesIO(data)).iter_messages():
+        sec, nsec, frame, pos, quat = decode_pose_stamped(msg.data)
+        rows.append((channel.topic, msg.log_time, msg.sequence, sec * 1_000_000_000 + nsec,
+                     frame, tuple(pos), tuple(quat)))
+    return rows
+
+
+def compare_mcap(a: bytes, b: bytes, max_report: int = 3) -> list[str]:
+    """Differences between two PoseStamped MCAP recordings beyond :data:`MCAP_VALUE_TOL`."""
+    ra, rb = _mcap_messages(a), _mcap_messages(b)
+    if len(ra) != len(rb):
+        return [f"{len(ra)} messages vs {len(rb)}"]
+    out: list[str] = []
+    for k, (x, y) in enumerate(zip(ra, rb, strict=True)):
+        if (x[0], x[2], x[4]) != (y[0], y[2], y[4]):
+            out.append(f"message {k}: topic / sequence / frame differ")
+        elif max(abs(x[1] - y[1]), abs(x[3] - y[3])) > MCAP_TIME_TOL_NS:
+            out.append(f"message {k}: times differ by more than {MCAP_TIME_TOL_NS} ns")
+        elif max(abs(u - v) for u, v in zip(x[5] + x[6], y[5] + y[6], strict=True)) \
+                > MCAP_VALUE_TOL:
+            out.append(f"message {k}: pose differs by more than {MCAP_VALUE_TOL:g}")
+        if len(out) >= max_report:
+            break
+    return out
+
+
+def compare_files(file_name: str, a: bytes, b: bytes) -> list[str]:
+    """Differences between a bundled file and a regenerated one, by decoded value (empty: the
+    same recording). Byte-identity is a property of re-runs on one machine only."""
+    if a == b:
+        return []
+    if file_name.endswith(".mcap"):
+        return compare_mcap(a, b)
+    return compare_text(a, b)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Write (or with ``--check`` compare) every bundled recording folder."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -719,9 +820,14 @@ def main(argv: list[str] | None = None) -> int:
         for fname, data in generate(spec).items():
             path = folder / fname
             if args.check:
-                same = path.is_file() and path.read_bytes() == data
-                bad += not same
-                print(f"{'same' if same else 'DIFFERENT'} {path}")
+                if not path.is_file():
+                    bad += 1
+                    print(f"MISSING {path}")
+                    continue
+                diffs = compare_files(fname, path.read_bytes(), data)
+                bad += bool(diffs)
+                same = "same bytes" if path.read_bytes() == data else "same values"
+                print(f"DIFFERENT {path}: {diffs[0]}" if diffs else f"{same} {path}")
             else:
                 folder.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(data)

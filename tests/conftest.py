@@ -24,6 +24,42 @@ def _quiet_home(tmp_path_factory: pytest.TempPathFactory) -> None:
     os.environ["XDG_DATA_HOME"] = str(home / ".local" / "share")
 
 
+def copy_project(dst: Path) -> Path:
+    """A fresh project at ``dst``: this checkout's pipeline.toml and recordings (no outputs)."""
+    import shutil
+
+    dst.mkdir(parents=True)
+    shutil.copy(ROOT / "pipeline.toml", dst / "pipeline.toml")
+    shutil.copytree(ROOT / "recordings", dst / "recordings",
+                    ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    return dst
+
+
+def run_suite_subprocess(project: Path, suite: str, *extra: str,
+                         env: dict[str, str] | None = None) -> dict:
+    """``pipeline run all --suite SUITE --json`` in a fresh process; its JSON summary."""
+    import json
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "--root", str(project), "run",
+                        "all", "--suite", suite, "--json", *extra],
+                       capture_output=True, text=True, timeout=1200,
+                       env=None if env is None else {**os.environ, **env})
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert all(u["ok"] for u in out["ran"]), [u for u in out["ran"] if not u["ok"]]
+    return out
+
+
+@pytest.fixture(scope="session")
+def smoke_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ``smoke`` suite run once per session in a fresh process (local executor, this
+    machine's defaults): the reference that other executors and "other machines" must match."""
+    proj = copy_project(tmp_path_factory.mktemp("smoke_ref") / "project")
+    run_suite_subprocess(proj, "smoke")
+    return proj
+
+
 @pytest.fixture
 def real_data() -> Path:
     """``../shared/data/real`` (tests using it skip when it is absent)."""

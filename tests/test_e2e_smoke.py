@@ -11,6 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from conftest import copy_project, run_suite_subprocess
 
 from pipeline.cli import cli
 
@@ -103,34 +104,19 @@ def test_smoke_suite_end_to_end(project: Path) -> None:
     assert v.exit_code == 0, v.output
 
 
-def _copy_project(dst: Path) -> Path:
-    dst.mkdir(parents=True)
-    shutil.copy(ROOT / "pipeline.toml", dst / "pipeline.toml")
-    shutil.copytree(ROOT / "recordings", dst / "recordings",
-                    ignore=shutil.ignore_patterns("*.py", "__pycache__"))
-    return dst
-
-
 @pytest.mark.slow
-def test_smoke_suite_through_ray_is_byte_identical(tmp_path: Path) -> None:
-    """The reduced suite on a local Ray instance (2 CPUs) gives the local executor's bytes."""
-    import subprocess
-    import sys
-
+def test_smoke_suite_through_ray_is_byte_identical(smoke_reference: Path,
+                                                   tmp_path: Path) -> None:
+    """The reduced suite on a local Ray instance (2 CPUs) gives the local executor's bytes
+    (same machine: byte identity is the claim here)."""
     pytest.importorskip("ray")
-    local = _copy_project(tmp_path / "local")
-    remote = _copy_project(tmp_path / "ray")
-    for proj, extra in ((local, []), (remote, ["--executor", "ray", "-j", "2"])):
-        r = subprocess.run([sys.executable, "-m", "pipeline.cli", "--root", str(proj), "run",
-                            "all", "--suite", SUITE, "--json", *extra],
-                           capture_output=True, text=True, timeout=900)
-        assert r.returncode == 0, r.stderr[-2000:]
-        assert all(u["ok"] for u in json.loads(r.stdout)["ran"])
+    remote = copy_project(tmp_path / "ray")
+    run_suite_subprocess(remote, SUITE, "--executor", "ray", "-j", "2")
 
     def mcaps(p: Path) -> dict[str, bytes]:
         return {f.relative_to(p).as_posix(): f.read_bytes()
                 for f in sorted((p / "outputs").rglob("*.mcap"))}
 
-    a, b = mcaps(local), mcaps(remote)
+    a, b = mcaps(smoke_reference), mcaps(remote)
     assert a.keys() == b.keys() and len(a) >= 15
     assert [k for k in a if a[k] != b[k]] == []

@@ -38,9 +38,37 @@ def test_eight_demos_four_bricks_four_tiles() -> None:
 
 
 @pytest.mark.parametrize("spec", vd.DEMOS, ids=NAMES)
-def test_regenerates_byte_identically(spec) -> None:
+def test_regenerates_the_bundled_values(spec) -> None:
+    """The generator reproduces the committed files, compared by decoded value: the committed
+    bytes were made on another machine, whose numpy may round a float's last bit differently."""
     for fname, data in vd.generate(spec).items():
-        assert (RECORDINGS / spec.name / fname).read_bytes() == data, fname
+        diffs = vd.compare_files(fname, (RECORDINGS / spec.name / fname).read_bytes(), data)
+        assert diffs == [], (fname, diffs)
+
+
+@pytest.mark.parametrize("spec", [vd.DEMOS[0], vd.DEMOS[-1]], ids=[NAMES[0], NAMES[-1]])
+def test_regeneration_is_byte_identical_on_one_machine(spec) -> None:
+    assert vd.generate(spec) == vd.generate(spec)
+
+
+def test_value_comparison_bites() -> None:
+    """One unit of the last printed digit passes; two units, other text or a moved pose fail."""
+    assert vd.compare_text(b"1,0.1234,x\n", b"1,0.1235,x\n") == []
+    assert vd.compare_text(b"1,0.1234,x\n", b"1,0.1236,x\n") != []
+    assert vd.compare_text(b"1,0.1234,x\n", b"1,0.1234,y\n") != []
+    assert vd.compare_text(b"1.5E-05\n", b"1.6E-05\n") == []
+    assert vd.compare_text(b"a\nb\n", b"a\n") != []
+    spec = next(d for d in vd.DEMOS if d.writer == "mcap_ros2")
+    fname, data = next(iter(vd.generate(spec).items()))
+    assert vd.compare_mcap(data, data) == []
+    import struct
+
+    k = data.index(struct.pack("<d", vd._mcap_messages(data)[5][5][0]))  # a position value
+    x = struct.unpack("<d", data[k:k + 8])[0]
+    moved = data[:k] + struct.pack("<d", x + 1e-9) + data[k + 8:]
+    assert vd.compare_mcap(data, moved) != []
+    ulp = data[:k] + struct.pack("<d", float(np.nextafter(x, np.inf))) + data[k + 8:]
+    assert vd.compare_mcap(data, ulp) == []
 
 
 def test_formats_rates_durations(ingested) -> None:
