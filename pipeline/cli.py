@@ -54,7 +54,31 @@ class _Group(click.Group):
             _fail(exc, verbose)
 
 
-@click.group(cls=_Group)
+def _stage_names() -> str:
+    """The registered stage names, without importing any stage (``--help`` stays instant)."""
+    from pipeline.registry import STAGES
+
+    return ", ".join(e.split(":")[0].split(".")[-2] for e in STAGES)
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("construction-demo-pipeline")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+_CONTEXT = {"max_content_width": 100, "help_option_names": ["-h", "--help"]}
+
+
+@click.group(cls=_Group, context_settings=_CONTEXT,
+             epilog="Start with `pipeline run all` (the default suite on the bundled recordings), "
+                    "then open outputs/report/<suite>/index.html and run `pipeline audit`. "
+                    "`pipeline COMMAND --help` shows each command's options and an example.")
+@click.version_option(_version(), "--version", prog_name="pipeline",
+                      message="%(prog)s %(version)s")
 @click.option("--root", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Project root (default: the folder holding pipeline.toml above the cwd).")
 @click.option("-v", "--verbose", count=True, help="More logging (-v info, -vv debug); tracebacks.")
@@ -75,7 +99,10 @@ class _Bar:
         return lambda n=1: self.progress.advance(task, n)
 
 
-@cli.command("run")
+@cli.command("run", short_help="Run the stale units of STAGES (or all) and what they need.",
+             epilog="Stages: all, " + _stage_names() + ". Examples: `pipeline run all`; "
+                    "`pipeline run plan --suite paper -j 2`; "
+                    "`pipeline run all --dry-run`; `pipeline run simulate --force`.")
 @click.argument("stages", nargs=-1)
 @click.option("--force", is_flag=True, help="Rerun even up-to-date units.")
 @click.option("--dry-run", is_flag=True, help="Only say what would run.")
@@ -83,7 +110,8 @@ class _Bar:
               help="Independent units run in this many worker processes.")
 @click.option("--suite", default=None,
               help="Experiment suite from pipeline.toml (default: project.default_suite).")
-@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Where units run: local worker processes, or a Ray cluster (docs/ray.md).")
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
 @click.option("--wait", "wait_s", type=float, default=0.0,
               help="Wait up to this many seconds for another run's lock.")
@@ -92,7 +120,11 @@ class _Bar:
 def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs: int,
             suite: str | None, executor: str, address: str | None, wait_s: float,
             as_json: bool) -> None:
-    """Run STAGES (or `all`) and everything upstream they need; only stale units run."""
+    """Run STAGES (or `all`) and everything upstream they need; only stale units run.
+
+    STAGES are `all` or stage names (see the list below); a stage's units are its recordings,
+    activities or activity/planner pairs of the selected suite.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from pipeline import logs, runner
@@ -139,9 +171,11 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
         sys.exit(EXIT_USER_ERROR if user else 1)
 
 
-@cli.command("status")
-@click.option("--suite", default=None)
-@click.option("--json", "as_json", is_flag=True)
+@cli.command("status", short_help="Every unit: up to date or stale, and why.",
+             epilog="Example: `pipeline status --suite paper --json`.")
+@click.option("--suite", default=None,
+              help="Experiment suite from pipeline.toml (default: project.default_suite).")
+@click.option("--json", "as_json", is_flag=True, help="Every unit with all its reasons, as JSON.")
 @click.pass_obj
 def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
     """Every unit: up to date or stale, and why."""
@@ -157,12 +191,30 @@ def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
         return
     for n, s in st.items():
         state = "stale     " if s.stale else "up-to-date"
-        why = f"  ({'; '.join(s.reasons)})" if s.reasons else ""
-        click.echo(f"{state} {n}{why}")
+        click.echo(f"{state} {n}{_short_reasons(s.reasons)}")
 
 
-@cli.command("verify")
-@click.option("--json", "as_json", is_flag=True)
+def _short_reasons(reasons: list[str], width: int = 120) -> str:
+    """Reasons on one short line: the first ones that fit, then how many more (all: --json).
+
+    >>> _short_reasons(["params changed", "input " + "x" * 200 + " changed"], width=40)
+    '  (params changed; +1 more, see --json)'
+    """
+    if not reasons:
+        return ""
+    shown: list[str] = []
+    for r in reasons:
+        r = r if len(r) <= width else r[: width - 3] + "..."
+        if shown and len("; ".join([*shown, r])) > width:
+            break
+        shown.append(r)
+    more = len(reasons) - len(shown)
+    return f"  ({'; '.join(shown)}{f'; +{more} more, see --json' if more else ''})"
+
+
+@cli.command("verify", short_help="Re-hash every output against its manifest.",
+             epilog="Example: `pipeline verify` (exit 1 when anything is missing or modified).")
+@click.option("--json", "as_json", is_flag=True, help="The problems as JSON.")
 @click.pass_obj
 def verify_cmd(obj: _Ctx, as_json: bool) -> None:
     """Re-hash every output against its manifest; non-zero exit if anything is off."""
@@ -179,12 +231,15 @@ def verify_cmd(obj: _Ctx, as_json: bool) -> None:
         sys.exit(1)
 
 
-@cli.command("show")
+@cli.command("show", short_help="A readable summary of any artifact the project writes.",
+             epilog="Examples: `pipeline show outputs/simulate/<activity>/sclerp_sew.mcap`; "
+                    "`pipeline show outputs/report/default/summary.csv`.")
 @click.argument("path", type=click.Path(path_type=Path))
-@click.option("--json", "as_json", is_flag=True)
+@click.option("--json", "as_json", is_flag=True, help="The summary as JSON.")
 @click.pass_obj
 def show_cmd(obj: _Ctx, path: Path, as_json: bool) -> None:
-    """A readable summary of an artifact (MCAP channels, counts, time range, records)."""
+    """A readable summary of PATH: MCAP (channels, counts, time range, the stage's records),
+    Rerun .rrd, manifests and JSON, CSV / Parquet tables, the HTML report, Markdown, PNG."""
     from pipeline import show
 
     info = show.describe(path)
@@ -194,11 +249,12 @@ def show_cmd(obj: _Ctx, path: Path, as_json: bool) -> None:
         click.echo(show.render(info))
 
 
-@cli.command("ingest")
+@cli.command("ingest", short_help="Check (and convert) one recording folder, anywhere on disk.",
+             epilog="Example: `pipeline ingest ~/takes/brick_01 --out brick_01.mcap`.")
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also convert: write the canonical MCAP here.")
-@click.option("--json", "as_json", is_flag=True)
+@click.option("--json", "as_json", is_flag=True, help="The validation report as JSON.")
 @click.pass_obj
 def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
     """Check (and with --out, convert) one recording folder, anywhere on disk."""
@@ -212,7 +268,9 @@ def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
         click.echo(str(report))
 
 
-@cli.command("view")
+@cli.command("view", short_help="Open a unit's Rerun recordings (all stages of its chain).",
+             epilog="Examples: `pipeline view brick_demo_1` (a recording); `pipeline view "
+                    "wall_l1-brick_demo_1 --timeline sim_time --at 12.5`; `--web` for a browser.")
 @click.argument("unit", required=False)
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
 @click.option("--print-only", is_flag=True, help="Print the command instead of running it.")
@@ -221,7 +279,11 @@ def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
 @click.pass_obj
 def view_cmd(obj: _Ctx, unit: str | None, web: bool, print_only: bool, timeline: str | None,
              at: float | None) -> None:
-    """Open a unit's Rerun recordings together (all stages of its chain)."""
+    """Open UNIT's Rerun recordings together (all stages of its chain).
+
+    UNIT is a recording name (ingest, segment) or an activity name (instances, plan,
+    simulate), as `pipeline status` lists them; without it, the first activity of the suite.
+    """
     from pipeline import view
 
     cmd = view.command(obj.root, unit, web, timeline, at)
@@ -231,22 +293,39 @@ def view_cmd(obj: _Ctx, unit: str | None, web: bool, print_only: bool, timeline:
     view.launch(cmd)
 
 
-@cli.command("audit")
-@click.option("--suite", default=None)
-@click.option("--json", "as_json", is_flag=True)
+@cli.command("audit", short_help="Failed placements grouped by cause, with how to see each.")
+@click.option("--suite", default=None,
+              help="Experiment suite from pipeline.toml (default: project.default_suite).")
+@click.option("--all", "show_all", is_flag=True,
+              help="Every failed placement on its own line (default: one line per cause).")
+@click.option("--json", "as_json", is_flag=True, help="Every row as JSON.")
 @click.pass_obj
-def audit_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
-    """Every failed or skipped placement with its cause and the command to see it."""
-    from stages.report.audit import audit
+def audit_cmd(obj: _Ctx, suite: str | None, show_all: bool, as_json: bool) -> None:
+    """Failed or skipped placements, grouped by cause, with the command to see each.
+
+    Reads the report's audit.json when it is current (fast), else the plan and simulate
+    outputs. Example: `pipeline audit --suite paper --all`.
+    """
+    from stages.report.audit import audit, group_rows
 
     rows = audit(obj.root, suite)
     if as_json:
         click.echo(json.dumps(rows, indent=1, default=str))
         return
-    for r in rows:
-        click.echo(f"{r['activity']}/{r['planner']} #{r['instance']} {r.get('leg') or '-'}: "
-                   f"{r['cause']}\n    {r['view']}")
-    click.echo(f"{len(rows)} failed or skipped placements")
+    if show_all:
+        for r in rows:
+            click.echo(f"{r['activity']}/{r['planner']} #{r['instance']} "
+                       f"{r.get('leg') or '-'}: {r['cause']}\n    {r['view']}")
+    else:
+        for g in group_rows(rows):
+            f = g["first"]
+            acts = ", ".join(g["activities"][:3]) + (
+                f" and {len(g['activities']) - 3} more" if len(g["activities"]) > 3 else "")
+            click.echo(f"{g['count']:4d} x {g['cause']}  ({acts})\n"
+                       f"       first: {f['activity']}/{f['planner']} #{f['instance']}: "
+                       f"{f['cause']}\n       see it: {f['view']}")
+    click.echo(f"{len(rows)} failed or skipped placements"
+               + ("" if show_all or not rows else "; every row: pipeline audit --all"))
 
 
 def main() -> None:

@@ -1,4 +1,5 @@
-"""``pipeline show``: a readable summary of any artifact (MCAP, Rerun file, manifest)."""
+"""``pipeline show``: a readable summary of any artifact the project writes (MCAP, Rerun file,
+manifest / JSON, CSV / Parquet tables, the HTML report, Markdown, PNG figures)."""
 
 from __future__ import annotations
 
@@ -45,7 +46,71 @@ def describe(path: Path) -> dict[str, Any]:
             return {"kind": "json", "path": str(path), "content": json.loads(path.read_text())}
         except ValueError as exc:
             raise InputError(path, None, f"invalid JSON ({exc})") from None
-    raise InputError(path, None, f"unknown artifact type {path.suffix!r} (mcap, rrd or json)")
+    if path.suffix in (".csv", ".parquet"):
+        return _describe_table(path)
+    if path.suffix in (".html", ".htm"):
+        return _describe_html(path)
+    if path.suffix in (".md", ".txt", ".jsonl", ".toml"):
+        text = path.read_text(errors="replace")
+        return {"kind": "text", "path": str(path), "bytes": path.stat().st_size,
+                "lines": text.count("\n"), "content": text[:4000]}
+    if path.suffix == ".png":
+        data = path.read_bytes()[:24]
+        if data[:8] != b"\x89PNG\r\n\x1a\n":
+            raise InputError(path, None, "not a PNG file")
+        w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return {"kind": "png", "path": str(path), "bytes": path.stat().st_size,
+                "width_px": w, "height_px": h}
+    raise InputError(path, None, f"unknown artifact type {path.suffix!r} (mcap, rrd, json, csv, "
+                                 "parquet, html, md, txt, jsonl, toml or png)")
+
+
+def _describe_table(path: Path, head: int = 20) -> dict[str, Any]:
+    """Shape, columns and the first rows of a CSV or Parquet table."""
+    import pandas as pd
+
+    try:
+        df = pd.read_csv(path) if path.suffix == ".csv" else pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 - any parse error is the file's fault
+        raise InputError(path, None, f"unreadable table ({str(exc).splitlines()[0]})") from None
+    rows = json.loads(df.head(head).to_json(orient="records"))
+    return {"kind": "table", "path": str(path), "rows": len(df), "columns":
+            [{"name": str(c), "dtype": str(t)} for c, t in df.dtypes.items()], "head": rows}
+
+
+def _describe_html(path: Path) -> dict[str, Any]:
+    """Title, headings, tables and embedded images of an HTML page (the report's index)."""
+    from html.parser import HTMLParser
+
+    class _P(HTMLParser):
+        def __init__(self) -> None:
+            super().__init__()
+            self.title, self.headings, self.tables, self.images = "", [], 0, 0
+            self._in: str | None = None
+
+        def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+            if tag in ("title", "h1", "h2", "h3"):
+                self._in = tag
+                if tag != "title":
+                    self.headings.append("")
+            self.tables += tag == "table"
+            self.images += tag == "img"
+
+        def handle_endtag(self, tag: str) -> None:
+            if tag == self._in:
+                self._in = None
+
+        def handle_data(self, data: str) -> None:
+            if self._in == "title":
+                self.title += data
+            elif self._in:
+                self.headings[-1] += data
+
+    p = _P()
+    p.feed(path.read_text(errors="replace"))
+    return {"kind": "html", "path": str(path), "bytes": path.stat().st_size,
+            "title": p.title.strip(), "headings": [h.strip() for h in p.headings],
+            "tables": p.tables, "images": p.images}
 
 
 def _table(rows: list[dict[str, Any]], max_rows: int = 60) -> str:
@@ -90,6 +155,20 @@ def render(info: dict[str, Any]) -> str:
     elif info["kind"] == "rrd":
         out.append(f"{info['chunks']} chunks")
         out.append(_table([{"entity": k, "rows": v} for k, v in info["entities"].items()]))
+    elif info["kind"] == "table":
+        out.append(f"{info['rows']} rows, {len(info['columns'])} columns")
+        out.append(_table(info["columns"]))
+        out.append("")
+        out.append(_table(info["head"]))
+    elif info["kind"] == "html":
+        out.append(f"title {info['title']!r}, {info['bytes']} bytes, {info['tables']} tables, "
+                   f"{info['images']} images")
+        out += [f"  {h}" for h in info["headings"]]
+    elif info["kind"] == "png":
+        out.append(f"{info['width_px']} x {info['height_px']} px, {info['bytes']} bytes")
+    elif info["kind"] == "text":
+        out.append(f"{info['lines']} lines, {info['bytes']} bytes")
+        out.append(info["content"])
     else:
         out.append(json.dumps(info["content"], indent=1)[:4000])
     return "\n".join(out)
