@@ -88,17 +88,6 @@ def cli(ctx: click.Context, root: Path | None, verbose: int) -> None:
     ctx.obj = _Ctx(root, verbose)
 
 
-class _Bar:
-    """Adapter from the runner's progress protocol to a rich Progress."""
-
-    def __init__(self, progress: Any) -> None:
-        self.progress = progress
-
-    def add(self, total: int) -> Any:
-        task = self.progress.add_task("units", total=total)
-        return lambda n=1: self.progress.advance(task, n)
-
-
 @cli.command("run", short_help="Run the stale units of STAGES (or all) and what they need.",
              epilog="Stages: all, " + _stage_names() + ". Examples: `pipeline run all`; "
                     "`pipeline run plan --suite paper -j 2`; "
@@ -125,9 +114,8 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
     STAGES are `all` or stage names (see the list below); a stage's units are its recordings,
     activities or activity/planner pairs of the selected suite.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from pipeline import logs, runner
+    from pipeline.progress import RunProgress
 
     root = obj.root
     console = _console()
@@ -135,13 +123,11 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
     log_file = root / "outputs" / "logs" / f"{run_id}.jsonl"
     logs.setup(None if dry_run else log_file, obj.verbose, console)
     t0 = time.perf_counter()
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console,
-                  disable=not console.is_terminal) as prog:
+    with RunProgress(console, root, jobs) as prog:
         rep = runner.run(root, list(stages) or ["all"], suite=suite, force=force,
                          dry_run=dry_run, jobs=jobs, executor=executor, address=address,
                          verbose=obj.verbose, log_file=None if dry_run else log_file,
-                         progress=_Bar(prog), wait_s=wait_s)
+                         progress=None if dry_run else prog, wait_s=wait_s)
     elapsed = time.perf_counter() - t0
     out = {
         "dry_run": dry_run,
@@ -159,16 +145,48 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
             click.echo(f"would run  {n}")
         click.echo(f"{len(rep.blocked)} to run, {len(rep.skipped_fresh)} up to date")
     else:
-        for r in rep.ran:
-            click.echo(f"{'ran   ' if r.ok else 'FAILED'} {r.node_id}"
-                       f"  ({r.duration_s:.2f} s){'  ' + r.error if r.error else ''}")
-        for n in rep.blocked:
-            click.echo(f"skipped {n} (upstream failed)")
-        click.echo(f"{sum(r.ok for r in rep.ran)} ran, {len(rep.failed)} failed, "
-                   f"{len(rep.skipped_fresh)} up to date, {elapsed:.2f} s; log {out['log']}")
+        click.echo(_run_summary(root, suite, rep, elapsed, out["log"]))
     if rep.failed or rep.blocked and not dry_run:
         user = all(r.user_error for r in rep.failed)
         sys.exit(EXIT_USER_ERROR if user else 1)
+
+
+def _run_summary(root: Path, suite: str | None, rep: Any, elapsed_s: float, log: str) -> str:
+    """The end of a run: a table per stage (in pipeline order), the failures, where to look."""
+    from pipeline.registry import STAGES
+
+    order = {e.split(":")[0].split(".")[-2]: i for i, e in enumerate(STAGES)}
+    rows: dict[str, list[float]] = {}
+    for r in rep.ran:
+        st = r.node_id.split("/", 1)[0]
+        row = rows.setdefault(st, [0, 0, 0, 0.0])
+        row[0 if r.ok else 1] += 1
+        row[3] += r.duration_s
+    for n in rep.skipped_fresh:
+        rows.setdefault(n.split("/", 1)[0], [0, 0, 0, 0.0])[2] += 1
+    lines = [f"{'stage':10s} {'ran':>5s} {'failed':>6s} {'fresh':>6s} {'unit time':>10s}"]
+    for st in sorted(rows, key=lambda x: order.get(x, 99)):
+        ran, failed, fresh, t = rows[st]
+        lines.append(f"{st:10s} {ran:5d} {failed:6d} {fresh:6d} {t:9.1f}s")
+    for r in sorted((r for r in rep.ran if not r.ok), key=lambda r: r.node_id):
+        lines.append(f"FAILED {r.node_id}: {r.error}")
+    for n in rep.blocked:
+        lines.append(f"skipped {n} (upstream failed)")
+    lines.append(f"{sum(r.ok for r in rep.ran)} ran, {len(rep.failed)} failed, "
+                 f"{len(rep.skipped_fresh)} up to date in {elapsed_s:.1f} s; log {log}")
+    try:
+        from pipeline import runner
+
+        name = runner.load_project(root, suite)[0].suite
+    except Exception:  # noqa: BLE001 - the summary must not fail the run
+        return "\n".join(lines)
+    report = root / "outputs" / "report" / name / "index.html"
+    if report.exists():
+        opt = "" if suite is None else f" --suite {name}"
+        lines.append(f"results: {report.relative_to(root)} (Table I: "
+                     f"{report.with_name('table1.md').relative_to(root)}); failures: "
+                     f"pipeline audit{opt}; recordings: pipeline view <activity>")
+    return "\n".join(lines)
 
 
 @cli.command("status", short_help="Every unit: up to date or stale, and why.",

@@ -83,16 +83,33 @@ def setup(log_file: Path | None, verbose: int, console: Any | None = None) -> No
 
             rh = RichHandler(console=console, show_path=False, rich_tracebacks=verbose > 0)
             rh.setLevel(level)
+            rh.setFormatter(UnitFormatter("%(message)s"))
             lg.addHandler(rh)
         else:
             sh = logging.StreamHandler()
             sh.setLevel(level)
-            sh.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+            sh.setFormatter(UnitFormatter("%(levelname)s %(message)s"))
             lg.addHandler(sh)
         if log_file is not None:
             jh = JsonLinesHandler(log_file)
             jh.setLevel(logging.DEBUG)
             lg.addHandler(jh)
+
+
+class UnitFormatter(logging.Formatter):
+    """Console format that names the unit a record comes from (``plan/wall_l1/sclerp: ...``),
+    so the same warning from two units is told apart; records without a unit name their
+    logger instead."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        stage, unit = getattr(record, "stage", None), getattr(record, "unit", None)
+        who = f"{stage}/{unit}" if stage and unit else record.name
+        saved = record.msg, record.args
+        record.msg, record.args = f"{who}: {record.getMessage()}", None
+        try:
+            return super().format(record)
+        finally:
+            record.msg, record.args = saved
 
 
 class _UnitAdapter(logging.LoggerAdapter):

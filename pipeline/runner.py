@@ -386,6 +386,7 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
     failed: set[str] = set()
     running: dict[Future, tuple[str, cache.KeyParts]] = {}
     tick = progress.add(len(targets)) if progress is not None else (lambda n=1: None)
+    _notify(progress, "plan", list(targets))
     while pending or running:
         launched = False
         for nid in list(pending):
@@ -395,6 +396,7 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                 failed.add(nid)
                 report.blocked.append(nid)
                 log.warning("%s skipped: an upstream unit failed", nid)
+                _notify(progress, "skipped", nid)
                 tick()
                 continue
             if not all(u in done for u in ups):
@@ -409,6 +411,7 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                 report.ran.append(res)
                 failed.add(nid)
                 log.error("%s: %s", nid, res.error)
+                _notify(progress, "finished", nid, False, 0.0)
                 tick()
                 continue
             mpath = cache.manifest_path(root, node.stage.name, node.unit.unit_id)
@@ -417,6 +420,7 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
             if not reasons:
                 report.skipped_fresh.append(nid)
                 done.add(nid)
+                _notify(progress, "skipped", nid)
                 tick()
                 continue
             log.info("running %s (%s)", nid, "; ".join(reasons))
@@ -428,6 +432,7 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
             fut = ex.submit(run_unit_work, node.stage.name, node.unit, node.params,
                             graph.project, meta, str(log_file) if log_file else None, verbose)
             running[fut] = (nid, parts)
+            _notify(progress, "started", nid)
             launched = True
         if not running:
             if pending and not launched:
@@ -447,7 +452,15 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                 failed.add(nid)
                 log.error("%s failed: %s", nid, res.error)
             report.ran.append(res)
+            _notify(progress, "finished", nid, res.ok, res.duration_s)
             tick()
+
+
+def _notify(progress: Any, event: str, *args: Any) -> None:
+    """Call the progress view's optional ``event`` hook (see :mod:`pipeline.progress`)."""
+    fn = getattr(progress, event, None)
+    if fn is not None:
+        fn(*args)
 
 
 def _commit(graph: Graph, node: Node, parts: cache.KeyParts, res: UnitResult,
