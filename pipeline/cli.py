@@ -117,6 +117,7 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
                  "duration_s": round(r.duration_s, 3)} for r in rep.ran],
         "up_to_date": rep.skipped_fresh,
         ("would_run" if dry_run else "skipped_upstream_failed"): rep.blocked,
+        **({"may_run": rep.pending} if dry_run else {}),
         "elapsed_s": round(elapsed, 3),
         "log": None if dry_run else str(log_file.relative_to(root)),
     }
@@ -125,7 +126,10 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
     elif dry_run:
         for n in rep.blocked:
             click.echo(f"would run  {n}")
-        click.echo(f"{len(rep.blocked)} to run, {len(rep.skipped_fresh)} up to date")
+        for n in rep.pending:
+            click.echo(f"may run    {n}  (if an upstream unit's outputs change)")
+        click.echo(f"{len(rep.blocked)} to run, {len(rep.pending)} pending upstream, "
+                   f"{len(rep.skipped_fresh)} up to date")
     else:
         for r in rep.ran:
             click.echo(f"{'ran   ' if r.ok else 'FAILED'} {r.node_id}"
@@ -152,11 +156,12 @@ def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
     graph = runner.build_graph(project, params)
     st = runner.evaluate(graph, list(graph.nodes), runner._load_hashcache(root))
     if as_json:
-        rows = [{"unit": n, "stale": s.stale, "reasons": s.reasons} for n, s in st.items()]
+        rows = [{"unit": n, "stale": s.stale, "state": s.state, "reasons": s.reasons}
+                for n, s in st.items()]
         click.echo(json.dumps(rows, indent=1))
         return
     for n, s in st.items():
-        state = "stale     " if s.stale else "up-to-date"
+        state = f"{s.state:10s}"
         why = f"  ({'; '.join(s.reasons)})" if s.reasons else ""
         click.echo(f"{state} {n}{why}")
 

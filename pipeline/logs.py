@@ -21,12 +21,14 @@ class JsonLinesHandler(logging.Handler):
     """Appends one JSON object per record; each line is one ``write`` (safe across processes)."""
 
     def __init__(self, path: Path) -> None:
-        super().__init__()
         path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        super().__init__()  # registered for logging.shutdown only once the file is open
         self.path = path
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
 
     def emit(self, record: logging.LogRecord) -> None:
+        if self._fd is None:
+            return
         try:
             fields = {k: v for k, v in vars(record).items()
                       if k not in _STD_ATTRS and k not in ("stage", "unit")
@@ -48,10 +50,13 @@ class JsonLinesHandler(logging.Handler):
             self.handleError(record)
 
     def close(self) -> None:
-        try:
-            os.close(self._fd)
-        except OSError:
-            pass
+        fd = getattr(self, "_fd", None)  # None: the file could not be opened
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+            self._fd = None
         super().close()
 
 

@@ -12,10 +12,13 @@ the next run cleans stray temporaries and redoes the unit.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import logging
 import os
+import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -25,7 +28,14 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import cache, config, logs
-from pipeline.errors import ConfigError, PipelineError, ProjectBusyError
+from pipeline.errors import (
+    ConfigError,
+    EnvironmentFaultError,
+    PipelineError,
+    ProjectBusyError,
+    no_space_message,
+    os_fault,
+)
 from pipeline.registry import load_stages
 from pipeline.stage import Project, Stage, Unit, UnitIO
 
@@ -97,8 +107,11 @@ def build_graph(project: Project, params: Mapping[str, Any]) -> Graph:
     nodes: dict[str, Node] = {}
     producer: dict[str, str] = {}
     code: dict[str, dict[str, str]] = {}
-    for st in load_stages():
-        code[st.name] = cache.code_hashes(st.code, project.root)
+    stages = load_stages()
+    for st in stages:  # the whole configuration is checked before anything is touched
+        st.validate(project, params[st.name])
+    for st in stages:
+        code[st.name] = cache.stage_code_hashes(st)
         for u in st.units(project, params[st.name]):
             n = Node(st, u, params[st.name])
             leaf_deps = [d for d in u.deps if cache.is_leaf(d)]
@@ -126,16 +139,39 @@ def select(graph: Graph, stages: Sequence[str]) -> list[str]:
 
 
 # ----------------------------------------------------------------------------- staleness
+#: A unit's state: it will run / it runs only if an upstream unit's outputs change / nothing.
+STALE, PENDING, FRESH = "stale", "pending", "up-to-date"
+
+
 @dataclass
 class Status:
+    """What ``run`` would do with a unit.
+
+    ``state`` is :data:`STALE` (it runs: its own inputs, code, parameters or outputs differ
+    from its manifest, or the manifest is missing or malformed), :data:`PENDING` (it is up to
+    date against the current files but an upstream unit re-runs first; it runs only if that
+    changes the bytes it reads) or :data:`FRESH`.
+    """
+
     node_id: str
     stale: bool
     reasons: list[str] = field(default_factory=list)
+    state: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.state:
+            self.state = STALE if self.stale else FRESH
 
 
-def key_parts(graph: Graph, node: Node, hashes: cache.HashCache) -> cache.KeyParts | None:
+def key_parts(graph: Graph, node: Node, hashes: cache.HashCache,
+              known: Mapping[str, str] | None = None) -> cache.KeyParts | None:
+    """The unit's cache key parts; ``known`` supplies input hashes without reading the files
+    (None when an input is missing)."""
     deps = {}
     for d in node.unit.deps:
+        if known is not None and d in known:
+            deps[d] = known[d]
+            continue
         p = graph.project.path(d)
         if not p.exists():
             return None
@@ -149,26 +185,39 @@ def key_parts(graph: Graph, node: Node, hashes: cache.HashCache) -> cache.KeyPar
 
 def evaluate(graph: Graph, node_ids: Sequence[str], hashes: cache.HashCache,
              deep: bool = False) -> dict[str, Status]:
-    """Status of each node, propagating upstream staleness downstream."""
+    """What ``run`` would do with each node (reads only: nothing is written or removed).
+
+    An input produced by an upstream unit that re-runs is compared as the manifest recorded
+    it: the unit is :data:`PENDING` when everything else matches, because ``run`` keys it on
+    the bytes that upstream writes (a comment-only code edit upstream re-runs only that unit).
+    """
     out: dict[str, Status] = {}
     for nid in node_ids:
         node = graph.nodes[nid]
-        ups = [u for u in graph.upstream_of(nid) if u in out and out[u].stale]
-        if ups:
-            out[nid] = Status(nid, True, [f"upstream {u} is stale" for u in ups])
-            continue
+        ups = [u for u in graph.upstream_of(nid) if u in out and out[u].state != FRESH]
         mpath = cache.manifest_path(graph.project.root, node.stage.name, node.unit.unit_id)
-        manifest = cache.read_manifest(mpath)
-        parts = key_parts(graph, node, hashes)
-        missing = [d for d in node.unit.deps if not graph.project.path(d).exists()]
-        if parts is None and manifest is not None:
+        manifest = cache.read_manifest(mpath, node.stage.name, node.unit.unit_id)
+        redo = {d for d in node.unit.deps if graph.producer.get(d) in ups}
+        # "" for an input the manifest does not list: never equal, so the unit is stale
+        known = ({d: manifest["deps"].get(d, {}).get("sha256", "") for d in redo}
+                 if manifest is not None else {})
+        missing = [d for d in node.unit.deps
+                   if d not in redo and not graph.project.path(d).exists()]
+        if missing:
             reasons = [f"input {d} missing" for d in missing]
+            if manifest is None:
+                reasons.insert(0, "no manifest (never run, interrupted, or malformed)")
         else:
+            parts = key_parts(graph, node, hashes, known)
             reasons = cache.explain(manifest, parts, graph.project.root, node.unit.outs,
                                     hashes, deep=deep)
-            if missing:
-                reasons += [f"input {d} missing" for d in missing]
-        out[nid] = Status(nid, bool(reasons), reasons)
+        if reasons:
+            out[nid] = Status(nid, True, reasons, STALE)
+        elif ups:
+            out[nid] = Status(nid, False, [f"upstream {u} re-runs; this unit runs only if "
+                                           "that changes its inputs" for u in ups], PENDING)
+        else:
+            out[nid] = Status(nid, False, [], FRESH)
     return out
 
 
@@ -205,6 +254,28 @@ def project_lock(root: Path, wait_s: float = 0.0) -> Iterator[None]:
             os.close(fd)
 
 
+def preflight(root: Path) -> None:
+    """Check ``outputs/`` and ``manifests/`` (and their stage folders) take new files, before
+    anything is removed: a read-only or foreign-owned tree is one line, and nothing changed.
+
+    Raises:
+        EnvironmentFaultError: naming the folder and the problem.
+    """
+    for top in ("outputs", "manifests"):
+        d = root / top
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise os_fault(exc, d) from None
+        for folder in (d, *sorted(p for p in d.iterdir() if p.is_dir())):
+            probe = folder / f".probe{TMP_MARK}{os.getpid()}"
+            try:
+                probe.write_bytes(b"")
+                probe.unlink()
+            except OSError as exc:
+                raise os_fault(exc, folder) from None
+
+
 def clean_temporaries(root: Path) -> int:
     """Remove temporaries left by a killed run (outputs/ and manifests/)."""
     n = 0
@@ -229,6 +300,11 @@ class UnitResult:
     user_error: bool = False
     duration_s: float = 0.0
     tmp: dict[str, str] = field(default_factory=dict)
+    #: An environment fault ("nospace", "os"; "" for none): the run stops scheduling units.
+    fault: str = ""
+    fault_path: str = ""
+    #: Bytes the unit had written when it failed.
+    written: int = 0
 
 
 def _tmp_name(root: Path, rel: str) -> Path:
@@ -241,15 +317,16 @@ def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,
                   meta: Mapping[str, str], log_file: str | None, verbose: int) -> UnitResult:
     """Run one unit's stage code, writing temporaries. Runs in a worker or in-process."""
     if log_file is not None and not logging.getLogger("stages").handlers:
-        logs.setup(Path(log_file), verbose)
+        with contextlib.suppress(OSError):  # no log file: the failure is still reported
+            logs.setup(Path(log_file), verbose)
     stage = next(s for s in load_stages() if s.name == stage_name)
     nid = f"{stage_name}/{unit.unit_id}"
     tmp = {rel: _tmp_name(project.root, rel) for rel in unit.outs}
-    for p in tmp.values():
-        p.parent.mkdir(parents=True, exist_ok=True)
     io = UnitIO(project, unit, meta, tmp, logs.unit_logger(stage_name, unit.unit_id))
     t0 = time.perf_counter()
     try:
+        for p in tmp.values():
+            p.parent.mkdir(parents=True, exist_ok=True)
         summary = dict(stage.run(unit, params, io) or {})
         missing = [rel for rel, p in tmp.items() if not p.exists()]
         if missing:
@@ -262,11 +339,49 @@ def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,
         return UnitResult(nid, False, error=str(exc), user_error=True,
                           duration_s=time.perf_counter() - t0)
     except Exception as exc:  # noqa: BLE001 - a bug in a stage: report, keep the others going
+        fault = _environment_fault(exc, tmp)
+        written = _written(tmp)
         _discard(tmp)
+        if fault is not None:
+            kind, path, msg = fault
+            io.log.error("%s", msg)
+            return UnitResult(nid, False, error=msg, duration_s=time.perf_counter() - t0,
+                              fault=kind, fault_path=path, written=written)
         io.log.error("unit failed: %s", exc, exc_info=True)
         return UnitResult(nid, False, error=f"{type(exc).__name__}: {exc}",
                           duration_s=time.perf_counter() - t0,
                           summary={"traceback": traceback.format_exc()})
+
+
+#: errno values that are the machine's fault, not the stage's.
+_ENV_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+#: Free space below which a failed write is taken for a full disk (writers in other languages,
+#: e.g. the MCAP writer's thread, report it in their own words).
+LOW_SPACE_BYTES = 1 << 20
+
+
+def _written(tmp: Mapping[str, Path]) -> int:
+    n = 0
+    for p in tmp.values():
+        with contextlib.suppress(OSError):
+            n += p.stat().st_size
+    return n
+
+
+def _environment_fault(exc: BaseException, tmp: Mapping[str, Path]
+                       ) -> tuple[str, str, str] | None:
+    """``(kind, path, one-line message)`` when a unit failed because of the machine."""
+    from pipeline.errors import free_bytes
+
+    if isinstance(exc, OSError) and exc.errno in _ENV_ERRNOS:
+        path = exc.filename or (str(next(iter(tmp.values())).parent) if tmp else "?")
+        kind = "nospace" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "os"
+        return kind, str(path), str(os_fault(exc, path))
+    for d in sorted({p.parent for p in tmp.values()}):
+        free = free_bytes(d)
+        if free is not None and free < LOW_SPACE_BYTES:
+            return "nospace", str(d), no_space_message(d)
+    return None
 
 
 def _discard(tmp: Mapping[str, Path]) -> None:
@@ -295,11 +410,31 @@ class InlineExecutor(Executor):
         return f
 
 
+def die_with_parent(parent_pid: int) -> None:
+    """Make this process die (SIGKILL) when its parent does: ``PR_SET_PDEATHSIG`` via
+    ``prctl`` (Linux), then exit at once if the parent is already gone (the race between
+    ``fork`` and ``prctl``). Elsewhere a no-op. Workers call it first thing."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
 class ProcessExecutor(Executor):
+    """A process pool whose workers die with the driver (:func:`die_with_parent`): a killed
+    ``pipeline run`` leaves no worker computing and writing temporaries behind."""
+
     def __init__(self, jobs: int) -> None:
         import multiprocessing as mp
 
-        self._pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                         initializer=die_with_parent,
+                                         initargs=(os.getpid(),))
 
     def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
         return self._pool.submit(fn, *args)
@@ -326,6 +461,8 @@ class RunReport:
     ran: list[UnitResult] = field(default_factory=list)
     skipped_fresh: list[str] = field(default_factory=list)
     blocked: list[str] = field(default_factory=list)
+    #: ``--dry-run``: units that run only if an upstream unit's outputs change.
+    pending: list[str] = field(default_factory=list)
     cleaned: int = 0
 
     @property
@@ -362,18 +499,23 @@ def run(root: Path, stages: Sequence[str], *, suite: str | None = None, force: b
     hashes = _load_hashcache(root)
     if dry_run:
         st = evaluate(graph, targets, hashes)
-        report.skipped_fresh = [n for n in targets if not st[n].stale]
-        report.blocked = [n for n in targets if st[n].stale]
+        report.skipped_fresh = [n for n in targets if st[n].state == FRESH]
+        report.blocked = [n for n in targets if st[n].state == STALE]
+        report.pending = [n for n in targets if st[n].state == PENDING]
         return report
-    with project_lock(root, wait_s):
-        report.cleaned = clean_temporaries(root)
-        ex = make_executor(executor, jobs, address)
-        try:
-            _execute(graph, targets, params, hashes, ex, force, report, log_file, verbose,
-                     progress)
-        finally:
-            ex.shutdown()
-            _save_hashcache(root, hashes)
+    try:
+        with project_lock(root, wait_s):
+            preflight(root)
+            report.cleaned = clean_temporaries(root)
+            ex = make_executor(executor, jobs, address)
+            try:
+                _execute(graph, targets, params, hashes, ex, force, report, log_file, verbose,
+                         progress)
+            finally:
+                ex.shutdown()
+                _save_hashcache(root, hashes)
+    except OSError as exc:  # the driver's own reads and writes (lock, inputs, renames)
+        raise os_fault(exc) from None
     return report
 
 
@@ -385,9 +527,16 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
     done: set[str] = set()
     failed: set[str] = set()
     running: dict[Future, tuple[str, cache.KeyParts]] = {}
+    needed: dict[str, int] = {}  # bytes a unit's outputs took at its last run
+    fault = ""
     tick = progress.add(len(targets)) if progress is not None else (lambda n=1: None)
     while pending or running:
         launched = False
+        if fault:  # the machine refused: finish what runs, start nothing more
+            for nid in pending:
+                report.blocked.append(nid)
+                tick()
+            pending.clear()
         for nid in list(pending):
             ups = [u for u in graph.upstream_of(nid) if u in set(targets)]
             if any(u in failed for u in ups):
@@ -412,17 +561,25 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                 tick()
                 continue
             mpath = cache.manifest_path(root, node.stage.name, node.unit.unit_id)
+            manifest = cache.read_manifest(mpath, node.stage.name, node.unit.unit_id)
+            if manifest is not None:
+                recs = (*manifest["outs"].values(), *manifest["stats"].get("leaves", {}).values())
+                needed[nid] = sum(r["size"] for r in recs)
             reasons = ["--force"] if force else cache.explain(
-                cache.read_manifest(mpath), parts, root, node.unit.outs, hashes)
+                manifest, parts, root, node.unit.outs, hashes)
             if not reasons:
                 report.skipped_fresh.append(nid)
                 done.add(nid)
                 tick()
                 continue
             log.info("running %s (%s)", nid, "; ".join(reasons))
-            mpath.unlink(missing_ok=True)
+            try:
+                mpath.unlink(missing_ok=True)
+            except OSError as exc:
+                raise os_fault(exc, mpath) from None
+            # provenance (code hash, library versions) goes to the manifest only: the bytes
+            # of an artifact change only when its content does
             meta = {"stage": node.stage.name, "unit": node.unit.unit_id,
-                    "code_hash": cache.code_hash(parts.code),
                     "params": json.dumps(config.params_dict(node.params), sort_keys=True,
                                          default=str)}
             fut = ex.submit(run_unit_work, node.stage.name, node.unit, node.params,
@@ -441,31 +598,50 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
             except Exception as exc:  # noqa: BLE001 - a worker died
                 res = UnitResult(nid, False, error=f"worker failed: {type(exc).__name__}: {exc}")
             if res.ok:
-                _commit(graph, graph.nodes[nid], parts, res, hashes)
+                try:
+                    _commit(graph, graph.nodes[nid], parts, res, hashes, needed.get(nid))
+                except EnvironmentFaultError as exc:
+                    res.ok, res.error, res.fault = False, str(exc), "os"
+            if res.ok:
                 done.add(nid)
             else:
+                if res.fault == "nospace":
+                    res.error = no_space_message(res.fault_path, needed.get(nid) or None)
+                if res.fault and not fault:
+                    fault = res.error
                 failed.add(nid)
                 log.error("%s failed: %s", nid, res.error)
             report.ran.append(res)
             tick()
+    if fault:
+        raise EnvironmentFaultError(fault)
 
 
 def _commit(graph: Graph, node: Node, parts: cache.KeyParts, res: UnitResult,
-            hashes: cache.HashCache) -> None:
-    """Rename temporaries into place, then write the manifest (last)."""
+            hashes: cache.HashCache, needed: int | None = None) -> None:
+    """Rename temporaries into place, then write the manifest (last).
+
+    Raises:
+        EnvironmentFaultError: a rename or the manifest write failed (read-only, full disk);
+            the unit is left without a manifest (a miss) and its temporaries are removed.
+    """
     root = graph.project.root
     outs: dict[str, tuple[str, int]] = {}
-    for rel in node.unit.outs:
-        src = Path(res.tmp[rel])
-        sha = cache.sha256_file(src)
-        size = src.stat().st_size
-        final = root / rel
-        final.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(src, final)
-        st = final.stat()
-        hashes.remember(final, st.st_size, st.st_mtime_ns, sha)
-        outs[rel] = (sha, size)
-    summary = {k: v for k, v in res.summary.items() if k != "traceback"}
-    manifest = cache.build_manifest(parts, outs, summary, res.duration_s)
-    cache.write_json_atomic(cache.manifest_path(root, node.stage.name, node.unit.unit_id),
-                            manifest)
+    mpath = cache.manifest_path(root, node.stage.name, node.unit.unit_id)
+    try:
+        for rel in node.unit.outs:
+            src = Path(res.tmp[rel])
+            sha = cache.sha256_file(src)
+            size = src.stat().st_size
+            final = root / rel
+            final.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, final)
+            st = final.stat()
+            hashes.remember(final, st.st_size, st.st_mtime_ns, sha)
+            outs[rel] = (sha, size)
+        summary = {k: v for k, v in res.summary.items() if k != "traceback"}
+        manifest = cache.build_manifest(parts, outs, summary, res.duration_s)
+        cache.write_json_atomic(mpath, manifest)
+    except OSError as exc:
+        _discard({k: Path(v) for k, v in res.tmp.items()})
+        raise os_fault(exc, needed_bytes=needed) from None

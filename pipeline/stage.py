@@ -121,10 +121,22 @@ class Stage:
     name: ClassVar[str] = ""
     #: Frozen dataclass of the stage's parameters.
     params_cls: ClassVar[type] = object
-    #: Importable packages/modules whose source files make the stage's code hash.
+    #: Extra packages/modules hashed whole into the stage's code hash. The hash always covers
+    #: the import closure of the shell's module (:func:`pipeline.cache.stage_code_hashes`);
+    #: list here only code the stage loads without an ``import`` statement.
     code: ClassVar[tuple[str, ...]] = ()
     #: Names of the stages whose outputs this stage reads.
     upstream: ClassVar[tuple[str, ...]] = ()
+
+    def validate(self, project: Project, params: Any) -> None:
+        """Check the parts of the configuration this stage reads (cheap; no heavy imports).
+
+        Called for every stage before any unit is evaluated, run or deleted (also by
+        ``status`` and ``run --dry-run``), so a bad table fails before anything changes.
+
+        Raises:
+            PipelineError: ``ConfigError`` / ``InputError`` naming the table and key.
+        """
 
     def units(self, project: Project, params: Any) -> list[Unit]:
         """The units of work for this project (cheap: no heavy imports, no file reads)."""

@@ -87,7 +87,8 @@ def test_input_change_and_code_change_explained(proj: Path, tmp_path: Path) -> N
     st = {r["unit"]: r for r in json.loads(invoke(proj, "status", "--json").stdout)}
     assert st["toy_a/a"]["reasons"] == ["input recordings/a.txt changed"]
     assert not st["toy_a/b"]["stale"]
-    assert st["toy_b/all"]["stale"]
+    # toy_b runs only if toy_a/a's new output differs: pending, not (yet) stale
+    assert not st["toy_b/all"]["stale"] and st["toy_b/all"]["state"] == "pending"
     # code change: a manifest recorded with a different code file hash
     invoke(proj, "run", "all")
     m = proj / "manifests" / "toy_a" / "b.json"

@@ -132,8 +132,6 @@ class IngestStage(Stage):
 
     name = "ingest"
     params_cls = Params
-    code = ("stages.ingest", "stages.common.se3", "stages.common.ceiling",
-            "stages.instances.model")
     upstream = ()
 
     def units(self, project: Project, params: Params) -> list[Unit]:

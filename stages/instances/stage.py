@@ -39,7 +39,6 @@ class InstancesStage(Stage):
 
     name = "instances"
     params_cls = Params
-    code = ("stages.instances", "stages.common")
     upstream = ()
 
     def units(self, project: Project, params: Params) -> list[Unit]:

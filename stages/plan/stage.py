@@ -72,7 +72,6 @@ class PlanStage(Stage):
 
     name = "plan"
     params_cls = Params
-    code = ("stages.plan", "stages.common", "stages.segment.transfer")
     upstream = ("segment", "instances")
 
     def units(self, project: Project, params: Params) -> list[Unit]:

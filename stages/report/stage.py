@@ -20,7 +20,6 @@ TABLES = ("table1.md", "table1.csv", "summary.csv", "placements.csv", "placement
 class ReportStage(Stage):
     name = "report"
     params_cls = Params
-    code = ("stages.report",)
     upstream = ("instances", "plan", "simulate")
 
     def units(self, project: Project, params: Params) -> list[Unit]:

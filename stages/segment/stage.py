@@ -153,7 +153,6 @@ class SegmentStage(Stage):
 
     name = "segment"
     params_cls = Params
-    code = ("stages.segment", "stages.common.se3", "stages.common.screw")
     upstream = ("ingest",)
 
     def units(self, project: Project, params: Params) -> list[Unit]:

@@ -63,7 +63,6 @@ class SimulateStage(Stage):
 
     name = "simulate"
     params_cls = Params
-    code = ("stages.simulate", "stages.common")
     upstream = ("instances", "plan")
 
     def units(self, project: Project, params: Params) -> list[Unit]:
