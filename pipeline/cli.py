@@ -52,6 +52,22 @@ class _Group(click.Group):
         except PipelineError as exc:
             verbose = ctx.obj.verbose if isinstance(ctx.obj, _Ctx) else 0
             _fail(exc, verbose)
+        except OSError as exc:  # the machine refused (read-only, full, permission): one line
+            from pipeline.errors import os_fault
+
+            verbose = ctx.obj.verbose if isinstance(ctx.obj, _Ctx) else 0
+            _fail(os_fault(exc), verbose)
+
+
+def _check_range(option: str, value: float | None, low: float, high: float = float("inf")
+                 ) -> None:
+    """Refuse an option value outside ``[low, high]`` (or not finite) with one line."""
+    import math
+
+    if value is not None and not (math.isfinite(value) or value == high == float("inf")) \
+            or value is not None and not low <= value <= high:
+        hi = "" if high == float("inf") else f" and <= {high:g}"
+        raise PipelineError(f"{option}: {value!r} is out of range (must be >= {low:g}{hi})")
 
 
 @click.group(cls=_Group)
@@ -97,6 +113,8 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
 
     from pipeline import logs, runner
 
+    _check_range("-j/--jobs", jobs, 1, 4096)
+    _check_range("--wait", wait_s, 0)
     root = obj.root
     console = _console()
     run_id = logs.new_run_id()
@@ -219,21 +237,31 @@ def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
 
 @cli.command("view")
 @click.argument("unit", required=False)
+@click.option("--suite", default=None,
+              help="Suite whose units to search first (default: every suite, default first).")
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
+@click.option("--open", "open_browser", is_flag=True, help="With --web: also open a browser.")
 @click.option("--print-only", is_flag=True, help="Print the command instead of running it.")
 @click.option("--timeline", default=None, help="Timeline to focus (e.g. sim_time, plan_step).")
 @click.option("--at", type=float, default=None, help="Position on --timeline to open at.")
 @click.pass_obj
-def view_cmd(obj: _Ctx, unit: str | None, web: bool, print_only: bool, timeline: str | None,
-             at: float | None) -> None:
-    """Open a unit's Rerun recordings together (all stages of its chain)."""
+def view_cmd(obj: _Ctx, unit: str | None, suite: str | None, web: bool, open_browser: bool,
+             print_only: bool, timeline: str | None, at: float | None) -> None:
+    """Open a unit's Rerun recordings together (all stages of its chain).
+
+    Rerun's usage analytics are off for the viewer started here (see README, "Rerun").
+    """
     from pipeline import view
 
-    cmd = view.command(obj.root, unit, web, timeline, at)
+    if at is not None:
+        _check_range("--at", at, 0, view.MAX_AT_S)
+        if timeline is None:
+            raise PipelineError("--at needs --timeline (e.g. --timeline sim_time)")
+    cmd = view.command(obj.root, unit, web, timeline, at, suite=suite, open_browser=open_browser)
     if print_only:
         click.echo(" ".join(cmd))
         return
-    view.launch(cmd)
+    sys.exit(view.launch(cmd, obj.root))
 
 
 @cli.command("audit")

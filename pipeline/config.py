@@ -123,6 +123,30 @@ def select_suite(cfg: Mapping[str, Any], suite: str | None) -> tuple[str, tuple[
     return name, tuple(expand_suite(suites[name], f"[suites.{name}]"))
 
 
+#: Folder of the recordings activities name (``recordings/<name>/``).
+RECORDINGS_DIR = "recordings"
+
+
+def check_recordings(root: Path, suite: str, activities: Sequence[Mapping[str, Any]]) -> None:
+    """Every activity's ``recording`` names a folder under ``recordings/`` (in a project that
+    has that folder; stages registered without ingest may run on others).
+
+    Raises:
+        ConfigError: naming the suite, the activity and the recordings that exist.
+    """
+    rec_dir = root / RECORDINGS_DIR
+    if not rec_dir.is_dir():
+        return
+    for i, act in enumerate(activities):
+        rec = act.get("recording")
+        if not isinstance(rec, str) or not rec or "/" in rec or rec in (".", "..") \
+                or not (rec_dir / rec).is_dir():
+            have = sorted(p.name for p in rec_dir.iterdir() if p.is_dir())
+            raise ConfigError(f"{root / CONFIG_NAME}: [suites.{suite}] activity {i} "
+                              f"({act.get('name')}): recording {rec!r} is not a folder in "
+                              f"{RECORDINGS_DIR}/; recordings: {have}")
+
+
 def build_params(params_cls: type, section: Mapping[str, Any] | None, where: str) -> Any:
     """Instantiate a frozen Params dataclass from a config table, checking keys and types."""
     section = dict(section or {})

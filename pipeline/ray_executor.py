@@ -64,9 +64,10 @@ _UNIT_LOG = "unit-log.jsonl"
 def code_fingerprint(modules: Iterable[str]) -> str:
     """Hash of the source files of ``modules``, independent of where they are installed.
 
-    The files are those of the cache's code hash (:func:`pipeline.cache.code_hashes`); each is
-    keyed by its module and its path inside the package, so a checkout at ``/opt/x`` and one at
-    ``/home/y`` of the same commit agree.
+    The files are those of the cache's code hash (:func:`pipeline.cache.code_hashes`: the
+    modules, whole packages for package names, and their project imports); each is keyed by its
+    path inside its top-level package, so a checkout at ``/opt/x`` and one at ``/home/y`` of the
+    same commit agree.
 
     Args:
         modules: importable packages/modules, e.g. ``Stage.code``.
@@ -97,7 +98,7 @@ def environment(stage_name: str) -> dict[str, Any]:
     stages = {s.name: s for s in load_stages()}
     if stage_name not in stages:
         raise KeyError(f"stage {stage_name!r} is not registered (stages: {sorted(stages)})")
-    return {"code": code_fingerprint(stages[stage_name].code),
+    return {"code": cache.code_hash(cache.stage_code_hashes(stages[stage_name])),
             "python": f"{sys.version_info[0]}.{sys.version_info[1]}",
             "libs": dict(cache.library_versions())}
 

@@ -99,6 +99,7 @@ def load_project(root: Path, suite: str | None = None) -> tuple[Project, dict[st
                                     f"{config.CONFIG_NAME}: [stages.{s.name}]")
         for s in stages
     }
+    config.check_recordings(root, suite_name, activities)
     project = Project(root=root, config=cfg, suite=suite_name, activities=activities)
     return project, params
 
@@ -124,6 +125,12 @@ def build_graph(project: Project, params: Mapping[str, Any]) -> Graph:
                 if o in producer:
                     raise ConfigError(f"{o} is written by both {producer[o]} and {n.id}")
                 producer[o] = n.id
+    for n in nodes.values():  # an input nobody writes must exist now, not fail mid-run
+        for d in n.unit.deps:
+            if d not in producer and not project.path(d).exists():
+                raise ConfigError(f"{project.root / config.CONFIG_NAME}: unit {n.id} reads {d}, "
+                                  "which no unit writes and which does not exist (a misspelled "
+                                  "recording or activity?)")
     return Graph(project, nodes, producer, code)
 
 

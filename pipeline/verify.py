@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import cache
+from pipeline.runner import TMP_MARK
 
 
 def verify(root: Path) -> tuple[list[dict[str, Any]], int]:
@@ -16,12 +17,22 @@ def verify(root: Path) -> tuple[list[dict[str, Any]], int]:
     mdir = root / "manifests"
     for mpath in sorted(mdir.rglob("*.json")) if mdir.exists() else []:
         rel_m = mpath.relative_to(root).as_posix()
+        if TMP_MARK in mpath.name:
+            continue  # a temporary of a killed run (the next run removes it)
         try:
             m = json.loads(mpath.read_text())
-            outs = {**m["outs"], **m.get("stats", {}).get("leaves", {})}
-        except (ValueError, KeyError, TypeError) as exc:
+        except ValueError as exc:
             problems.append({"kind": "corrupt", "path": rel_m, "detail": f"manifest: {exc}"})
             continue
+        except OSError as exc:
+            problems.append({"kind": "corrupt", "path": rel_m,
+                             "detail": f"manifest unreadable: {exc.strerror}"})
+            continue
+        why = cache.manifest_problem(m)
+        if why is not None:
+            problems.append({"kind": "corrupt", "path": rel_m, "detail": f"manifest: {why}"})
+            continue
+        outs = {**m["outs"], **m["stats"].get("leaves", {})}
         for rel, rec in sorted(outs.items()):
             checked += 1
             p = root / rel

@@ -1,33 +1,78 @@
-"""``pipeline view``: open a unit's Rerun recordings together."""
+"""``pipeline view``: open a unit's Rerun recordings together.
+
+The viewer runs with Rerun's usage analytics off: its config and data folders are a
+project-local pair under ``outputs/.rerun-home/`` where ``rerun analytics disable`` has been
+run, so the user's own Rerun config is never touched. ``PIPELINE_RERUN_ANALYTICS=1`` starts it
+with the user's environment instead (their own analytics setting applies). The pipeline's own
+Rerun SDK use only writes ``.rrd`` files (no network sink).
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 from pipeline.errors import PipelineError
 
+#: Largest ``--at`` accepted [s]: Rerun's duration timelines are int64 nanoseconds.
+MAX_AT_S = 9.0e9
+#: Environment variable that lets the viewer use the user's Rerun config (analytics as set
+#: there) instead of the project-local one with analytics off.
+ANALYTICS_ENV = "PIPELINE_RERUN_ANALYTICS"
+#: Seconds to wait for the viewer after each of SIGINT, SIGTERM before the next signal.
+STOP_GRACE_S = 3.0
 
-def rrd_files(root: Path, unit: str | None) -> list[Path]:
-    """The existing ``.rrd`` outputs of ``unit``'s chain (all of them when ``unit`` is None)."""
-    from pipeline import runner
 
-    project, params = runner.load_project(root)
-    graph = runner.build_graph(project, params)
-    if unit is None:
-        ids = list(graph.nodes)
+def _graphs(root: Path, suite: str | None) -> list[object]:
+    """The unit graphs to search: ``suite`` only, or the default suite then every other."""
+    from pipeline import config, runner
+
+    if suite is not None:
+        names = [suite]
     else:
-        hits = [n for n, node in graph.nodes.items()
-                if node.unit.unit_id == unit or node.unit.unit_id.startswith(unit + "/")
-                or n == unit]
+        cfg = config.load(root)
+        default = cfg.get("project", {}).get("default_suite", "default")
+        names = [default, *sorted(n for n in cfg.get("suites", {}) if n != default)]
+    out = []
+    for name in names:
+        project, params = runner.load_project(root, name)
+        out.append(runner.build_graph(project, params))
+    return out
+
+
+def rrd_files(root: Path, unit: str | None, suite: str | None = None) -> list[Path]:
+    """The existing ``.rrd`` outputs of ``unit``'s chain (all of them when ``unit`` is None).
+
+    Without ``suite`` the unit is looked up in the default suite, then in every other suite
+    (activity names map to one output folder whichever suite names them), so the commands
+    ``pipeline audit`` prints work for any suite.
+    """
+    graphs = _graphs(root, suite)
+    graph = graphs[0]
+    if unit is None:
+        ids = list(graph.nodes)  # type: ignore[attr-defined]
+    else:
+        hits: list[str] = []
+        for graph in graphs:
+            hits = [n for n, node in graph.nodes.items()  # type: ignore[attr-defined]
+                    if node.unit.unit_id == unit or node.unit.unit_id.startswith(unit + "/")
+                    or n == unit]
+            if hits:
+                break
         if not hits:
-            units = sorted({node.unit.unit_id for node in graph.nodes.values()})
-            raise PipelineError(f"unknown unit {unit!r}; units: {', '.join(units[:30])}")
-        ids = graph.closure(hits)
-    files = [root / o for n in ids for o in graph.nodes[n].unit.outs if o.endswith(".rrd")]
+            units = sorted({node.unit.unit_id for g in graphs
+                            for node in g.nodes.values()})  # type: ignore[attr-defined]
+            where = f"suite {suite!r}" if suite else "any suite"
+            raise PipelineError(f"unknown unit {unit!r} in {where}; units: "
+                                f"{', '.join(units[:30])}")
+        ids = graph.closure(hits)  # type: ignore[attr-defined]
+    files = [root / o for n in ids for o in graph.nodes[n].unit.outs  # type: ignore[attr-defined]
+             if o.endswith(".rrd")]
     files = [f for f in files if f.exists()]
     if not files:
         raise PipelineError(f"no Rerun recordings for {unit or 'this project'} yet: "
@@ -59,20 +104,63 @@ def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.
 
 
 def command(root: Path, unit: str | None, web: bool, timeline: str | None = None,
-            at: float | None = None) -> list[str]:
-    """The ``rerun`` command line that opens the files (web viewer bound to 127.0.0.1)."""
+            at: float | None = None, *, suite: str | None = None,
+            open_browser: bool = False) -> list[str]:
+    """The ``rerun`` command line that opens the files.
+
+    ``web`` serves the web viewer on 127.0.0.1 (``--serve-web``: no browser is opened unless
+    ``open_browser``, which uses ``--web-viewer``).
+    """
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    files = [str(f) for f in rrd_files(root, unit)]
+    files = [str(f) for f in rrd_files(root, unit, suite)]
     if timeline is not None and at is not None:
         files.append(str(focus_blueprint(root, timeline, at)))
     if web:
-        return [exe, "--web-viewer", "--bind", "127.0.0.1", *files]
+        return [exe, "--web-viewer" if open_browser else "--serve-web", "--bind", "127.0.0.1",
+                *files]
     return [exe, *files]
 
 
-def launch(cmd: list[str]) -> None:
-    """Run the viewer in the foreground (Ctrl-C ends it)."""
-    env = dict(os.environ)
+def viewer_env(root: Path, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment the viewer runs in: Rerun analytics off (see the module docstring)."""
+    env = dict(os.environ if base is None else base)
+    if env.get(ANALYTICS_ENV, "") not in ("", "0"):
+        return env
+    home = root / "outputs" / ".rerun-home"
+    env["XDG_CONFIG_HOME"] = str(home / "config")
+    env["XDG_DATA_HOME"] = str(home / "data")
+    cfg = home / "config" / "rerun" / "analytics.json"
+    if not _analytics_off(cfg):
+        exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+        try:
+            subprocess.run([exe, "analytics", "disable"], env=env, check=False, timeout=30,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        except (OSError, subprocess.SubprocessError):
+            pass
+        if not _analytics_off(cfg):  # no CLI: write the file it would have written
+            cfg.parent.mkdir(parents=True, exist_ok=True)
+            cfg.write_text(json.dumps({"analytics_enabled": False, "analytics_id": "",
+                                       "metadata": {}}))
+    return env
+
+
+def _analytics_off(cfg: Path) -> bool:
+    try:
+        return json.loads(cfg.read_text()).get("analytics_enabled") is False
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def launch(cmd: list[str], root: Path | None = None) -> int:
+    """Run the viewer in the foreground; Ctrl-C (SIGINT) or SIGTERM stops it.
+
+    The viewer gets SIGINT, then SIGTERM, then SIGKILL, :data:`STOP_GRACE_S` apart, so it
+    never outlives the command.
+
+    Returns:
+        The exit code for the command (130 after Ctrl-C).
+    """
+    env = viewer_env(root) if root is not None else dict(os.environ)
     try:
         from stages.common.panda_assets import ros_package_path
 
@@ -80,6 +168,33 @@ def launch(cmd: list[str]) -> None:
     except Exception:  # noqa: BLE001 - meshes are optional for viewing
         pass
     try:
-        subprocess.run(cmd, env=env, check=False)
+        proc = subprocess.Popen(cmd, env=env)
     except FileNotFoundError:
         raise PipelineError("the `rerun` viewer is not installed: pip install -e .") from None
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        _stop(proc)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        if proc.poll() is None:
+            _stop(proc)
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        try:
+            proc.send_signal(sig)
+            proc.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            continue
+        except OSError:
+            return

@@ -41,6 +41,14 @@ class InstancesStage(Stage):
     params_cls = Params
     upstream = ()
 
+    def validate(self, project: Project, params: Params) -> None:
+        """Parse every ``[layouts.*]`` table and the selected suite's base tables (unknown or
+        mistyped keys fail here, before the runner touches anything)."""
+        for name, table in project.config.get("layouts", {}).items():
+            parse_layout(name, table, params)
+        for act in project.activities:
+            parse_base(str(act["name"]), act.get("base"))
+
     def units(self, project: Project, params: Params) -> list[Unit]:
         layouts = project.config.get("layouts", {})
         units = []
