@@ -12,7 +12,13 @@ from typing import Any
 from pipeline.stage import Project, Stage, Unit, UnitIO
 from stages.report.params import Params
 
-FIGURES = ("bricks_per_layout.png", "placement_errors.png", "joint_margins.png", "plan_time.png")
+FIGURES = ("bricks_per_layout.png", "placement_errors.png", "joint_margins.png")
+#: Wall-clock planning times (from the plan stage's ``.timing.json`` leaves): leaf outputs
+#: (``.timing.`` in the name: recorded under the manifest's stats, never hashed into a key),
+#: kept out of every deterministic output (tables, HTML, MCAP).
+TIMING = ("plan_time.timing.png", "plan_time.timing.csv")
+#: Columns that hold wall-clock measurements (only in :data:`TIMING` files).
+WALL_CLOCK_COLUMNS = ("plan_time_s",)
 TABLES = ("table1.md", "table1.csv", "summary.csv", "placements.csv", "placements.parquet",
           "audit.json", "index.html", "report.mcap", "report.rrd")
 
@@ -37,7 +43,8 @@ class ReportStage(Stage):
         base = f"outputs/report/{project.suite}"
         spec = {"suite": project.suite, "activities": [dict(a) for a in project.activities]}
         return [Unit(project.suite, deps=tuple(deps),
-                     outs=tuple(f"{base}/{n}" for n in (*TABLES, *FIGURES)), spec=spec,
+                     outs=tuple(f"{base}/{n}" for n in (*TABLES, *FIGURES, *TIMING)),
+                     spec=spec,
                      recording_id=f"report_{project.suite}")]
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
@@ -46,7 +53,7 @@ class ReportStage(Stage):
         from stages.report.load import load_placements
 
         base = f"outputs/report/{unit.unit_id}"
-        out = {n: io.out(f"{base}/{n}") for n in (*TABLES, *FIGURES)}
+        out = {n: io.out(f"{base}/{n}") for n in (*TABLES, *FIGURES, *TIMING)}
         activities = unit.spec["activities"]
         df, series = load_placements(io.project.root, activities)
         summary = core.activity_summary(df)
@@ -59,15 +66,18 @@ class ReportStage(Stage):
         out["table1.md"].write_text(md_full)
         t1.to_csv(out["table1.csv"], index=False)
         summary.to_csv(out["summary.csv"], index=False)
-        df.to_csv(out["placements.csv"], index=False)
-        df.to_parquet(out["placements.parquet"], index=False)
+        data = df.drop(columns=[c for c in WALL_CLOCK_COLUMNS if c in df.columns])
+        data.to_csv(out["placements.csv"], index=False)
+        data.to_parquet(out["placements.parquet"], index=False)
+        keys = [c for c in ("activity", "planner", "instance") if c in df.columns]
+        df[[*keys, *WALL_CLOCK_COLUMNS]].to_csv(out["plan_time.timing.csv"], index=False)
         rows = audit_rows(df)
         out["audit.json"].write_text(json.dumps(rows, indent=1, default=str) + "\n")
         figures.bricks_per_layout(summary, out["bricks_per_layout.png"])
         figures.placement_errors(df, out["placement_errors.png"], params.pos_tol_m,
                                  params.yaw_tol_deg)
         figures.joint_margins(series, out["joint_margins.png"])
-        figures.plan_time(df, out["plan_time.png"])
+        figures.plan_time(df, out["plan_time.timing.png"])
         figs = {n: out[n] for n in FIGURES}
         out["index.html"].write_text(html.page(params.title, md, diffs, figs, summary, rows))
         _write_mcap(out["report.mcap"], io.meta, summary, t1, rows)

@@ -121,8 +121,9 @@ class SimulateStage(Stage):
                   for s in ("success", "failure", "not_attempted")}
         return {"kind": run.kind, "placements": len(run.results), **counts,
                 "sim_time_s": round(run.sim_time_s, 3),
-                "real_time_factor": round(run.sim_time_s / run.wall_time_s, 2)
-                if run.wall_time_s > 0 else None}
+                # wall-clock: the runner moves "stats" to the manifest's stats (not compared)
+                "stats": {"real_time_factor": round(run.sim_time_s / run.wall_time_s, 2)
+                          if run.wall_time_s > 0 else None}}
 
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
         from stages.simulate.io import read_results
