@@ -73,26 +73,46 @@ def new_run_id() -> str:
     return _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + f"-{os.getpid()}"
 
 
+#: Third-party loggers kept off the console unless ``-v``.
+QUIET_LIBS = ("foxglove", "foxglove_py")
+#: ``extra`` flag of a record the command reports itself as its one-line error (an
+#: environment fault): kept in the log file, not repeated on the console.
+REPORTED = "reported"
+
+
+def _not_reported_elsewhere(record: logging.LogRecord) -> bool:
+    return not getattr(record, REPORTED, False)
+
+
 def setup(log_file: Path | None, verbose: int, console: Any | None = None) -> None:
-    """Configure the ``pipeline`` and ``stages`` loggers (idempotent per process)."""
+    """Configure the ``pipeline`` and ``stages`` loggers (idempotent per process).
+
+    Library loggers in :data:`QUIET_LIBS` (the MCAP writer reports a failed write once more
+    while closing) go to the log file only, and to the console with ``-v``: the command's
+    own one-line error says what went wrong.
+    """
     level = logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
-    for name in ("pipeline", "stages"):
+    for name in ("pipeline", "stages", *QUIET_LIBS):
         lg = logging.getLogger(name)
         for h in list(lg.handlers):
             lg.removeHandler(h)
             h.close()
         lg.setLevel(logging.DEBUG)
         lg.propagate = False
-        if console is not None:
+        if name in QUIET_LIBS and not verbose:
+            pass
+        elif console is not None:
             from rich.logging import RichHandler
 
             rh = RichHandler(console=console, show_path=False, rich_tracebacks=verbose > 0)
             rh.setLevel(level)
+            rh.addFilter(_not_reported_elsewhere)
             lg.addHandler(rh)
         else:
             sh = logging.StreamHandler()
             sh.setLevel(level)
             sh.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+            sh.addFilter(_not_reported_elsewhere)
             lg.addHandler(sh)
         if log_file is not None:
             jh = JsonLinesHandler(log_file)

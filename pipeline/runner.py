@@ -351,7 +351,7 @@ def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,
         _discard(tmp)
         if fault is not None:
             kind, path, msg = fault
-            io.log.error("%s", msg)
+            io.log.error("%s", msg, extra={logs.REPORTED: True})
             return UnitResult(nid, False, error=msg, duration_s=time.perf_counter() - t0,
                               fault=kind, fault_path=path, written=written)
         io.log.error("unit failed: %s", exc, exc_info=True)
@@ -617,7 +617,8 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                 if res.fault and not fault:
                     fault = res.error
                 failed.add(nid)
-                log.error("%s failed: %s", nid, res.error)
+                log.error("%s failed: %s", nid, res.error,
+                          extra={logs.REPORTED: True} if res.fault else None)
             report.ran.append(res)
             tick()
     if fault:
@@ -635,9 +636,11 @@ def _commit(graph: Graph, node: Node, parts: cache.KeyParts, res: UnitResult,
     root = graph.project.root
     outs: dict[str, tuple[str, int]] = {}
     mpath = cache.manifest_path(root, node.stage.name, node.unit.unit_id)
+    current = mpath.parent
     try:
         for rel in node.unit.outs:
             src = Path(res.tmp[rel])
+            current = root / rel
             sha = cache.sha256_file(src)
             size = src.stat().st_size
             final = root / rel
@@ -648,7 +651,8 @@ def _commit(graph: Graph, node: Node, parts: cache.KeyParts, res: UnitResult,
             outs[rel] = (sha, size)
         summary = {k: v for k, v in res.summary.items() if k != "traceback"}
         manifest = cache.build_manifest(parts, outs, summary, res.duration_s)
+        current = mpath
         cache.write_json_atomic(mpath, manifest)
     except OSError as exc:
         _discard({k: Path(v) for k, v in res.tmp.items()})
-        raise os_fault(exc, needed_bytes=needed) from None
+        raise os_fault(exc, exc.filename or current, needed_bytes=needed) from None
