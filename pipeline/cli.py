@@ -52,6 +52,22 @@ class _Group(click.Group):
         except PipelineError as exc:
             verbose = ctx.obj.verbose if isinstance(ctx.obj, _Ctx) else 0
             _fail(exc, verbose)
+        except OSError as exc:  # the machine refused (read-only, full, permission): one line
+            from pipeline.errors import os_fault
+
+            verbose = ctx.obj.verbose if isinstance(ctx.obj, _Ctx) else 0
+            _fail(os_fault(exc), verbose)
+
+
+def _check_range(option: str, value: float | None, low: float, high: float = float("inf")
+                 ) -> None:
+    """Refuse an option value outside ``[low, high]`` (or not finite) with one line."""
+    import math
+
+    if value is not None and not (math.isfinite(value) or value == high == float("inf")) \
+            or value is not None and not low <= value <= high:
+        hi = "" if high == float("inf") else f" and <= {high:g}"
+        raise PipelineError(f"{option}: {value!r} is out of range (must be >= {low:g}{hi})")
 
 
 def _stage_names() -> str:
@@ -117,6 +133,8 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
     from pipeline import logs, runner
     from pipeline.progress import RunProgress
 
+    _check_range("-j/--jobs", jobs, 1, 4096)
+    _check_range("--wait", wait_s, 0)
     root = obj.root
     console = _console()
     run_id = logs.new_run_id()
@@ -135,6 +153,7 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
                  "duration_s": round(r.duration_s, 3)} for r in rep.ran],
         "up_to_date": rep.skipped_fresh,
         ("would_run" if dry_run else "skipped_upstream_failed"): rep.blocked,
+        **({"may_run": rep.pending} if dry_run else {}),
         "elapsed_s": round(elapsed, 3),
         "log": None if dry_run else str(log_file.relative_to(root)),
     }
@@ -143,7 +162,10 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
     elif dry_run:
         for n in rep.blocked:
             click.echo(f"would run  {n}")
-        click.echo(f"{len(rep.blocked)} to run, {len(rep.skipped_fresh)} up to date")
+        for n in rep.pending:
+            click.echo(f"may run    {n}  (if an upstream unit's outputs change)")
+        click.echo(f"{len(rep.blocked)} to run, {len(rep.pending)} pending upstream, "
+                   f"{len(rep.skipped_fresh)} up to date")
     else:
         click.echo(_run_summary(root, suite, rep, elapsed, out["log"]))
     if rep.failed or rep.blocked and not dry_run:
@@ -204,11 +226,12 @@ def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
     graph = runner.build_graph(project, params)
     st = runner.evaluate(graph, list(graph.nodes), runner._load_hashcache(root))
     if as_json:
-        rows = [{"unit": n, "stale": s.stale, "reasons": s.reasons} for n, s in st.items()]
+        rows = [{"unit": n, "stale": s.stale, "state": s.state, "reasons": s.reasons}
+                for n, s in st.items()]
         click.echo(json.dumps(rows, indent=1))
         return
     for n, s in st.items():
-        state = "stale     " if s.stale else "up-to-date"
+        state = f"{s.state:10s}"
         click.echo(f"{state} {n}{_short_reasons(s.reasons)}")
 
 
@@ -290,25 +313,33 @@ def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
              epilog="Examples: `pipeline view brick_demo_1` (a recording); `pipeline view "
                     "wall_l1-brick_demo_1 --timeline sim_time --at 12.5`; `--web` for a browser.")
 @click.argument("unit", required=False)
+@click.option("--suite", default=None,
+              help="Suite whose units to search first (default: every suite, default first).")
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
+@click.option("--open", "open_browser", is_flag=True, help="With --web: also open a browser.")
 @click.option("--print-only", is_flag=True, help="Print the command instead of running it.")
 @click.option("--timeline", default=None, help="Timeline to focus (e.g. sim_time, plan_step).")
 @click.option("--at", type=float, default=None, help="Position on --timeline to open at.")
 @click.pass_obj
-def view_cmd(obj: _Ctx, unit: str | None, web: bool, print_only: bool, timeline: str | None,
-             at: float | None) -> None:
+def view_cmd(obj: _Ctx, unit: str | None, suite: str | None, web: bool, open_browser: bool,
+             print_only: bool, timeline: str | None, at: float | None) -> None:
     """Open UNIT's Rerun recordings together (all stages of its chain).
 
     UNIT is a recording name (ingest, segment) or an activity name (instances, plan,
     simulate), as `pipeline status` lists them; without it, the first activity of the suite.
+    Rerun's usage analytics are off for the viewer started here (see README, "Rerun").
     """
     from pipeline import view
 
-    cmd = view.command(obj.root, unit, web, timeline, at)
+    if at is not None:
+        _check_range("--at", at, 0, view.MAX_AT_S)
+        if timeline is None:
+            raise PipelineError("--at needs --timeline (e.g. --timeline sim_time)")
+    cmd = view.command(obj.root, unit, web, timeline, at, suite=suite, open_browser=open_browser)
     if print_only:
         click.echo(" ".join(cmd))
         return
-    view.launch(cmd)
+    sys.exit(view.launch(cmd, obj.root))
 
 
 @cli.command("audit", short_help="Failed placements grouped by cause, with how to see each.")

@@ -21,12 +21,14 @@ class JsonLinesHandler(logging.Handler):
     """Appends one JSON object per record; each line is one ``write`` (safe across processes)."""
 
     def __init__(self, path: Path) -> None:
-        super().__init__()
         path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        super().__init__()  # registered for logging.shutdown only once the file is open
         self.path = path
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
 
     def emit(self, record: logging.LogRecord) -> None:
+        if self._fd is None:
+            return
         try:
             fields = {k: v for k, v in vars(record).items()
                       if k not in _STD_ATTRS and k not in ("stage", "unit")
@@ -48,10 +50,13 @@ class JsonLinesHandler(logging.Handler):
             self.handleError(record)
 
     def close(self) -> None:
-        try:
-            os.close(self._fd)
-        except OSError:
-            pass
+        fd = getattr(self, "_fd", None)  # None: the file could not be opened
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+            self._fd = None
         super().close()
 
 
@@ -68,27 +73,47 @@ def new_run_id() -> str:
     return _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S") + f"-{os.getpid()}"
 
 
+#: Third-party loggers kept off the console unless ``-v``.
+QUIET_LIBS = ("foxglove", "foxglove_py")
+#: ``extra`` flag of a record the command reports itself as its one-line error (an
+#: environment fault): kept in the log file, not repeated on the console.
+REPORTED = "reported"
+
+
+def _not_reported_elsewhere(record: logging.LogRecord) -> bool:
+    return not getattr(record, REPORTED, False)
+
+
 def setup(log_file: Path | None, verbose: int, console: Any | None = None) -> None:
-    """Configure the ``pipeline`` and ``stages`` loggers (idempotent per process)."""
+    """Configure the ``pipeline`` and ``stages`` loggers (idempotent per process).
+
+    Library loggers in :data:`QUIET_LIBS` (the MCAP writer reports a failed write once more
+    while closing) go to the log file only, and to the console with ``-v``: the command's
+    own one-line error says what went wrong.
+    """
     level = logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
-    for name in ("pipeline", "stages"):
+    for name in ("pipeline", "stages", *QUIET_LIBS):
         lg = logging.getLogger(name)
         for h in list(lg.handlers):
             lg.removeHandler(h)
             h.close()
         lg.setLevel(logging.DEBUG)
         lg.propagate = False
-        if console is not None:
+        if name in QUIET_LIBS and not verbose:
+            pass
+        elif console is not None:
             from rich.logging import RichHandler
 
             rh = RichHandler(console=console, show_path=False, rich_tracebacks=verbose > 0)
             rh.setLevel(level)
             rh.setFormatter(UnitFormatter("%(message)s"))
+            rh.addFilter(_not_reported_elsewhere)
             lg.addHandler(rh)
         else:
             sh = logging.StreamHandler()
             sh.setLevel(level)
             sh.setFormatter(UnitFormatter("%(levelname)s %(message)s"))
+            sh.addFilter(_not_reported_elsewhere)
             lg.addHandler(sh)
         if log_file is not None:
             jh = JsonLinesHandler(log_file)
