@@ -35,7 +35,7 @@ MANIFEST_VERSION = 1
 #: Distributions whose versions shape outputs (part of every key).
 VERSIONED_LIBS = (
     "numpy", "scipy", "pin", "example-robot-data", "pybullet", "mcap", "foxglove-sdk",
-    "rerun-sdk", "toppra", "numba",
+    "rerun-sdk", "toppra", "numba", "llvmlite", "coal", "pandas", "pyarrow", "matplotlib",
 )
 _CHUNK = 1 << 20
 

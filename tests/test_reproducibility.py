@@ -94,3 +94,27 @@ def test_smoke_results_survive_another_machine_and_one_ulp(smoke_reference: Path
         assert (pa[col].notna() == pb[col].notna()).all(), col
         diff = (pa.loc[both, col] - pb.loc[both, col]).abs()
         assert (diff <= tol).all(), (col, diff.max())
+
+
+def test_every_library_that_shapes_outputs_is_pinned_and_installed_at_its_pin() -> None:
+    """constraints.txt (used by both README install commands) locks each library that is part
+    of the cache key, and this environment runs exactly those builds."""
+    from importlib import metadata
+
+    from pipeline.cache import VERSIONED_LIBS
+
+    root = Path(__file__).resolve().parents[1]
+    pins = {}
+    for line in (root / "constraints.txt").read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            assert version, f"constraints.txt: {line!r} is not an exact pin"
+            pins[name.strip().lower()] = version.strip()
+    missing = [n for n in VERSIONED_LIBS if n.lower() not in pins]
+    assert missing == [], f"not pinned in constraints.txt: {missing}"
+    off = {n: (metadata.version(n), pins[n.lower()]) for n in VERSIONED_LIBS
+           if metadata.version(n) != pins[n.lower()]}
+    assert off == {}, f"installed != pinned (reinstall with README command 2): {off}"
+    readme = (root / "README.md").read_text()
+    assert readme.count("-c constraints.txt") >= 2
