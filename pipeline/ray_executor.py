@@ -30,6 +30,7 @@ import pickle
 import queue
 import shutil
 import socket
+import subprocess
 import sys
 import tempfile
 import threading
@@ -265,6 +266,90 @@ def _connect(address: str | None, jobs: int) -> None:
         raise PipelineError(f"cannot start or join {where}: {msg}") from None
 
 
+# ----------------------------------------------------------------------------- fate sharing
+#: Environment variable marking every process of a local Ray instance a driver starts (Ray
+#: passes its environment on to the head processes, agents and workers).
+FATE_ENV = "CONSTRUCTION_PIPELINE_RAY_OWNER"
+#: The sentinel: while its driver lives it records, twice a second, the processes carrying the
+#: driver's :data:`FATE_ENV` token and their descendants (Ray's agents rename themselves, which
+#: hides their environment, but they are the raylet's children). On EOF on stdin (the driver
+#: gone, however it died) it SIGKILLs every recorded process still alive (same start time, so
+#: never a reused pid) and every current token holder. ``stop`` on stdin first means a clean
+#: shutdown (``ray.shutdown`` did the work): it exits without killing anything.
+_SENTINEL = r"""
+import os, select, signal, sys
+from pathlib import Path
+
+mark = sys.argv[1].encode()
+
+def scan():
+    stat, kids, marked = {}, {}, []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            f = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            pid = int(d.name)
+            stat[pid] = f[19]
+            kids.setdefault(int(f[1]), []).append(pid)
+            if mark in (d / "environ").read_bytes().split(b"\0"):
+                marked.append(pid)
+        except (OSError, IndexError, ValueError):
+            continue
+    out, stack = {}, list(marked)
+    while stack:
+        p = stack.pop()
+        if p in stat and p not in out:
+            out[p] = stat[p]
+            stack.extend(kids.get(p, []))
+    return out, stat
+
+seen, data = {}, b""
+while True:
+    ready, _, _ = select.select([sys.stdin], [], [], 0.5)
+    if ready:
+        chunk = os.read(sys.stdin.fileno(), 64)
+        data += chunk
+        if not chunk:
+            break
+    seen.update(scan()[0])
+if data.strip() != b"stop":
+    for _ in range(3):  # again, for anything forked meanwhile
+        now, stat = scan()
+        for pid, start in {**seen, **now}.items():
+            if stat.get(pid) == start:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+"""
+
+
+def _start_sentinel() -> subprocess.Popen | None:
+    """Mark this process's environment and start the sentinel, before ``ray.init`` (Linux).
+
+    Ray's processes started by ``ray.init`` outlived a driver killed with SIGKILL (the
+    dashboard and runtime-env agents kept running for minutes); the sentinel, in its own
+    session, kills every process carrying this driver's token when the driver's end of its
+    stdin pipe closes, a kill in the middle of ``ray.init`` included.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    token = f"{os.getpid()}-{os.urandom(8).hex()}"
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", _SENTINEL, f"{FATE_ENV}={token}"],
+                                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True,
+                                close_fds=True, env={k: v for k, v in os.environ.items()
+                                                     if k != FATE_ENV})
+    except OSError as exc:
+        log.warning("no sentinel for the local Ray instance (%s): a killed driver may "
+                    "leave Ray processes behind", exc)
+        return None
+    os.environ[FATE_ENV] = token
+    return proc
+
+
 def _failure(node_id: str, exc: BaseException) -> UnitResult:
     """A per-unit failure for an exception ``ray.get`` raised."""
     rerun = "; rerun to finish it"
@@ -306,9 +391,16 @@ class RayExecutor(Executor):
                  max_retries: int = 0) -> None:
         _ray_messages_to_stderr()
         self._owns_ray = not ray.is_initialized()
+        self._sentinel: subprocess.Popen | None = None
         if self._owns_ray:
             t0 = time.perf_counter()
-            _connect(address, jobs)
+            if not (address or os.environ.get("RAY_ADDRESS")):  # a local instance of ours
+                self._sentinel = _start_sentinel()
+            try:
+                _connect(address, jobs)
+            except BaseException:
+                self._stop_sentinel()
+                raise
             log.info("Ray ready in %.1f s: %s", time.perf_counter() - t0,
                      ray.cluster_resources())
         self._cap = jobs if jobs > 1 else None
@@ -476,3 +568,12 @@ class RayExecutor(Executor):
             self._deps.clear()
         if self._owns_ray and ray.is_initialized():
             ray.shutdown()
+        self._stop_sentinel()
+
+    def _stop_sentinel(self) -> None:
+        """A clean end: tell the sentinel not to kill anything; unmark the environment."""
+        if self._sentinel is not None:
+            with contextlib.suppress(OSError, ValueError, subprocess.SubprocessError):
+                self._sentinel.communicate(b"stop", timeout=10)
+            self._sentinel = None
+            os.environ.pop(FATE_ENV, None)
