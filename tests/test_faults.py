@@ -308,6 +308,43 @@ def test_killing_only_the_driver_kills_its_workers(proj: Path) -> None:
     assert invoke(proj, "verify").exit_code == 0
 
 
+@pytest.mark.slow  # a local Ray instance takes 6-30 s to start
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc (Linux)")
+def test_killing_only_the_driver_stops_its_local_ray_instance(proj: Path) -> None:
+    pytest.importorskip("ray")
+    env = dict(os.environ, TOY_SLEEP_S="1.0")
+    (proj / "pipeline.toml").write_text(TOY_TOML.replace("factor = 2", "factor = 60"))
+    driver = subprocess.Popen([sys.executable, "-m", "pipeline", "--root", str(proj), "run",
+                               "all", "--executor", "ray", "-j", "2"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not [q for q in _descendants(driver.pid) if b"ray::pipeline:" in _cmdline(q)]:
+            assert driver.poll() is None and time.monotonic() < deadline
+            time.sleep(0.2)
+        time.sleep(1.0)  # the sentinel samples the process tree twice a second
+        ray_procs = _descendants(driver.pid)
+        driver.send_signal(signal.SIGKILL)
+        driver.wait()
+        deadline = time.monotonic() + 10
+        while [q for q in ray_procs if _alive(q)] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = [_cmdline(q)[:60] for q in ray_procs if _alive(q)]
+        assert not left, f"Ray processes outlived the driver: {left}"
+    finally:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(driver.pid, signal.SIGKILL)
+    assert not list(proj.rglob("*.tmp-*"))  # the driver writes temporaries only on results
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+    except OSError:
+        return b""
+
+
 # ----------------------------------------------------------------------------- item 4
 MALFORMED = {
     "stats is a string": lambda m: {**m, "stats": "x"},
