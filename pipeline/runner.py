@@ -270,10 +270,11 @@ def preflight(root: Path) -> None:
     """
     for top in ("outputs", "manifests"):
         d = root / top
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise os_fault(exc, d) from None
+        if not d.is_dir():  # created when first needed; its parent must take it
+            if not os.access(root, os.W_OK | os.X_OK):
+                ro = os.statvfs(root).f_flag & os.ST_RDONLY
+                raise os_fault(OSError(errno.EROFS if ro else errno.EACCES, "", str(d)), d)
+            continue
         for folder in (d, *sorted(p for p in d.iterdir() if p.is_dir())):
             probe = folder / f".probe{TMP_MARK}{os.getpid()}"
             try:
@@ -598,7 +599,7 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                 raise RuntimeError(f"cannot schedule {pending}: dependency cycle?")
             continue
         finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
-        for fut in finished:
+        for fut in [f for f in running if f in finished]:  # in submission order
             nid, parts = running.pop(fut)
             try:
                 res = fut.result()

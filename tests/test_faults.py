@@ -458,7 +458,7 @@ def test_full_disk_for_outputs_says_no_space_and_the_size_needed(ran_once: Path)
     p = ran_once
     d = p / "outputs" / "toy_a"
     size_last = json.loads((p / "manifests/toy_a/a.json").read_text())["outs"][
-        "outputs/toy_a/a.mcap"]["size"]
+        "outputs/toy_a/a.mcap"]["size"]  # toy_a/a is the first unit to fail
     q = shlex.quote(str(d))
     r = in_mount_ns(f"mount -t tmpfs -o size=8k none {q}; "
                     f"dd if=/dev/zero of={q}/fill bs=4k count=4 2>/dev/null || true",
