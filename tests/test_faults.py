@@ -599,3 +599,11 @@ def test_ctrl_c_stops_the_viewer(proj: Path, monkeypatch: pytest.MonkeyPatch) ->
     finally:
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(drv.pid, signal.SIGKILL)
+
+
+def test_import_scan_sees_lazy_relative_and_parenthesised_imports(tmp_path: Path) -> None:
+    f = tmp_path / "mod.py"
+    f.write_text("def f():\n    from . import x, y as z\n    import p.q\n"
+                 "from r import (s,\n    t)  # c\nfrom .. import u\n")
+    assert cache._imports_of(str(f), 0, 0, "pkg.sub.mod", False) == (
+        "pkg.sub", "pkg.sub.x", "pkg.sub.y", "p.q", "r", "r.s", "r.t", "pkg", "pkg.u")
