@@ -462,7 +462,7 @@ def test_full_disk_for_outputs_says_no_space_and_the_size_needed(ran_once: Path)
     p = ran_once
     d = p / "outputs" / "toy_a"
     size_last = json.loads((p / "manifests/toy_a/a.json").read_text())["outs"][
-        "outputs/toy_a/a.mcap"]["size"]
+        "outputs/toy_a/a.mcap"]["size"]  # toy_a/a is the first unit to fail
     q = shlex.quote(str(d))
     r = in_mount_ns(f"mount -t tmpfs -o size=8k none {q}; "
                     f"dd if=/dev/zero of={q}/fill bs=4k count=4 2>/dev/null || true",
@@ -603,3 +603,11 @@ def test_ctrl_c_stops_the_viewer(proj: Path, monkeypatch: pytest.MonkeyPatch) ->
     finally:
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(drv.pid, signal.SIGKILL)
+
+
+def test_import_scan_sees_lazy_relative_and_parenthesised_imports(tmp_path: Path) -> None:
+    f = tmp_path / "mod.py"
+    f.write_text("def f():\n    from . import x, y as z\n    import p.q\n"
+                 "from r import (s,\n    t)  # c\nfrom .. import u\n")
+    assert cache._imports_of(str(f), 0, 0, "pkg.sub.mod", False) == (
+        "pkg.sub", "pkg.sub.x", "pkg.sub.y", "p.q", "r", "r.s", "r.t", "pkg", "pkg.u")
