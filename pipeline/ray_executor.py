@@ -59,6 +59,8 @@ CODE_MISMATCH = "worker code differs from the driver's: install the same commit 
 #: Seconds to wait for a TCP connection to ``--address`` before calling it unreachable.
 CONNECT_TIMEOUT_S = 5.0
 _UNIT_LOG = "unit-log.jsonl"
+#: Prefix of a task's private temporary project root.
+_TASK_ROOT_PREFIX = "pipeline-unit-"
 
 
 # ----------------------------------------------------------------------------- environment
@@ -182,7 +184,9 @@ def _unit_task(payload: bytes, driver_env: Mapping[str, Any], env: Mapping[str, 
             nid = f"{driver_env['stage']}/{driver_env['unit']}"
             return (UnitResult(nid, False, error=f"{CODE_MISMATCH} (node {host}: {diff})",
                                user_error=True), {}, b"")
-        root = Path(tempfile.mkdtemp(prefix="pipeline-unit-"))
+        owner = os.environ.get(FATE_ENV)  # set in a local instance's workers: the sentinel's
+        root = Path(tempfile.mkdtemp(prefix=f"{_TASK_ROOT_PREFIX}{owner}-" if owner else
+                                     _TASK_ROOT_PREFIX))
         try:
             for rel, data in zip(dep_rels, dep_bytes, strict=True):
                 p = root / rel
@@ -322,6 +326,9 @@ if data.strip() != b"stop":
                     os.kill(pid, signal.SIGKILL)
                 except OSError:
                     pass
+    import glob, shutil
+    for d in glob.glob(sys.argv[2]):  # the killed tasks' private roots
+        shutil.rmtree(d, ignore_errors=True)
 """
 
 
@@ -336,8 +343,9 @@ def _start_sentinel() -> subprocess.Popen | None:
     if not sys.platform.startswith("linux"):
         return None
     token = f"{os.getpid()}-{os.urandom(8).hex()}"
+    roots = os.path.join(tempfile.gettempdir(), f"{_TASK_ROOT_PREFIX}{token}-*")
     try:
-        proc = subprocess.Popen([sys.executable, "-c", _SENTINEL, f"{FATE_ENV}={token}"],
+        proc = subprocess.Popen([sys.executable, "-c", _SENTINEL, f"{FATE_ENV}={token}", roots],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True,
                                 close_fds=True, env={k: v for k, v in os.environ.items()

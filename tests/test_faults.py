@@ -17,6 +17,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -323,6 +324,9 @@ def test_killing_only_the_driver_stops_its_local_ray_instance(proj: Path) -> Non
         while not [q for q in _descendants(driver.pid) if b"ray::pipeline:" in _cmdline(q)]:
             assert driver.poll() is None and time.monotonic() < deadline
             time.sleep(0.2)
+        while not list(Path(tempfile.gettempdir()).glob(f"pipeline-unit-{driver.pid}-*")):
+            assert driver.poll() is None and time.monotonic() < deadline  # tasks computing
+            time.sleep(0.2)
         time.sleep(1.0)  # the sentinel samples the process tree twice a second
         ray_procs = _descendants(driver.pid)
         driver.send_signal(signal.SIGKILL)
@@ -336,6 +340,8 @@ def test_killing_only_the_driver_stops_its_local_ray_instance(proj: Path) -> Non
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(driver.pid, signal.SIGKILL)
     assert not list(proj.rglob("*.tmp-*"))  # the driver writes temporaries only on results
+    roots = list(Path(tempfile.gettempdir()).glob(f"pipeline-unit-{driver.pid}-*"))
+    assert not roots, f"the killed tasks' temporary roots remain: {roots}"
 
 
 def _cmdline(pid: int) -> bytes:
