@@ -495,6 +495,23 @@ def test_full_disk_for_a_manifest_leaves_the_unit_a_miss(ran_once: Path) -> None
     assert invoke(p, "run", "all").exit_code == 0 and invoke(p, "verify").exit_code == 0
 
 
+@pytest.mark.skipif(os.geteuid() == 0, reason="as root, file modes do not refuse writes "
+                    "(the read-only tests above use a real read-only mount instead)")
+def test_permission_denied_is_one_line_and_nothing_changes(ran_once: Path) -> None:
+    p = ran_once
+    before = snapshot(p)
+    d = p / "manifests" / "toy_a"
+    d.chmod(0o555)
+    try:
+        r = cli_run(p, "run", "all", "--force")
+    finally:
+        d.chmod(0o755)
+    assert r.returncode == 1
+    line = one_line_error(r.stderr)
+    assert str(d) in line and "permission denied" in line, line
+    assert snapshot(p) == before
+
+
 def test_os_error_messages_name_path_and_problem() -> None:
     import errno
 
