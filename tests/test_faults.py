@@ -18,6 +18,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -327,6 +328,9 @@ def test_killing_only_the_driver_stops_its_local_ray_instance(proj: Path) -> Non
         while not [q for q in _descendants(driver.pid) if b"ray::pipeline:" in _cmdline(q)]:
             assert driver.poll() is None and time.monotonic() < deadline
             time.sleep(0.2)
+        while not list(Path(tempfile.gettempdir()).glob(f"pipeline-unit-{driver.pid}-*")):
+            assert driver.poll() is None and time.monotonic() < deadline  # tasks computing
+            time.sleep(0.2)
         time.sleep(1.0)  # the sentinel samples the process tree twice a second
         ray_procs = _descendants(driver.pid)
         driver.send_signal(signal.SIGKILL)
@@ -340,6 +344,8 @@ def test_killing_only_the_driver_stops_its_local_ray_instance(proj: Path) -> Non
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(driver.pid, signal.SIGKILL)
     assert not list(proj.rglob("*.tmp-*"))  # the driver writes temporaries only on results
+    roots = list(Path(tempfile.gettempdir()).glob(f"pipeline-unit-{driver.pid}-*"))
+    assert not roots, f"the killed tasks' temporary roots remain: {roots}"
 
 
 def _cmdline(pid: int) -> bytes:
@@ -491,6 +497,23 @@ def test_full_disk_for_a_manifest_leaves_the_unit_a_miss(ran_once: Path) -> None
     assert not list(p.rglob("*.tmp-*"))
     assert invoke(p, "verify").exit_code == 0
     assert invoke(p, "run", "all").exit_code == 0 and invoke(p, "verify").exit_code == 0
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="as root, file modes do not refuse writes "
+                    "(the read-only tests above use a real read-only mount instead)")
+def test_permission_denied_is_one_line_and_nothing_changes(ran_once: Path) -> None:
+    p = ran_once
+    before = snapshot(p)
+    d = p / "manifests" / "toy_a"
+    d.chmod(0o555)
+    try:
+        r = cli_run(p, "run", "all", "--force")
+    finally:
+        d.chmod(0o755)
+    assert r.returncode == 1
+    line = one_line_error(r.stderr)
+    assert str(d) in line and "permission denied" in line, line
+    assert snapshot(p) == before
 
 
 def test_os_error_messages_name_path_and_problem() -> None:
