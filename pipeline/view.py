@@ -127,6 +127,12 @@ def viewer_env(root: Path, base: dict[str, str] | None = None) -> dict[str, str]
     if env.get(ANALYTICS_ENV, "") not in ("", "0"):
         return env
     home = root / "outputs" / ".rerun-home"
+    try:
+        home.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only project: a private folder elsewhere does the same
+        import tempfile
+
+        home = Path(tempfile.mkdtemp(prefix="pipeline-rerun-home-"))
     env["XDG_CONFIG_HOME"] = str(home / "config")
     env["XDG_DATA_HOME"] = str(home / "data")
     cfg = home / "config" / "rerun" / "analytics.json"
