@@ -1,0 +1,473 @@
+"""Collision checking of Panda motions against a static scene (pinocchio GeometryModel + coal).
+
+The robot: example-robot-data's URDF loaded with ``pin.buildModelsFromUrdf`` (collision
+geometry; the finger joints kept so the fingers can be set open or closed). The link meshes
+(``link1.stl`` ... ``hand.stl``, 102-152 vertices, already convex) are replaced by their convex
+hulls (``coal.Convex``: GJK instead of a BVH walk, ~4x faster here); the fingers are the
+URDF's boxes. ``panda_link0`` is not checked (it is bolted to the ground and never moves).
+What the robot carries is attached to the tool frame ``panda_hand_tcp``: the held brick or
+tile (a box, shrunk by ``clearance_m`` on every side, see below) and, for tiles, the vacuum
+pad rod (:func:`tile_tool_parts`).
+
+The scene: the ground (a half-space ``z <= ground_z_m``) and boxes (pile or stack bricks,
+bricks or tiles already placed, ceiling-frame flanges and webs, stations), all in the world
+frame; :class:`CollisionChecker` brings them into the robot base frame once.
+
+Allowed contacts (the task needs them): the robot and what it carries are never checked
+against each other (fingers on the held brick, rod on the tile); the held object is shrunk by
+``clearance_m`` so that setting it on its supporting course, beside its neighbours (2 mm
+joints) or on the ceiling flanges is not a collision; pairs named in ``allowed`` (e.g. the
+fingers and the brick being picked, before the gripper closes) are skipped.
+
+Speed: a broad phase (the bounding sphere of every robot part against every box, exact
+sphere-box distance, vectorised with numpy) leaves a few pairs per configuration for coal;
+see :meth:`CollisionChecker.stats` for the counters the plan stage reports.
+
+Example:
+    >>> geo = robot_geometry()
+    >>> chk = CollisionChecker(geo, np.eye(4), [Body("wall", se3.trans(0.3, 0.0, 0.3),
+    ...                        (0.05, 0.5, 0.6))], finger_m=0.035)
+    >>> from stages.common.robot import Q_NEUTRAL
+    >>> chk.first_hit(Q_NEUTRAL)
+    ('panda_link7', 'wall')
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import panda_assets, se3
+
+Array = NDArray[np.float64]
+
+#: Name of the ground half-space in contact reports.
+GROUND = "ground"
+#: Cross-section [m] of the tile tool's pad rod (the simulator's ``PAD_EXTENSION_SECTION_M``).
+PAD_ROD_SECTION_M = 0.03
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A static box of the scene (world frame).
+
+    Attributes:
+        name: reported in contacts, e.g. ``"brick 3 (placed)"``.
+        T_world_body: (4, 4) pose of the box centre.
+        size_m: full extents along the box axes [m].
+    """
+
+    name: str
+    T_world_body: Array
+    size_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True, eq=False)
+class Part:
+    """A box carried by the robot, fixed in the tool frame.
+
+    Attributes:
+        name: reported in contacts, e.g. ``"held brick 4"`` or ``"pad rod"``.
+        T_tcp_part: (4, 4) pose of the box centre in ``panda_hand_tcp``.
+        size_m: full extents [m].
+    """
+
+    name: str
+    T_tcp_part: Array
+    size_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True, eq=False)
+class RobotGeometry:
+    """The Panda's collision geometry (see the module docstring); build with
+    :func:`robot_geometry` (cached: loading the URDF takes ~0.1 s)."""
+
+    model: object
+    geom_model: object
+    shapes: tuple
+    names: tuple[str, ...]
+    parent_joint: NDArray[np.int64]
+    sphere_c: Array  # (P, 3) bounding-sphere centres in the geometry frame
+    sphere_r: Array  # (P,)
+    finger_q_idx: tuple[int, int]
+    tcp_frame: int
+    T_j7_tcp: Array
+    placements: Array  # (7, 4, 4) T_parent_joint of the arm joints at q = 0
+    axes: Array  # (7, 3) joint axes in their own frames
+
+
+@functools.lru_cache(maxsize=1)
+def robot_geometry() -> RobotGeometry:
+    """Load the Panda's collision geometry (convex link hulls, finger boxes)."""
+    import coal
+    import pinocchio as pin
+
+    model, cmodel, _ = pin.buildModelsFromUrdf(str(panda_assets.urdf_path()),
+                                               package_dirs=[str(panda_assets.share_dir())])
+    shapes, names, parents, centres, radii = [], [], [], [], []
+    for g in cmodel.geometryObjects:
+        link = g.name.rsplit("_", 1)[0]
+        if link == "panda_link0":
+            continue
+        geom = g.geometry
+        if isinstance(geom, coal.BVHModelBase):
+            geom.buildConvexHull(True, "Qt")
+            geom = geom.convex
+            pts = np.asarray(geom.points(), dtype=float)
+        elif isinstance(geom, coal.Box):
+            h = np.asarray(geom.halfSide, dtype=float)
+            pts = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                            for sz in (-1, 1)]) * h
+        else:  # pragma: no cover - the URDF has meshes and boxes only
+            raise ValueError(f"unexpected collision geometry {type(geom).__name__} in {g.name}")
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        c = (lo + hi) / 2.0
+        shapes.append(geom)
+        names.append(link)
+        parents.append(g.parentJoint)
+        # the sphere is about the geometry frame: placement @ c
+        M = g.placement.homogeneous
+        centres.append(M[:3, :3] @ c + M[:3, 3])
+        radii.append(float(np.linalg.norm(pts - c, axis=1).max()))
+        # keep the placement in the joint frame with the shape
+        shapes[-1] = (geom, M.copy())
+    fidx = tuple(int(model.joints[model.getJointId(n)].idx_q)
+                 for n in panda_assets.FINGER_JOINTS)
+    tcp = model.getFrameId(panda_assets.TOOL_FRAME)
+    fr = model.frames[tcp]
+    j7 = model.getJointId("panda_joint7")
+    if fr.parentJoint != j7:  # pragma: no cover - the URDF's tool hangs on joint 7
+        raise ValueError("panda_hand_tcp is not on panda_joint7")
+    placements = np.stack([model.jointPlacements[i].homogeneous for i in range(1, 8)])
+    axes = np.zeros((7, 3))
+    for k in range(7):
+        name = model.joints[k + 1].shortname()
+        axes[k, "XYZ".index(name[-1])] = 1.0
+    return RobotGeometry(model, cmodel, tuple(shapes), tuple(names),
+                         np.asarray(parents, dtype=np.int64), np.asarray(centres),
+                         np.asarray(radii), fidx, tcp, fr.placement.homogeneous.copy(),
+                         placements, axes)
+
+
+def arm_joint_poses(geo: RobotGeometry, Q: Array) -> Array:
+    """(N, 7, 4, 4) poses of the joint frames of ``panda_joint1..7`` in the base frame
+    (vectorised product of exponentials; the same as pinocchio's ``oMi[1:8]``)."""
+    Q = np.atleast_2d(np.asarray(Q, dtype=float))
+    n = len(Q)
+    out = np.empty((n, 7, 4, 4))
+    T = np.broadcast_to(np.eye(4), (n, 4, 4))
+    for k in range(7):
+        a = geo.axes[k]
+        c, s_ = np.cos(Q[:, k]), np.sin(Q[:, k])
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        R = (np.eye(3)[None] + s_[:, None, None] * K[None]
+             + (1.0 - c)[:, None, None] * (K @ K)[None])
+        J = np.zeros((n, 4, 4))
+        J[:, :3, :3] = geo.placements[k][:3, :3] @ R
+        J[:, :3, 3] = geo.placements[k][:3, 3]
+        J[:, 3, 3] = 1.0
+        T = T @ J
+        out[:, k] = T
+    return out
+
+
+def tile_tool_parts(T_tcp_pad: Array, cup_m: float = 0.0) -> list[Part]:
+    """The tile tool's pad rod: a :data:`PAD_ROD_SECTION_M` square box along tool z from the
+    TCP to ``cup_m`` short of the pad face (as the simulator builds it)."""
+    length = float(np.asarray(T_tcp_pad)[2, 3]) - cup_m
+    if not length > 0.0:
+        raise ValueError(f"pad rod length {length} m must be > 0")
+    return [Part("pad rod", se3.trans(0.0, 0.0, length / 2.0),
+                 (PAD_ROD_SECTION_M, PAD_ROD_SECTION_M, length))]
+
+
+def held_part(name: str, T_obj_tcp: Array, size_m: Sequence[float], clearance_m: float) -> Part:
+    """The held object as a :class:`Part`, shrunk by ``clearance_m`` on every side."""
+    s = tuple(max(float(x) - 2.0 * clearance_m, 1e-4) for x in size_m)
+    return Part(name, se3.inv(np.asarray(T_obj_tcp, dtype=float)), s)  # type: ignore[arg-type]
+
+
+@dataclass
+class CheckStats:
+    """Counters of a checker: configurations checked, narrow-phase pairs, seconds spent."""
+
+    configs: int = 0
+    pairs: int = 0
+    seconds: float = 0.0
+
+    def add(self, other: CheckStats) -> None:
+        self.configs += other.configs
+        self.pairs += other.pairs
+        self.seconds += other.seconds
+
+
+@dataclass(frozen=True)
+class Hit:
+    """The first contact found along a path.
+
+    Attributes:
+        robot_body: robot link or carried part, e.g. ``"panda_leftfinger"``.
+        scene_body: the scene body it touches.
+        row: (fractional) index into the checked path of the colliding configuration.
+        s: fraction of the path (0..1) where it happens.
+        q: (7,) the colliding configuration [rad].
+    """
+
+    robot_body: str
+    scene_body: str
+    row: float
+    s: float
+    q: Array = field(default_factory=lambda: np.full(7, np.nan))
+
+
+class CollisionChecker:
+    """The robot (fingers at ``finger_m``, carrying ``parts``) against a static scene.
+
+    Args:
+        geo: :func:`robot_geometry`.
+        T_world_base: (4, 4) robot base pose.
+        bodies: scene boxes (world frame).
+        parts: boxes carried in the tool frame (held object, tile tool).
+        finger_m: opening of each finger [m] (0.035 open; half the brick breadth closed).
+        ground_z_m: ground height (None: no ground).
+        allowed: ``(robot body, scene body)`` pairs that are not checked.
+    """
+
+    def __init__(self, geo: RobotGeometry, T_world_base: Array, bodies: Sequence[Body],
+                 parts: Sequence[Part] = (), finger_m: float = 0.035,
+                 ground_z_m: float | None = 0.0,
+                 allowed: Iterable[tuple[str, str]] = ()) -> None:
+        import coal
+        import pinocchio as pin
+
+        self.geo = geo
+        self.data = geo.model.createData()
+        self.q_full = pin.neutral(geo.model)
+        for i in geo.finger_q_idx:
+            self.q_full[i] = float(finger_m)
+        T_base_world = se3.inv(np.asarray(T_world_base, dtype=float))
+        self.body_names = [b.name for b in bodies]
+        n = len(bodies)
+        self.box_T = np.stack([T_base_world @ np.asarray(b.T_world_body, dtype=float)
+                               for b in bodies]) if n else np.zeros((0, 4, 4))
+        self.box_h = np.array([np.asarray(b.size_m, dtype=float) / 2.0 for b in bodies]
+                              ).reshape(n, 3)
+        self.box_shapes = [coal.Box(*(2.0 * h)) for h in self.box_h]
+        self.box_tf = [coal.Transform3s(T[:3, :3].copy(), T[:3, 3].copy()) for T in self.box_T]
+        # axis-aligned bounds (base frame) of every box, for the broad phase
+        self.aabb_c = self.box_T[:, :3, 3].copy()
+        self.aabb_h = np.einsum("bij,bj->bi", np.abs(self.box_T[:, :3, :3]), self.box_h)
+        if n:
+            lo = (self.aabb_c - self.aabb_h).min(axis=0)
+            hi = (self.aabb_c + self.aabb_h).max(axis=0)
+            self.scene_c, self.scene_h = (lo + hi) / 2.0, (hi - lo) / 2.0
+        self.ground = None
+        if ground_z_m is not None:
+            nb = T_base_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            pb = T_base_world[:3, :3] @ np.array([0.0, 0.0, ground_z_m]) + T_base_world[:3, 3]
+            self.ground = (nb, float(nb @ pb))
+            self.ground_shape = coal.Halfspace(nb, float(nb @ pb))
+            self.ground_tf = coal.Transform3s()
+        # robot parts: URDF shapes on their joints, then the carried boxes on joint 7
+        j7 = int(geo.model.getJointId("panda_joint7"))
+        pin.forwardKinematics(geo.model, self.data, self.q_full)
+        oMi = [np.asarray(M.homogeneous) for M in self.data.oMi]
+        T_j7_inv = se3.inv(oMi[j7])
+        self.part_names = list(geo.names)
+        self.part_shapes = [s for s, _ in geo.shapes]
+        self.part_M, self.part_joint, self.part_c = [], [], []
+        for (_, M), jp, c in zip(geo.shapes, geo.parent_joint, geo.sphere_c, strict=True):
+            if jp > j7:  # a finger: fixed on joint 7 for this opening
+                F = T_j7_inv @ oMi[int(jp)]
+                M, c, jp = F @ M, F[:3, :3] @ c + F[:3, 3], j7
+            self.part_M.append(M)
+            self.part_joint.append(int(jp))
+            self.part_c.append(c)
+        self.part_r = list(geo.sphere_r)
+        for p in parts:
+            h = np.asarray(p.size_m, dtype=float) / 2.0
+            self.part_names.append(p.name)
+            self.part_shapes.append(coal.Box(*(2.0 * h)))
+            M = geo.T_j7_tcp @ np.asarray(p.T_tcp_part, dtype=float)
+            self.part_M.append(M)
+            self.part_joint.append(j7)
+            self.part_c.append(M[:3, 3])
+            self.part_r.append(float(np.linalg.norm(h)))
+        self.part_c_arr = np.asarray(self.part_c)
+        self.part_r_arr = np.asarray(self.part_r)
+        self.part_joint_arr = np.asarray(self.part_joint)
+        allowed = set(allowed)
+        P = len(self.part_names)
+        self.mask = np.ones((P, n), dtype=bool)
+        for a in range(P):
+            for b in range(n):
+                if (self.part_names[a], self.body_names[b]) in allowed:
+                    self.mask[a, b] = False
+        self.ground_mask = np.array([(nm, GROUND) not in allowed for nm in self.part_names])
+        self.req = coal.CollisionRequest()
+        self.res = coal.CollisionResult()
+        self._coal = coal
+        self.stats = CheckStats()
+
+    def first_hit(self, q7: Array) -> tuple[str, str] | None:
+        """``(robot body, scene body)`` of a contact at ``q7`` (the first found), or None."""
+        h = self.check_path(np.asarray(q7, dtype=float)[None])
+        return None if h is None else (h.robot_body, h.scene_body)
+
+    def check_path(self, Q: Array) -> Hit | None:
+        """The first colliding row of ``Q`` (rows at the check resolution), or None.
+
+        Broad phase for all rows at once (bounding sphere of every robot part against the
+        axis-aligned bounds of every box and the ground), then coal on the candidate pairs,
+        row after row, until the first contact.
+        """
+        t0 = time.perf_counter()
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
+        n = len(Q)
+        try:
+            return self._check_path(Q)
+        finally:
+            self.stats.configs += n
+            self.stats.seconds += time.perf_counter() - t0
+
+    def _check_path(self, Q: Array) -> Hit | None:
+        coal = self._coal
+        n = len(Q)
+        if n == 0:
+            return None
+        Tj = arm_joint_poses(self.geo, Q)[:, self.part_joint_arr - 1]  # (N, P, 4, 4)
+        centres = (np.einsum("npij,pj->npi", Tj[..., :3, :3], self.part_c_arr)
+                   + Tj[..., :3, 3])  # (N, P, 3)
+        r = self.part_r_arr
+        rows: dict[int, list[tuple[int, int]]] = {}
+        if self.ground is not None:
+            nb, d = self.ground
+            near_g = ((centres @ nb - d) < r[None]) & self.ground_mask[None]
+            for k, a in zip(*np.nonzero(near_g), strict=True):
+                rows.setdefault(int(k), []).append((int(a), -1))
+        if len(self.box_T):
+            # first against the bounds of the whole scene, then box by box
+            o = np.maximum(np.abs(centres - self.scene_c) - self.scene_h, 0.0)
+            ks, As = np.nonzero((o * o).sum(axis=-1) < (r * r)[None])
+            if len(ks):
+                out = np.maximum(np.abs(centres[ks, As][:, None, :] - self.aabb_c[None])
+                                 - self.aabb_h[None], 0.0)  # (M, B, 3)
+                near = (out * out).sum(axis=-1) < (r[As] ** 2)[:, None]
+                near &= self.mask[As]
+                for m, b in zip(*np.nonzero(near), strict=True):
+                    rows.setdefault(int(ks[m]), []).append((int(As[m]), int(b)))
+        for k in sorted(rows):
+            for a, b in rows[k]:
+                M = Tj[k, a] @ self.part_M[a]
+                tf = coal.Transform3s(M[:3, :3].copy(), M[:3, 3].copy())
+                self.res.clear()
+                self.stats.pairs += 1
+                if b < 0:
+                    coal.collide(self.part_shapes[a], tf, self.ground_shape, self.ground_tf,
+                                 self.req, self.res)
+                else:
+                    coal.collide(self.part_shapes[a], tf, self.box_shapes[b], self.box_tf[b],
+                                 self.req, self.res)
+                if self.res.isCollision():
+                    return Hit(self.part_names[a], GROUND if b < 0 else self.body_names[b],
+                               float(k), k / max(n - 1, 1), Q[k].copy())
+        return None
+
+    def tool_poses(self, Q: Array) -> Array:
+        """(N, 4, 4) ``T_base_tcp`` of the rows of ``Q``."""
+        return arm_joint_poses(self.geo, Q)[:, 6] @ self.geo.T_j7_tcp
+
+    def check_motion(self, Q: Array, step_m: float, step_rad: float) -> Hit | None:
+        """The first contact along the joint-linear path through the rows of ``Q``, checked
+        every ``step_m`` of tool travel / ``step_rad`` of tool or joint rotation
+        (:func:`densify`); ``Hit.row`` and ``Hit.s`` refer to ``Q``."""
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
+        Qf, src = densify(Q, self.tool_poses(Q), step_m, step_rad)
+        h = self.check_path(Qf)
+        if h is None:
+            return None
+        r = float(src[int(h.row)])
+        return Hit(h.robot_body, h.scene_body, r, r / max(len(Q) - 1, 1), h.q)
+
+
+def densify(Q: Array, T_tool: Array, step_m: float, step_rad: float) -> tuple[Array, Array]:
+    """Joint path ``Q`` refined so that between rows the tool moves at most ``step_m`` and
+    turns at most ``step_rad`` and no joint moves more than ``step_rad``.
+
+    Args:
+        Q: (M, 7) joint rows.
+        T_tool: (M, 4, 4) tool poses at the rows.
+        step_m: largest tool translation between checked configurations [m].
+        step_rad: largest tool rotation and joint step between checked configurations [rad].
+
+    Returns:
+        ``(Q_fine, src)``: the refined rows (joint-linear between the given rows; the given
+        rows included) and, per refined row, the fractional index into ``Q``.
+
+    Example:
+        >>> Q = np.array([[0.0] * 7, [0.1] + [0.0] * 6])
+        >>> T = np.stack([np.eye(4), se3.trans(0.012, 0, 0)])
+        >>> densify(Q, T, 0.005, 0.02)[0].shape
+        (6, 7)
+    """
+    Q = np.asarray(Q, dtype=float)
+    if len(Q) < 2:
+        return Q.copy(), np.zeros(len(Q))
+    T = np.asarray(T_tool, dtype=float)
+    dp = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    R_rel = np.einsum("kji,kjl->kil", T[:-1, :3, :3], T[1:, :3, :3])
+    tr = np.clip((np.trace(R_rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    dth = np.arccos(tr)
+    dq = np.abs(np.diff(Q, axis=0)).max(axis=1)
+    n = np.maximum(1, np.ceil(np.maximum.reduce([dp / step_m, dth / step_rad, dq / step_rad])
+                              - 1e-9)).astype(np.int64)
+    rows = [Q[:1]]
+    src = [np.zeros(1)]
+    for k in range(len(Q) - 1):
+        s = np.arange(1, n[k] + 1) / n[k]
+        rows.append(Q[k] + s[:, None] * (Q[k + 1] - Q[k]))
+        src.append(k + s)
+    return np.concatenate(rows), np.concatenate(src)
+
+
+def same_place(T_a: Array, T_b: Array, tol_m: float = 1e-3) -> bool:
+    """True when two object poses have (nearly) the same centre (one slot, one goal)."""
+    return bool(np.linalg.norm(np.asarray(T_a)[:3, 3] - np.asarray(T_b)[:3, 3]) < tol_m)
+
+
+@dataclass(frozen=True, eq=False)
+class SceneObjects:
+    """What lies around the robot while it works on one instance (world frame).
+
+    Attributes:
+        static: fixed boxes of the activity (frame, stations, supports).
+        placed: objects already placed (``(instance index, T_world_O2)``).
+        waiting: objects still at their source (``(instance index, T_world_O1)``).
+        size_m: object size [m].
+        kind: ``"brick"`` or ``"tile"``.
+    """
+
+    static: tuple[Body, ...]
+    placed: tuple[tuple[int, Array], ...]
+    waiting: tuple[tuple[int, Array], ...]
+    size_m: tuple[float, float, float]
+    kind: str = "brick"
+    extra: tuple[Body, ...] = field(default_factory=tuple)
+
+    def bodies(self) -> list[Body]:
+        """Every scene box, named ``"<kind> <index> (placed)"`` / ``"(at its source)"``."""
+        out = list(self.static) + list(self.extra)
+        out += [Body(f"{self.kind} {i} (placed)", T, self.size_m) for i, T in self.placed]
+        out += [Body(f"{self.kind} {i} (at its source)", T, self.size_m)
+                for i, T in self.waiting]
+        return out
+
+
+__all__ = ["GROUND", "Body", "CheckStats", "CollisionChecker", "Hit", "Part", "RobotGeometry",
+           "SceneObjects", "arm_joint_poses", "densify", "held_part", "robot_geometry", "same_place",
+           "tile_tool_parts"]
