@@ -336,18 +336,36 @@ class CollisionChecker:
             self.stats.seconds += time.perf_counter() - t0
 
     def _check_path(self, Q: Array) -> Hit | None:
-        coal = self._coal
-        n = len(Q)
-        if n == 0:
+        if len(Q) == 0:
             return None
         Tj = arm_joint_poses(self.geo, Q)[:, self.part_joint_arr - 1]  # (N, P, 4, 4)
-        centres = (np.einsum("npij,pj->npi", Tj[..., :3, :3], self.part_c_arr)
+        h = self._check_poses(Tj, np.arange(len(self.part_names)))
+        if h is None:
+            return None
+        return Hit(h.robot_body, h.scene_body, h.row, h.s, Q[int(h.row)].copy())
+
+    def check_tool_at(self, T_base_tcp: Array) -> tuple[str, str] | None:
+        """The hand, fingers and carried parts alone (no arm, no IK) with the tool at
+        ``T_base_tcp``: ``(robot body, scene body)`` of a contact, or None."""
+        T7 = np.asarray(T_base_tcp, dtype=float) @ se3.inv(self.geo.T_j7_tcp)
+        idx = np.nonzero(self.part_joint_arr == 7)[0]
+        Tj = np.broadcast_to(T7, (1, len(self.part_names), 4, 4))
+        h = self._check_poses(Tj, idx)
+        return None if h is None else (h.robot_body, h.scene_body)
+
+    def _check_poses(self, Tj: Array, parts: NDArray[np.int64]) -> Hit | None:
+        coal = self._coal
+        n = len(Tj)
+        Tj = Tj[:, parts]
+        centres = (np.einsum("npij,pj->npi", Tj[..., :3, :3], self.part_c_arr[parts])
                    + Tj[..., :3, 3])  # (N, P, 3)
-        r = self.part_r_arr
+        r = self.part_r_arr[parts]
+        gmask = self.ground_mask[parts]
+        mask = self.mask[parts]
         rows: dict[int, list[tuple[int, int]]] = {}
         if self.ground is not None:
             nb, d = self.ground
-            near_g = ((centres @ nb - d) < r[None]) & self.ground_mask[None]
+            near_g = ((centres @ nb - d) < r[None]) & gmask[None]
             for k, a in zip(*np.nonzero(near_g), strict=True):
                 rows.setdefault(int(k), []).append((int(a), -1))
         if len(self.box_T):
@@ -358,24 +376,25 @@ class CollisionChecker:
                 out = np.maximum(np.abs(centres[ks, As][:, None, :] - self.aabb_c[None])
                                  - self.aabb_h[None], 0.0)  # (M, B, 3)
                 near = (out * out).sum(axis=-1) < (r[As] ** 2)[:, None]
-                near &= self.mask[As]
+                near &= mask[As]
                 for m, b in zip(*np.nonzero(near), strict=True):
                     rows.setdefault(int(ks[m]), []).append((int(As[m]), int(b)))
         for k in sorted(rows):
             for a, b in rows[k]:
-                M = Tj[k, a] @ self.part_M[a]
+                pa = int(parts[a])
+                M = Tj[k, a] @ self.part_M[pa]
                 tf = coal.Transform3s(M[:3, :3].copy(), M[:3, 3].copy())
                 self.res.clear()
                 self.stats.pairs += 1
                 if b < 0:
-                    coal.collide(self.part_shapes[a], tf, self.ground_shape, self.ground_tf,
+                    coal.collide(self.part_shapes[pa], tf, self.ground_shape, self.ground_tf,
                                  self.req, self.res)
                 else:
-                    coal.collide(self.part_shapes[a], tf, self.box_shapes[b], self.box_tf[b],
+                    coal.collide(self.part_shapes[pa], tf, self.box_shapes[b], self.box_tf[b],
                                  self.req, self.res)
                 if self.res.isCollision():
-                    return Hit(self.part_names[a], GROUND if b < 0 else self.body_names[b],
-                               float(k), k / max(n - 1, 1), Q[k].copy())
+                    return Hit(self.part_names[pa], GROUND if b < 0 else self.body_names[b],
+                               float(k), k / max(n - 1, 1))
         return None
 
     def tool_poses(self, Q: Array) -> Array:
@@ -469,5 +488,5 @@ class SceneObjects:
 
 
 __all__ = ["GROUND", "Body", "CheckStats", "CollisionChecker", "Hit", "Part", "RobotGeometry",
-           "SceneObjects", "arm_joint_poses", "densify", "held_part", "robot_geometry", "same_place",
-           "tile_tool_parts"]
+           "SceneObjects", "arm_joint_poses", "densify", "held_part", "robot_geometry",
+           "same_place", "tile_tool_parts"]

@@ -71,6 +71,7 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_
             rec = p.to_dict()
             for leg in rec["legs"]:  # wall-clock time: a measurement, kept out of the bytes
                 leg.pop("time_s", None)
+                leg.pop("check_time_s", None)
             w.json(TOPIC_INSTANCE, rec, _ns(t0), "plan.Instance")
             if p.failure is not None:
                 w.json(TOPIC_FAILURE, p.failure.to_dict(), _ns(t0), "plan.Failure")
@@ -96,6 +97,14 @@ def write_timing(path: str | Path, plan: ActivityPlan) -> None:
                             for p in plan.instances},
         "legs": {str(p.index): {g.name: round(g.time_s, 6) for g in p.legs}
                  for p in plan.instances},
+        "collision_check_s": {str(p.index): {g.name: round(g.check_time_s, 6)
+                                             for g in p.legs if np.isfinite(g.check_time_s)}
+                              for p in plan.instances},
+        "collision_check_configs": {str(p.index): {g.name: g.check_configs for g in p.legs}
+                                    for p in plan.instances},
+        "collision_check_total_s": round(sum(
+            g.check_time_s for p in plan.instances for g in p.legs
+            if np.isfinite(g.check_time_s)), 6),
     }
     Path(path).write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
 
@@ -118,6 +127,7 @@ def read_plan(path: str | Path) -> ActivityPlan:
             head["activity"], head["planner"], head["kind"],
             _size3(head["object_size_m"]),
             np.asarray(head["T_obj_tcp"], dtype=float), head["failure_policy"], instances,
+            {int(k): str(v) for k, v in head.get("repairs", {}).items()},
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, TOPIC_INSTANCE, f"malformed plan record: {exc}") from None

@@ -31,6 +31,7 @@ FAILURE_KINDS = (
     "unreachable",  # no IK solution for a free-motion goal (pre-grasp)
     "invalid_pose",  # NaN / non-rigid pose in the instance or guiding poses
     "time_scaling",  # toppra found no parameterisation
+    "collision",  # a leg touches the scene (both bodies named), or no free transit found
 )
 #: Instance statuses.
 INSTANCE_STATUSES = ("success", "failed", "not_planned")
@@ -91,6 +92,11 @@ class LegPlan:
         rot_err_chordal: final chordal rotation error.
         screw_dev_m: ScLERP legs: largest distance of the tool from the leg's screw [m].
         screw_dev_rad: ScLERP legs: largest angle of the tool from the leg's screw [rad].
+        method: how the leg was made beyond its kind: for transits ``"straight"`` or
+            ``"rrt_connect"`` (empty when not collision-checked).
+        check_configs: configurations collision-checked for this leg (RRT edges included).
+        check_time_s: wall time of those checks [s] (NaN when read from an MCAP; in the
+            ``.timing.json`` leaf).
     """
 
     name: str
@@ -107,6 +113,9 @@ class LegPlan:
     rot_err_chordal: float = 0.0
     screw_dev_m: float = 0.0
     screw_dev_rad: float = 0.0
+    method: str = ""
+    check_configs: int = 0
+    check_time_s: float = float("nan")
 
     @property
     def ok(self) -> bool:
@@ -119,7 +128,8 @@ class LegPlan:
                     T_base_goal=_list(self.T_base_goal), mode=self.mode.astype(int).tolist(),
                     episodes=self.episodes.astype(int).tolist(), pos_err_m=self.pos_err_m,
                     rot_err_chordal=self.rot_err_chordal, screw_dev_m=self.screw_dev_m,
-                    screw_dev_rad=self.screw_dev_rad)
+                    screw_dev_rad=self.screw_dev_rad, method=self.method,
+                    check_configs=self.check_configs, check_time_s=self.check_time_s)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LegPlan:
@@ -131,6 +141,8 @@ class LegPlan:
             np.asarray(d["episodes"], dtype=np.int64).reshape(-1, 2),
             float(d["pos_err_m"]), float(d["rot_err_chordal"]),
             float(d.get("screw_dev_m", 0.0)), float(d.get("screw_dev_rad", 0.0)),
+            str(d.get("method", "")), int(d.get("check_configs", 0)),
+            float(d.get("check_time_s", np.nan)),
         )
 
 
@@ -234,7 +246,9 @@ class ActivityPlan:
         object_size_m: (l, b, h) [m].
         T_obj_tcp: (4, 4) the grasp used.
         failure_policy: ``"stop"`` or ``"skip"``.
-        instances: one plan per task instance, in build order.
+        instances: one plan per task instance, in build order (the order planned and
+            executed: a repair may have changed the instances stage's order).
+        repairs: instance index -> how its plan was repaired (e.g. a changed build order).
     """
 
     activity: str
@@ -244,6 +258,7 @@ class ActivityPlan:
     T_obj_tcp: Array
     failure_policy: str
     instances: list[InstancePlan]
+    repairs: dict[int, str] = field(default_factory=dict)
 
     @property
     def n_success(self) -> int:
@@ -267,7 +282,8 @@ class ActivityPlan:
                     object_size_m=list(self.object_size_m), T_obj_tcp=_list(self.T_obj_tcp),
                     failure_policy=self.failure_policy, n_instances=len(self.instances),
                     n_success=self.n_success,
-                    n_before_first_failure=self.n_before_first_failure)
+                    n_before_first_failure=self.n_before_first_failure,
+                    repairs={str(k): v for k, v in sorted(self.repairs.items())})
 
 
 def _list(a: Array) -> list:

@@ -113,6 +113,24 @@ class Params:
             :func:`stages.common.grasp.trailing_edge_of`; or ``"+x"``, ``"-x"``, ``"+y"``,
             ``"-y"``).
         mcap_stride: every n-th trajectory sample goes to the MCAP's foxglove channels.
+        collision: check every leg against the scene (:mod:`stages.common.collision`) and
+            plan transits around it (:mod:`stages.plan.transit`).
+        collision_step_m: collision resolution: largest tool travel between two checked
+            configurations [m].
+        collision_step_rad: collision resolution: largest tool rotation and joint step
+            between two checked configurations [rad].
+        collision_clearance_m: the held object is shrunk by this on every side, so setting it
+            on its course, beside its neighbours or on the flanges is not a collision [m].
+        finger_open_m: finger opening while the gripper is open [m] (the simulator's
+            ``finger_open_m``).
+        ground_z_m: ground height [m] (the simulator's ``ground_z_m``).
+        transit_seed: seed of the RRT-Connect transits (plus the instance index).
+        transit_max_iterations: RRT-Connect iterations per transit at most.
+        transit_extend_rad: RRT-Connect extension step (largest joint change) [rad].
+        transit_shortcuts: random shortcut attempts on an RRT-Connect path.
+        reorder_corners: when the hand at an instance's goal would touch a brick placed
+            just before it (the finger in the 2 mm joint beside a corner brick), place this
+            instance first (see :func:`stages.plan.repair.reorder_for_clearance`).
     """
 
     rmrc: RmrcParams = field(default_factory=RmrcParams)
@@ -132,6 +150,17 @@ class Params:
     q_start: tuple[float, ...] | None = None
     tile_trailing_edge: str = "auto"
     mcap_stride: int = 5
+    collision: bool = True
+    collision_step_m: float = 0.005
+    collision_step_rad: float = 0.02
+    collision_clearance_m: float = 0.001
+    finger_open_m: float = 0.035
+    ground_z_m: float = 0.0
+    transit_seed: int = 0
+    transit_max_iterations: int = 3000
+    transit_extend_rad: float = 0.3
+    transit_shortcuts: int = 60
+    reorder_corners: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.rmrc, dict):  # filled from TOML
@@ -150,5 +179,7 @@ class Params:
                              "or 'cross'")
         if int(self.ik_restarts) != self.ik_restarts or self.ik_restarts < 0:
             raise ValueError(f"ik_restarts must be a whole number >= 0, got {self.ik_restarts}")
+        if not (self.collision_step_m > 0 and self.collision_step_rad > 0):
+            raise ValueError("collision_step_m and collision_step_rad must be > 0")
         if self.q_start is not None and len(self.q_start) != 7:
             raise ValueError(f"q_start must have 7 values, got {len(self.q_start)}")

@@ -31,6 +31,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
+from stages.common.collision import (
+    Body,
+    CheckStats,
+    CollisionChecker,
+    Hit,
+    Part,
+    SceneObjects,
+    held_part,
+    robot_geometry,
+    same_place,
+)
 from stages.plan.model import (
     ActivityPlan,
     Failure,
@@ -41,6 +52,7 @@ from stages.plan.model import (
 from stages.plan.params import PLANNERS, Params
 from stages.plan.rmrc import RmrcPlanner, screw_deviation
 from stages.plan.timescale import TimeScalingError, time_scale
+from stages.plan.transit import plan_transit
 
 Array = NDArray[np.float64]
 
@@ -62,6 +74,100 @@ class PlanTask:
     T_world_O1: Array
     T_world_O2: Array
     T_world_G: Array
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """The fixed world of an activity, for the collision checks (world frame).
+
+    Attributes:
+        static: fixed boxes (frame flanges and webs, stations, supports).
+        tool_parts: boxes carried on the tool besides the object (the tile tool's pad rod).
+    """
+
+    static: tuple[Body, ...] = ()
+    tool_parts: tuple[Part, ...] = ()
+
+
+#: Robot bodies that may touch the object being picked or just released (open fingers).
+FINGERS = ("panda_leftfinger", "panda_rightfinger")
+
+
+class LegChecks:
+    """Collision checkers of one instance: per phase (free, approach, carry, retreat).
+
+    ``free``: gripper open, nothing held, the object to pick at its source; ``approach``: the
+    same, the fingers (and tool parts) may touch the object to pick; ``carry``: the object
+    held (shrunk by ``collision_clearance_m``), fingers closed on it; ``retreat``: gripper
+    open, the object at its goal, the fingers may touch it.
+    """
+
+    def __init__(self, task: PlanTask, scene: Scene, objects: SceneObjects, kind: str,
+                 T_obj_tcp: Array, params: Params) -> None:
+        geo = robot_geometry()
+        size = objects.size_m
+        bodies = objects.bodies()
+        tool = list(scene.tool_parts)
+        near_tool = [p.name for p in tool] + list(FINGERS)
+        pick = Body(f"{kind} {task.index} (to pick)", np.asarray(task.T_world_O1), size)
+        done = Body(f"{kind} {task.index} (just placed)", np.asarray(task.T_world_O2), size)
+        held = held_part(f"held {kind} {task.index}", T_obj_tcp, size,
+                         params.collision_clearance_m)
+        closed = size[1] / 2.0 if kind == "brick" else params.finger_open_m
+        kw = dict(ground_z_m=params.ground_z_m)
+        B = task.T_world_base
+        self.by_phase = {
+            "free": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m, **kw),
+            "approach": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m,
+                                         allowed=[(n, pick.name) for n in near_tool], **kw),
+            "carry": CollisionChecker(geo, B, bodies, tool + [held], closed, **kw),
+            "retreat": CollisionChecker(geo, B, bodies + [done], tool, params.finger_open_m,
+                                        allowed=[(n, done.name) for n in near_tool], **kw),
+        }
+        self.step = (params.collision_step_m, params.collision_step_rad)
+
+    @staticmethod
+    def phase_of(leg: str) -> str:
+        if leg == "transit":
+            return "free"
+        return leg if leg in ("approach", "retreat") else "carry"
+
+    def check(self, leg: str, Q: Array) -> Hit | None:
+        return self.by_phase[self.phase_of(leg)].check_motion(Q, *self.step)
+
+    def stats(self) -> CheckStats:
+        out = CheckStats()
+        for c in self.by_phase.values():
+            out.add(c.stats)
+        return out
+
+    def snapshot(self) -> tuple[int, float]:
+        s = self.stats()
+        return s.configs, s.seconds
+
+    def since(self, snap: tuple[int, float]) -> tuple[int, float]:
+        """Configurations checked and seconds spent since ``snap``."""
+        s = self.stats()
+        return s.configs - snap[0], s.seconds - snap[1]
+
+
+def scene_objects(tasks: Sequence[PlanTask], k: int, done: Sequence[bool], kind: str,
+                  size_m: tuple[float, float, float], static: Sequence[Body] = ()
+                  ) -> SceneObjects:
+    """What lies around while ``tasks[k]`` is worked on: the objects of the earlier
+    successful instances at their goals, every other object at its source (one per source
+    slot, none in the slot being picked from)."""
+    placed = tuple((t.index, np.asarray(t.T_world_O2)) for t, ok in zip(tasks[:k], done[:k],
+                                                                          strict=True) if ok)
+    here = np.asarray(tasks[k].T_world_O1)
+    waiting: list[tuple[int, Array]] = []
+    rest = [t for t, ok in zip(tasks[:k], done[:k], strict=True) if not ok] + list(tasks[k + 1:])
+    for t in rest:
+        T = np.asarray(t.T_world_O1)
+        if same_place(T, here) or any(same_place(T, w) for _, w in waiting):
+            continue
+        waiting.append((t.index, T))
+    return SceneObjects(tuple(static), placed, tuple(waiting), size_m, kind)
 
 
 def make_leg_planner(panda, planner: str, params: Params) -> RmrcPlanner:
@@ -179,8 +285,13 @@ def plan_instance(
     T_obj_tcp: Array,
     q_start: Array,
     params: Params,
+    checks: LegChecks | None = None,
 ) -> InstancePlan:
-    """Plan one instance from ``q_start`` (see the module docstring). Never raises on data."""
+    """Plan one instance from ``q_start`` (see the module docstring). Never raises on data.
+
+    With ``checks`` every leg is checked against the scene along its path (a contact fails
+    the instance with kind ``collision``, both bodies and the time named) and the transit
+    goes around the scene (:func:`stages.plan.transit.plan_transit`)."""
     q_start = np.asarray(q_start, dtype=float)
     T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
     legs: list[LegPlan] = []
@@ -210,10 +321,35 @@ def plan_instance(
         legs.append(LegPlan("transit", "joint", q_start[None], "unreachable", f, ik.iterations,
                             time.perf_counter() - t0, T_pre))
         return failed(f)
-    Q = joint_interpolation(q_start, ik.q, params.free_step_rad)
+    c0 = checks.snapshot() if checks is not None else (0, 0.0)
+    method = ""
+    if checks is None:
+        Q = joint_interpolation(q_start, ik.q, params.free_step_rad)
+    else:
+        tr = plan_transit(checks.by_phase["free"], q_start, ik.q, panda.lower, panda.upper,
+                          step_m=params.collision_step_m, step_rad=params.collision_step_rad,
+                          seed=int(params.transit_seed) + int(task.index),
+                          extend_rad=params.transit_extend_rad,
+                          max_iterations=int(params.transit_max_iterations),
+                          shortcuts=int(params.transit_shortcuts))
+        if not tr.ok:
+            h = tr.straight_hit
+            f = _failure(task.index, "transit", "collision", q_start, T_start,
+                         f"{tr.reason}; the straight transit: {h.robot_body} hits "
+                         f"{h.scene_body} at {h.s:.0%} of it" if h is not None else tr.reason)
+            n, dt = checks.since(c0)
+            legs.append(LegPlan("transit", "joint", q_start[None], "collision", f,
+                                tr.iterations, time.perf_counter() - t0, T_pre,
+                                method=tr.method, check_configs=n, check_time_s=dt))
+            return failed(f)
+        method = tr.method
+        Q = np.concatenate([joint_interpolation(a, b, params.free_step_rad)[:-1]
+                            for a, b in zip(tr.q[:-1], tr.q[1:], strict=True)] + [tr.q[-1:]])
+    n, dt = checks.since(c0) if checks is not None else (0, float("nan"))
     legs.append(LegPlan("transit", "joint", Q, "success", None, 0, time.perf_counter() - t0,
                         T_pre, np.ones(len(Q), dtype=np.int8), pos_err_m=ik.pos_err_m,
-                        rot_err_chordal=float(2 * np.sin(ik.rot_err_rad / 4))))
+                        rot_err_chordal=float(2 * np.sin(ik.rot_err_rad / 4)), method=method,
+                        check_configs=n, check_time_s=dt))
 
     # 2.-4. the ScLERP legs
     q = ik.q
@@ -238,9 +374,17 @@ def plan_instance(
             fail = _failure(task.index, name, kind, r.q[-1], T_stop,
                             f"{msg} (left {r.pos_err_m:.3g} m, {r.rot_err_chordal:.3g} chordal)",
                             joints)
+        n, dt = 0, float("nan")
+        if fail is None and checks is not None:
+            c0 = checks.snapshot()
+            hit = checks.check(name, r.q)
+            n, dt = checks.since(c0)
+            if hit is not None:
+                fail = collision_failure(task.index, name, hit, legs, r.q, panda, params)
         legs.append(LegPlan(name, "sclerp", r.q, r.status if fail is None else fail.kind, fail,
                             r.iterations, r.time_s, np.asarray(T_goal), r.mode, r.episodes,
-                            r.pos_err_m, r.rot_err_chordal, dev_m, dev_rad))
+                            r.pos_err_m, r.rot_err_chordal, dev_m, dev_rad,
+                            check_configs=n, check_time_s=dt))
         if fail is not None:
             return failed(fail)
         q = r.q[-1]
@@ -253,6 +397,45 @@ def plan_instance(
         return failed(f)
     return InstancePlan(task.index, "success", legs, traj, None, np.asarray(task.T_world_base),
                         q_start)
+
+
+def collision_failure(index: int, leg: str, hit: Hit, legs: Sequence[LegPlan], Q_leg: Array,
+                      panda, params: Params) -> Failure:
+    """The ``collision`` failure of leg ``leg`` (path ``Q_leg``) of instance ``index``.
+
+    The time is where the contact would happen in the instance's timed trajectory: the legs
+    before it and this leg up to the contact, time-scaled as a successful instance would be
+    (:func:`time_to`)."""
+    cut = int(np.floor(hit.row))
+    part = np.concatenate([Q_leg[:cut + 1], hit.q[None]]) if np.all(np.isfinite(hit.q)) \
+        else Q_leg[:cut + 1]
+    t = time_to([g.q for g in legs] + [part], [g.name for g in legs] + [leg], panda, params)
+    when = f"t = {t:.2f} s of the instance" if np.isfinite(t) else "t unknown"
+    return _failure(index, leg, "collision", hit.q, panda.fk(hit.q),
+                    f"{hit.robot_body} hits {hit.scene_body} at {when} ({leg} at "
+                    f"{hit.s:.0%} of its path)")
+
+
+def time_to(paths: Sequence[Array], names: Sequence[str], panda, params: Params) -> float:
+    """Duration [s] of the joint paths ``paths`` (legs ``names``) time-scaled one after the
+    other as in :func:`timed_trajectory` (gripper dwell after ``approach``); NaN if toppra
+    fails."""
+    vlim = np.asarray(panda.velocity_limit) * params.velocity_scale
+    alim = np.asarray(panda.accel_limit) * params.accel_scale
+    pieces: list[Array | float] = []
+    for Q, name in zip(paths, names, strict=True):
+        if len(Q) >= 2 and np.max(np.abs(np.diff(Q, axis=0)), initial=0.0) > 0:
+            pieces.append(np.asarray(Q, dtype=float))
+        if name == "approach" and Q is not paths[-1]:
+            pieces.append(float(params.gripper_dwell_s))
+    if not pieces:
+        return 0.0
+    try:
+        timed = time_scale(pieces, vlim, alim, sample_dt_s=params.sample_dt_s,
+                           gridpoints=params.toppra_gridpoints)
+    except (TimeScalingError, ValueError):
+        return float("nan")
+    return float(timed.t_s[-1])
 
 
 def _mode_runs(mode: NDArray[np.int8]) -> list[tuple[int, int]]:
@@ -305,6 +488,7 @@ def plan_activity(
     tasks: Sequence[PlanTask],
     params: Params,
     progress=None,
+    scene: Scene | None = None,
 ) -> ActivityPlan:
     """Plan every instance in order, continuing from where the previous one ended.
 
@@ -318,27 +502,47 @@ def plan_activity(
         tasks: the instances, in build order.
         params: stage parameters (``failure_policy`` decides stop / skip).
         progress: optional object with ``advance()``, called once per instance.
+        scene: the activity's fixed boxes and tool parts; with ``params.collision`` every leg
+            is checked against them and the other objects (:class:`LegChecks`), and the
+            build order may be repaired (:func:`stages.plan.repair.reorder_for_clearance`).
+            None: no collision checks (the kinematic planner alone).
 
     Returns:
-        The :class:`ActivityPlan` (after a stop, the remaining instances are ``not_planned``).
+        The :class:`ActivityPlan`, its instances in the order they are built (after a stop,
+        the remaining instances are ``not_planned``); repairs are in ``repairs``.
     """
+    from stages.plan.repair import reorder_for_clearance
+
     leg_planner = make_leg_planner(panda, planner, params)
     q = np.asarray(params.q_start if params.q_start is not None else ready_pose(kind), dtype=float)
     plans: list[InstancePlan] = []
     stopped = False
-    for task in tasks:
+    size = tuple(float(x) for x in object_size_m)
+    check = scene is not None and params.collision
+    repairs: dict[int, str] = {}
+    tasks = list(tasks)
+    if check and params.reorder_corners:
+        tasks, repairs = reorder_for_clearance(tasks, kind, size, T_obj_tcp, scene, params)
+    done: list[bool] = []
+    for k, task in enumerate(tasks):
         if stopped:
             plans.append(InstancePlan(task.index, "not_planned", [], None, None,
                                       np.asarray(task.T_world_base), q))
         else:
-            p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, params)
+            checks = None
+            if check:
+                objs = scene_objects(tasks, k, done, kind, size, scene.static)
+                checks = LegChecks(task, scene, objs, kind, T_obj_tcp, params)
+            p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, params, checks)
             plans.append(p)
             if p.status == "success":
                 q = p.q_end
             elif params.failure_policy == "stop":
                 stopped = True
+        done.append(plans[-1].status == "success")
         if progress is not None:
             progress.advance()
     lx, by, hz = (float(x) for x in object_size_m)
     return ActivityPlan(activity, planner, kind, (lx, by, hz),
-                        np.asarray(T_obj_tcp, dtype=float), params.failure_policy, plans)
+                        np.asarray(T_obj_tcp, dtype=float), params.failure_policy, plans,
+                        repairs)

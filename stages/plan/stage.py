@@ -67,6 +67,21 @@ def grasp_for(kind: str, object_size_m, segmentation, params: Params) -> np.ndar
     return grasp.T_obj_tcp("tile", object_size_m, trailing_edge=edge)
 
 
+def scene_for(acts, T_obj_tcp: np.ndarray, size) -> Any:
+    """The activity's fixed scene for the collision checks: every static box of the
+    instances stage (frame flanges and webs, stations, supports) and, for tiles, the pad rod
+    from the TCP to the pad face (:func:`stages.common.collision.tile_tool_parts`)."""
+    from stages.common import grasp
+    from stages.common.collision import Body, tile_tool_parts
+    from stages.plan.planner import Scene
+
+    static = tuple(Body(f"{b.role} {b.id}", np.asarray(b.T_world_box, dtype=float),
+                        tuple(float(x) for x in b.size_m)) for b in acts.static_boxes)
+    tool = (tuple(tile_tool_parts(grasp.pad_in_tcp(T_obj_tcp, size)))
+            if acts.kind == "tile" else ())
+    return Scene(static, tool)
+
+
 class PlanStage(Stage):
     """Segmentation + instances -> joint plans (sclerp_sew / sclerp), timed, per activity."""
 
@@ -108,9 +123,12 @@ class PlanStage(Stage):
         size = acts.instances[0].object_size_m if acts.instances else (0.1, 0.1, 0.1)
         T_obj_tcp = grasp_for(acts.kind, size, seg, params)
         tasks = build_tasks(seg, acts)
+        scene = scene_for(acts, T_obj_tcp, size)
         with io.progress(len(tasks), f"plan {unit.unit_id}") as prog:
             plan = plan_activity(panda, spec["activity"], spec["planner"], acts.kind, size,
-                                 T_obj_tcp, tasks, params, progress=prog)
+                                 T_obj_tcp, tasks, params, progress=prog, scene=scene)
+        for i, text in sorted(plan.repairs.items()):
+            io.log.info("instance %d repaired: %s", i, text)
         for f in plan.failures():
             io.log.warning("instance %d, leg %s: %s: %s", f.instance, f.leg, f.kind, f.message)
         mcap, csv, rrd, timing = unit_outs(spec["activity"], spec["planner"])
@@ -124,6 +142,11 @@ class PlanStage(Stage):
                 "before_first_failure": plan.n_before_first_failure,
                 "failures": [f"{f.instance}:{f.leg}:{f.kind}" for f in plan.failures()],
                 "csv_rows": rows,
+                "repairs": {str(k): v for k, v in sorted(plan.repairs.items())},
+                "collision_check_configs": sum(g.check_configs for p in plan.instances
+                                               for g in p.legs),
+                "transits_rrt": sum(1 for p in plan.instances for g in p.legs
+                                    if g.method == "rrt_connect"),
                 "duration_s": round(sum(p.trajectory.duration_s for p in plan.instances
                                         if p.trajectory is not None), 3)}
 

@@ -113,7 +113,10 @@ class SimulateStage(Stage):
 
             T_tcp_pad = (grasp.pad_in_tcp(plan.T_obj_tcp, plan.object_size_m)
                          if acts.kind == "tile" else None)
-            run = simulate_activity(acts.kind, acts.instances, acts.static_boxes, motions,
+            # build in the plan's order (a plan repair may have changed the instances')
+            rank = {int(p.index): k for k, p in enumerate(plan.instances)}
+            order = sorted(acts.instances, key=lambda i: rank.get(int(i.index), len(rank)))
+            run = simulate_activity(acts.kind, order, acts.static_boxes, motions,
                                     reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad)
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
                             dataclasses.asdict(params))

@@ -1,0 +1,103 @@
+"""Repairs of guided motions that would hit what is built: a changed build order at corners.
+
+The one repair made before planning: when the hand holding an object *at its goal pose*
+(hand, fingers closed on it, the held object; no arm, so no IK is needed) would touch an
+object placed earlier, no path can put it there: on the corner wall (layout 5) the first brick
+after the corner has its long face 2 mm from the end of the corner brick, and a finger (15 mm
+thick) would have to stand in that joint. Placing the later brick first and the blocking one
+after it solves it when (a) neither then touches the other (the blocking brick's fingers are
+on its long faces, away from the joint), (b) the moved brick does not rest on any brick it now
+comes before (same course or lower), and (c) its source is not under a source it now comes
+before (pile layers). The change is recorded per instance (``ActivityPlan.repairs``) and the
+simulator builds in the plan's order.
+
+A symmetric grasp (the hand turned 180 degrees about the brick's z) puts the fingers on the
+same two faces, and an approach from above along the set-down direction still ends with a
+finger in the joint, so neither repairs this case; a leg that collides on the way (not at the
+goal) fails with its ``collision`` reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common.collision import Body, CollisionChecker, held_part, robot_geometry
+
+Array = NDArray[np.float64]
+
+
+def _clash(task, placed: Sequence, kind: str, size, T_obj_tcp: Array, params
+           ) -> tuple[str, int] | None:
+    """``(robot body, index of the placed object)`` the hand at ``task``'s goal touches."""
+    if not placed:
+        return None
+    bodies = [Body(f"{kind} {t.index} (placed)", np.asarray(t.T_world_O2), size) for t in placed]
+    held = held_part("held", T_obj_tcp, size, params.collision_clearance_m)
+    closed = size[1] / 2.0 if kind == "brick" else params.finger_open_m
+    chk = CollisionChecker(robot_geometry(), np.eye(4), bodies, [held], closed, ground_z_m=None)
+    h = chk.check_tool_at(np.asarray(task.T_world_O2) @ T_obj_tcp)
+    if h is None:
+        return None
+    return h[0], int(h[1].split()[1])
+
+
+def _may_precede(t, others: Sequence, size) -> bool:
+    """``t`` may be built before every task in ``others``: it does not rest on any of their
+    goals and its source is not under any of their sources."""
+    reach = float(max(size[0], size[1]))
+    z2, z1 = float(t.T_world_O2[2, 3]), float(t.T_world_O1[2, 3])
+    for o in others:
+        d2 = np.linalg.norm(np.asarray(o.T_world_O2)[:2, 3] - np.asarray(t.T_world_O2)[:2, 3])
+        if float(o.T_world_O2[2, 3]) < z2 - 1e-3 and d2 < reach:
+            return False
+        d1 = np.linalg.norm(np.asarray(o.T_world_O1)[:2, 3] - np.asarray(t.T_world_O1)[:2, 3])
+        if float(o.T_world_O1[2, 3]) > z1 + 1e-3 and d1 < reach:
+            return False
+    return True
+
+
+def reorder_for_clearance(tasks: Sequence, kind: str, size_m, T_obj_tcp: Array, scene, params
+                          ) -> tuple[list, dict[int, str]]:
+    """The build order with the corner repair (see the module docstring).
+
+    Args:
+        tasks: :class:`~stages.plan.planner.PlanTask` in the instances stage's order.
+        kind: ``"brick"`` or ``"tile"`` (tiles are returned unchanged).
+        size_m: object size (l, b, h) [m].
+        T_obj_tcp: (4, 4) the grasp.
+        scene: the activity's :class:`~stages.plan.planner.Scene` (unused: only objects
+            placed by the activity can block a goal this way).
+        params: plan parameters (``collision_clearance_m``, ``finger_open_m``).
+
+    Returns:
+        ``(tasks in build order, instance index -> repair text)``.
+    """
+    order = list(tasks)
+    repairs: dict[int, str] = {}
+    if kind != "brick":
+        return order, repairs
+    size = tuple(float(x) for x in size_m)
+    k = 0
+    while k < len(order):
+        t = order[k]
+        hit = _clash(t, order[:k], kind, size, T_obj_tcp, params)
+        if hit is not None and t.index not in repairs:
+            body, j = hit
+            m = next(i for i, o in enumerate(order[:k]) if o.index == j)
+            new = order[:m] + [t] + order[m:k] + order[k + 1:]
+            ok = _may_precede(t, order[m:k], size) and all(
+                _clash(new[x], new[:x], kind, size, T_obj_tcp, params) is None
+                for x in range(m, k + 1))
+            if ok:
+                repairs[t.index] = (f"built before {kind} {j}: at its goal the {body} would "
+                                    f"touch {kind} {j} placed before it")
+                repairs.setdefault(j, f"built after {kind} {t.index} (changed order)")
+                order = new
+        k += 1
+    return order, repairs
+
+
+__all__ = ["reorder_for_clearance"]
