@@ -34,7 +34,7 @@ def _write_inputs(root: Path) -> None:
     (root / "outputs/instances").mkdir(parents=True)
     with McapWriter(root / "outputs/segment/rec.mcap") as w:
         w.json(TOPIC_SEGMENTATION, segmentation_record(seg), 0, "segment.Segmentation")
-    insts = [TaskInstance(i, i + 1, 1, 1, O1, se3.trans(0.0, 0.06 * i, 0.0) @ O2, np.eye(4),
+    insts = [TaskInstance(i, i + 1, 1, 1, O1, se3.trans(0.12 * i, 0.0, 0.0) @ O2, np.eye(4),
                           BRICK, f"pile:slot={i}") for i in range(2)]
     insts.append(TaskInstance(2, 3, 1, 1, se3.trans(3.0, 0, 0) @ O1, O2, np.eye(4), BRICK,
                               "pile:slot=2"))  # out of reach: a failure record

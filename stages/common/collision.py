@@ -236,12 +236,15 @@ class CollisionChecker:
         finger_m: opening of each finger [m] (0.035 open; half the brick breadth closed).
         ground_z_m: ground height (None: no ground).
         allowed: ``(robot body, scene body)`` pairs that are not checked.
+        margin_m: bodies closer than this count as touching (coal's security margin). The
+            checks are at discrete configurations; a margin covers what moves between two of
+            them (used for free transits, where no contact is ever needed).
     """
 
     def __init__(self, geo: RobotGeometry, T_world_base: Array, bodies: Sequence[Body],
                  parts: Sequence[Part] = (), finger_m: float = 0.035,
                  ground_z_m: float | None = 0.0,
-                 allowed: Iterable[tuple[str, str]] = ()) -> None:
+                 allowed: Iterable[tuple[str, str]] = (), margin_m: float = 0.0) -> None:
         import coal
         import pinocchio as pin
 
@@ -309,7 +312,9 @@ class CollisionChecker:
                 if (self.part_names[a], self.body_names[b]) in allowed:
                     self.mask[a, b] = False
         self.ground_mask = np.array([(nm, GROUND) not in allowed for nm in self.part_names])
+        self.part_r_arr = self.part_r_arr + float(margin_m)  # broad phase
         self.req = coal.CollisionRequest()
+        self.req.security_margin = float(margin_m)
         self.res = coal.CollisionResult()
         self._coal = coal
         self.stats = CheckStats()

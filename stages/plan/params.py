@@ -124,6 +124,8 @@ class Params:
         finger_open_m: finger opening while the gripper is open [m] (the simulator's
             ``finger_open_m``).
         ground_z_m: ground height [m] (the simulator's ``ground_z_m``).
+        transit_margin_m: free transits keep at least this distance from the scene (it
+            covers what moves between two checked configurations) [m].
         transit_seed: seed of the RRT-Connect transits (plus the instance index).
         transit_max_iterations: RRT-Connect iterations per transit at most.
         transit_extend_rad: RRT-Connect extension step (largest joint change) [rad].
@@ -156,6 +158,7 @@ class Params:
     collision_clearance_m: float = 0.001
     finger_open_m: float = 0.035
     ground_z_m: float = 0.0
+    transit_margin_m: float = 0.01
     transit_seed: int = 0
     transit_max_iterations: int = 3000
     transit_extend_rad: float = 0.3

@@ -117,7 +117,8 @@ class LegChecks:
         kw = dict(ground_z_m=params.ground_z_m)
         B = task.T_world_base
         self.by_phase = {
-            "free": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m, **kw),
+            "free": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m,
+                                     margin_m=params.transit_margin_m, **kw),
             "approach": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m,
                                          allowed=[(n, pick.name) for n in near_tool], **kw),
             "carry": CollisionChecker(geo, B, bodies, tool + [held], closed, **kw),

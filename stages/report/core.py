@@ -16,7 +16,8 @@ from stages.report import paper
 #: Columns of the per-placement table (CSV / Parquet), in order.
 PLACEMENT_COLUMNS = (
     "activity", "planner", "kind", "recording", "layout", "row", "column", "instance",
-    "i", "j", "k", "plan_status", "plan_failure_kind", "plan_failure_leg", "plan_failure_detail",
+    "build_order", "i", "j", "k", "plan_status", "plan_failure_kind", "plan_failure_leg",
+    "plan_failure_detail", "plan_repair",
     "plan_time_s", "plan_iterations", "mode2_episodes", "sim_status", "pos_err_m",
     "yaw_err_deg", "tilt_deg", "slip_m", "disturbance_m", "collisions", "cause",
     "fail_timeline", "fail_time", "success",
@@ -26,16 +27,20 @@ PLACEMENT_COLUMNS = (
 def activity_summary(placements: pd.DataFrame) -> pd.DataFrame:
     """One row per (activity, planner): counts and the first failure.
 
-    ``placed_before_first_failure`` is the paper's Table I figure for walls: successful
-    placements in build order before the first placement that failed for any reason (the
-    planner's first joint-limit stop ends the activity in the paper's setting).
+    Two counts for walls, both in build order (the ``build_order`` column, else the
+    instance index): ``placed_before_first_failure`` (ours): successful placements before
+    the first placement that failed for any reason (plan or simulation);
+    ``planned_before_first_plan_failure`` (the paper's count): instances before the first
+    one the planner could not plan, whatever the simulator made of them.
     """
     rows: list[dict[str, Any]] = []
     for (act, planner), g in placements.groupby(["activity", "planner"], sort=True):
-        g = g.sort_values("instance")
+        g = g.sort_values("build_order" if "build_order" in g.columns else "instance")
         ok = g["success"].astype(bool).tolist()
         first_fail = next((i for i, v in enumerate(ok) if not v), None)
         placed = len(ok) if first_fail is None else first_fail
+        planned_ok = (g["plan_status"] == "ok").tolist()
+        first_plan_fail = next((i for i, v in enumerate(planned_ok) if not v), len(planned_ok))
         ff = g.iloc[first_fail] if first_fail is not None else None
         rows.append({
             "activity": act, "planner": planner, "kind": g["kind"].iloc[0],
@@ -43,6 +48,7 @@ def activity_summary(placements: pd.DataFrame) -> pd.DataFrame:
             "row": g["row"].iloc[0], "column": g["column"].iloc[0],
             "instances": len(ok), "successes": int(sum(ok)),
             "placed_before_first_failure": placed,
+            "planned_before_first_plan_failure": first_plan_fail,
             "all_succeeded": bool(all(ok)),
             "planned": int((g["plan_status"] == "ok").sum()),
             "first_failure_instance": None if ff is None else int(ff["instance"]),
@@ -53,6 +59,13 @@ def activity_summary(placements: pd.DataFrame) -> pd.DataFrame:
 
 def _cell_value(s: pd.Series, kind: str) -> int | bool:
     return int(s["placed_before_first_failure"]) if kind == "brick" else bool(s["all_succeeded"])
+
+
+def _cell_value_planner(s: pd.Series, kind: str) -> int | bool:
+    """The paper's count: until the planner first fails (walls); every tile planned
+    (ceilings)."""
+    n = int(s.get("planned_before_first_plan_failure", s["placed_before_first_failure"]))
+    return n if kind == "brick" else bool(n == int(s["instances"]))
 
 
 def table1(summary: pd.DataFrame, planners: Sequence[str] = (paper.OURS, paper.BASELINE)
@@ -66,10 +79,11 @@ def table1(summary: pd.DataFrame, planners: Sequence[str] = (paper.OURS, paper.B
         out.append({
             "row": s["row"], "column": s["column"], "planner": s["planner"], "kind": s["kind"],
             "activity": s["activity"], "value": _cell_value(s, s["kind"]),
+            "value_planner": _cell_value_planner(s, s["kind"]),
             "paper": paper.paper_cell(str(s["row"]), str(s["column"]), str(s["planner"])),
         })
     return pd.DataFrame(out, columns=["row", "column", "planner", "kind", "activity", "value",
-                                      "paper"])
+                                      "value_planner", "paper"])
 
 
 def _fmt(v: Any) -> str:
@@ -98,19 +112,23 @@ def table1_markdown(t1: pd.DataFrame) -> str:
                 if m.empty:
                     cells.append("")
                 else:
-                    cells.append(f"{_fmt(m['value'].iloc[0])} ({_fmt(m['paper'].iloc[0])})")
+                    cells.append(f"{_fmt(m['value'].iloc[0])} / "
+                                 f"{_fmt(m['value_planner'].iloc[0])} "
+                                 f"({_fmt(m['paper'].iloc[0])})")
         lines.append("| " + " | ".join(cells) + " |")
     tot = totals(t1)
     lines.append("")
-    lines.append("Cells: ours (paper). Walls: bricks placed before the first failure; "
-                 "ceiling: every tile of the activity installed (✓) or not (✗).")
+    lines.append("Cells: any / planner (paper). *any*: bricks placed before the first "
+                 "failure of any kind (plan or simulation); *planner*: the paper's count, "
+                 "bricks until the planner first fails. Ceiling: every tile installed (✓) or "
+                 "not (✗) / every tile planned.")
     lines.append("")
-    lines.append("| total | ours | paper |")
-    lines.append("|---|---|---|")
+    lines.append("| total | ours: any failure | ours: planner's first failure | paper |")
+    lines.append("|---|---|---|---|")
     for k, label in (("bricks_ours", "bricks, ScLERP+SEW"), ("bricks_baseline", "bricks, baseline"),
                      ("tiles_ours", "tiles, ScLERP+SEW"), ("tiles_baseline", "tiles, baseline")):
         lines.append(f"| {label} | {tot[k]['ours']} of {tot[k]['cells']} cells | "
-                     f"{tot[k]['paper']} |")
+                     f"{tot[k]['ours_planner']} | {tot[k]['paper']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -121,7 +139,10 @@ def totals(t1: pd.DataFrame) -> dict[str, dict[str, Any]]:
         for planner, who in ((paper.OURS, "ours"), (paper.BASELINE, "baseline")):
             m = t1[(t1["kind"] == kind) & (t1["planner"] == planner)]
             ours = int(sum(int(v) for v in m["value"])) if not m.empty else 0
+            col = "value_planner" if "value_planner" in m.columns else "value"
+            ours_pl = int(sum(int(v) for v in m[col])) if not m.empty else 0
             pap = [p for p in m["paper"] if p is not None and not pd.isna(p)]
-            out[f"{unit}_{who}"] = {"ours": ours, "paper": int(sum(int(p) for p in pap)),
+            out[f"{unit}_{who}"] = {"ours": ours, "ours_planner": ours_pl,
+                                    "paper": int(sum(int(p) for p in pap)),
                                     "cells": int(len(m))}
     return out

@@ -55,7 +55,12 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
     for ip in plan.instances:
         step += sum(len(leg.q) for leg in ip.legs)
         step_end[ip.index] = step - 1
-    for ti, ip in zip(inst.instances, plan.instances, strict=False):
+    # the plan's order is the build order (a plan repair may have changed the instances')
+    by_index = {int(ti.index): ti for ti in inst.instances}
+    for order, ip in enumerate(plan.instances):
+        ti = by_index.get(int(ip.index))
+        if ti is None:
+            continue
         r = results.get(ti.index)
         fail_leg = ip.failure.leg if ip.failure is not None else None
         m = r.metrics if r is not None else {}
@@ -73,11 +78,13 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
             "activity": activity["name"], "planner": planner, "kind": plan.kind,
             "recording": activity["recording"], "layout": activity["layout"],
             "row": table.get("row"), "column": table.get("column"),
-            "instance": int(ti.index), "i": int(ti.i), "j": int(ti.j), "k": int(ti.k),
+            "instance": int(ti.index), "build_order": order,
+            "i": int(ti.i), "j": int(ti.j), "k": int(ti.k),
             "plan_status": "ok" if ip.status == "success" else ip.status,
             "plan_failure_kind": ip.failure.kind if ip.failure is not None else None,
             "plan_failure_leg": fail_leg,
             "plan_failure_detail": ip.failure.message if ip.failure is not None else None,
+            "plan_repair": plan.repairs.get(int(ip.index)),
             "plan_time_s": timing.get(int(ti.index)),
             "plan_iterations": int(sum(leg.iterations for leg in ip.legs)),
             "mode2_episodes": int(sum(len(leg.episodes) for leg in ip.legs)),

@@ -1,0 +1,171 @@
+"""Collision checking (pinocchio GeometryModel + coal), collision-free transits, the corner
+repair: real Panda geometry, real planner, real PyBullet for the corner wall."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stages.common import se3
+from stages.common.collision import (
+    GROUND,
+    Body,
+    CollisionChecker,
+    SceneObjects,
+    densify,
+    robot_geometry,
+)
+from stages.common.grasp import T_obj_tcp
+from stages.common.robot import Q_NEUTRAL, load_panda
+from stages.plan.params import Params
+from stages.plan.planner import LegChecks, PlanTask, Scene, make_leg_planner, plan_instance
+from stages.plan.transit import plan_transit
+
+ROOT = Path(__file__).resolve().parents[1]
+BRICK = (0.1016, 0.0508, 0.0508)
+
+
+def test_checker_names_both_bodies_and_allows_what_it_is_told():
+    geo = robot_geometry()
+    panda = load_panda()
+    T_tcp = panda.fk(Q_NEUTRAL)
+    # a slab whose top is 5 mm above the TCP: the fingertips are in it
+    box = Body("brick 7 (placed)", se3.trans(*(T_tcp[:3, 3] + [0.0, 0.0, -0.02])),
+               (0.2, 0.2, 0.05))
+    chk = CollisionChecker(geo, np.eye(4), [box], finger_m=0.035)
+    hit = chk.first_hit(Q_NEUTRAL)
+    assert hit is not None and hit[1] == "brick 7 (placed)"
+    assert hit[0] in ("panda_leftfinger", "panda_rightfinger", "panda_hand")
+    allowed = [(n, box.name) for n in ("panda_leftfinger", "panda_rightfinger", "panda_hand")]
+    assert CollisionChecker(geo, np.eye(4), [box], finger_m=0.035,
+                            allowed=allowed).first_hit(Q_NEUTRAL) is None
+    # the ground: the ready pose is clear of it, a ground raised to the hand is not
+    assert CollisionChecker(geo, np.eye(4), [], ground_z_m=0.0).first_hit(Q_NEUTRAL) is None
+    raised = CollisionChecker(geo, np.eye(4), [], ground_z_m=float(T_tcp[2, 3]))
+    assert raised.first_hit(Q_NEUTRAL)[1] == GROUND
+
+
+def test_densify_bounds_tool_and_joint_steps():
+    panda = load_panda()
+    Q = np.stack([Q_NEUTRAL, Q_NEUTRAL + [0.4, 0.2, 0.0, 0.1, 0.0, 0.0, 0.3]])
+    T = np.stack([panda.fk(q) for q in Q])
+    Qf, src = densify(Q, T, 0.005, 0.02)
+    Tf = np.stack([panda.fk(q) for q in Qf])
+    assert np.abs(np.diff(Qf, axis=0)).max() <= 0.02 + 1e-12
+    # joint-linear rows: the tool steps are bounded up to the curvature of the path
+    assert np.linalg.norm(np.diff(Tf[:, :3, 3], axis=0), axis=1).max() < 0.0055
+    assert src[0] == 0 and src[-1] == 1 and np.all(np.diff(src) > 0)
+
+
+def _carry_task():
+    """A brick carried 3 cm above the ground from one side to the other (base at origin)."""
+    O1 = se3.trans(0.45, -0.25, 0.0254)
+    O2 = se3.trans(0.45, 0.25, 0.0254)
+    up = se3.trans(0.0, 0.0, 0.03)
+    G = np.stack([up @ O1, up @ O2, O2])
+    return PlanTask(0, np.eye(4), O1, O2, G)
+
+
+def test_leg_through_a_placed_brick_is_refused_before_simulation():
+    panda = load_panda()
+    params = Params()
+    task = _carry_task()
+    grasp = T_obj_tcp("brick", BRICK)
+    leg_planner = make_leg_planner(panda, "sclerp_sew", params)
+    T_wall = se3.trans(0.45, 0.0, 0.0254)  # a brick already placed half way
+    objs = SceneObjects((), ((5, T_wall),), (), BRICK, "brick")
+    checks = LegChecks(task, Scene(), objs, "brick", grasp, params)
+    p = plan_instance(panda, leg_planner, task, grasp, Q_NEUTRAL, params, checks)
+    assert p.status == "failed" and p.failure.kind == "collision", p.failure
+    assert p.failure.leg.startswith("guide_")
+    msg = p.failure.message
+    robot_body = msg.split(" hits ")[0]
+    # the finger on the leading face meets it first (carried along the brick's breadth)
+    assert robot_body in ("held brick 0", "panda_leftfinger", "panda_rightfinger"), msg
+    assert msg.split(" hits ")[1].startswith("brick 5 (placed) at t = "), msg
+    t = float(msg.split("t = ")[1].split(" s")[0])
+    assert 0.5 < t < 60.0
+    # the same task with nothing in the way is planned, every leg checked
+    free = LegChecks(task, Scene(), SceneObjects((), (), (), BRICK, "brick"), "brick", grasp,
+                     params)
+    ok = plan_instance(panda, leg_planner, task, grasp, Q_NEUTRAL, params, free)
+    assert ok.status == "success", ok.failure
+    assert all(g.check_configs > 0 for g in ok.legs)
+
+
+def test_transit_around_a_pile_is_found_and_collision_free_at_fine_resolution():
+    panda = load_panda()
+    geo = robot_geometry()
+    down = se3.rot_x(np.pi)
+    qa = panda.ik(se3.trans(0.45, -0.3, 0.12) @ down, Q_NEUTRAL).q
+    qb = panda.ik(se3.trans(0.45, 0.3, 0.12) @ down, Q_NEUTRAL).q
+    pile = Body("pile0 (5 layers)", se3.trans(0.45, 0.0, 0.15), (0.2, 0.12, 0.30))
+    chk = CollisionChecker(geo, np.eye(4), [pile], finger_m=0.035)
+    planning = CollisionChecker(geo, np.eye(4), [pile], finger_m=0.035,
+                                margin_m=Params().transit_margin_m)
+    assert planning.first_hit(qa) is None and planning.first_hit(qb) is None
+    kw = dict(step_m=0.005, step_rad=0.02, seed=3)
+    r = plan_transit(planning, qa, qb, panda.lower, panda.upper, **kw)
+    assert r.ok and r.method == "rrt_connect", r.reason
+    assert r.straight_hit is not None and r.straight_hit.scene_body == pile.name
+    assert np.allclose(r.q[0], qa) and np.allclose(r.q[-1], qb)
+    assert np.all(r.q >= panda.lower) and np.all(r.q <= panda.upper)
+    # re-checked 5x finer than planned
+    assert chk.check_motion(r.q, 0.001, 0.004) is None
+    # deterministic for a seed
+    again = plan_transit(planning, qa, qb, panda.lower, panda.upper, **kw)
+    assert np.array_equal(again.q, r.q)
+
+
+CORNER_SUITE = """
+[layouts.test_corner]
+kind = "brick"
+shape = "corner"
+courses = 1
+bricks_per_course = 6
+before_corner = 4
+turn = "right"
+start = { x = 0.15, y = 0.40, z = 0.0254, yaw_deg = 0.0 }
+gap_l_m = 0.002
+gap_h_m = 0.0
+pile = { pose = { x = 0.47, y = -0.08, z = 0.0254, yaw_deg = 0.0 }, rows = 2, cols = 3 }
+
+[suites.corner_test]
+description = "layout 5's corner, one course"
+
+[[suites.corner_test.activities]]
+name = "corner-brick_demo_1"
+recording = "brick_demo_1"
+layout = "test_corner"
+planners = ["sclerp_sew"]
+"""
+
+
+@pytest.mark.slow
+def test_layout5_first_brick_after_the_corner_is_placed_in_simulation(tmp_path):
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+    from stages.plan.io import read_plan
+    from stages.simulate.io import read_results
+
+    shutil.copy(ROOT / "pipeline.toml", tmp_path / "pipeline.toml")
+    with open(tmp_path / "pipeline.toml", "a") as f:
+        f.write(CORNER_SUITE)
+    shutil.copytree(ROOT / "recordings" / "brick_demo_1", tmp_path / "recordings" /
+                    "brick_demo_1")
+    r = CliRunner().invoke(cli, ["--root", str(tmp_path), "run", "simulate", "--suite",
+                                 "corner_test", "--json"], catch_exceptions=False)
+    assert r.exit_code in (0, 1), r.output
+    assert all(u["ok"] for u in json.loads(r.stdout)["ran"])
+    plan = read_plan(tmp_path / "outputs/plan/corner-brick_demo_1/sclerp_sew.mcap")
+    # the brick after the corner (instance 4, i = 5, run 2) is built before the corner brick
+    assert [p.index for p in plan.instances][:5] == [0, 1, 2, 4, 3]
+    assert "built before brick 3" in plan.repairs[4]
+    res = {x.index: x for x in read_results(
+        tmp_path / "outputs/simulate/corner-brick_demo_1/sclerp_sew.mcap")}
+    assert res[4].status == "success", res[4].reason
