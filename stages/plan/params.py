@@ -133,6 +133,11 @@ class Params:
         reorder_corners: when the hand at an instance's goal would touch a brick placed
             just before it (the finger in the 2 mm joint beside a corner brick), place this
             instance first (see :func:`stages.plan.repair.reorder_for_clearance`).
+        setdown_clearance_m: when the demonstrated set-down brings a brick closer than this
+            to a brick of its course, it is set down straight from above instead
+            (:func:`stages.plan.repair.set_down_from_above`) [m].
+        setdown_height_m: ... from this high above its goal (more than a brick's height, so
+            it passes above its neighbours) [m].
     """
 
     rmrc: RmrcParams = field(default_factory=RmrcParams)
@@ -164,6 +169,8 @@ class Params:
     transit_extend_rad: float = 0.3
     transit_shortcuts: int = 60
     reorder_corners: bool = True
+    setdown_clearance_m: float = 0.0015
+    setdown_height_m: float = 0.06
 
     def __post_init__(self) -> None:
         if isinstance(self.rmrc, dict):  # filled from TOML

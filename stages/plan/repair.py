@@ -15,6 +15,17 @@ A symmetric grasp (the hand turned 180 degrees about the brick's z) puts the fin
 same two faces, and an approach from above along the set-down direction still ends with a
 finger in the joint, so neither repairs this case; a leg that collides on the way (not at the
 goal) fails with its ``collision`` reason.
+
+The second repair, per instance while planning (:func:`set_down_from_above`): the
+transferred set-down is the demonstration's, which ends with a few millimetres of sideways
+motion (e.g. +1.2 mm along the brick on layout 5 with demo 1: the demonstrator slid the brick
+away from the brick laid before it). When that brings the brick closer than
+``setdown_clearance_m`` to a brick of its own course (after the corner repair, the corner
+brick goes down beside the turned brick with that motion towards it: 0.8 mm left of the
+2 mm joint, and in PyBullet it caught the neighbour and slipped out of the fingers), the
+guiding poses less than ``setdown_height_m`` above the goal are replaced by one pose that high
+straight above the goal: the brick is aligned above its course and goes straight down along
+the set-down direction (world z).
 """
 
 from __future__ import annotations
@@ -100,4 +111,62 @@ def reorder_for_clearance(tasks: Sequence, kind: str, size_m, T_obj_tcp: Array, 
     return order, repairs
 
 
-__all__ = ["reorder_for_clearance"]
+def _samples(T_world_G: Array, T_world_O2: Array, per_leg: int = 24) -> Array:
+    """Object poses along the carried path (each leg a constant screw, as planned)."""
+    from stages.common import se3
+
+    P = [np.asarray(T) for T in T_world_G] + [np.asarray(T_world_O2)]
+    out = [P[0][None]]
+    for a, b in zip(P[:-1], P[1:], strict=True):
+        out.append(se3.sclerp(a, b, np.linspace(0.0, 1.0, per_leg)[1:]))
+    return np.concatenate(out)
+
+
+def setdown_clearance(task, placed: Sequence[tuple[int, Array]], size_m, params
+                      ) -> tuple[float, int] | None:
+    """Smallest distance [m] from the carried object, while it is less than
+    ``setdown_height_m`` above its goal, to a placed object of the same course, and that
+    object's index (None when there is none)."""
+    import coal
+
+    size = np.asarray(size_m, dtype=float)
+    z_goal = float(task.T_world_O2[2, 3])
+    near = [(i, np.asarray(T)) for i, T in placed if abs(float(T[2, 3]) - z_goal) < size[2] / 2]
+    if not near or len(task.T_world_G) == 0:
+        return None
+    S = _samples(task.T_world_G, task.T_world_O2)
+    S = S[(S[:, 2, 3] - z_goal) < params.setdown_height_m]
+    box = coal.Box(*size)
+    req, best = coal.DistanceRequest(), None
+    for i, T in near:
+        tf_b = coal.Transform3s(T[:3, :3].copy(), T[:3, 3].copy())
+        for A in S:
+            res = coal.DistanceResult()
+            d = coal.distance(box, coal.Transform3s(A[:3, :3].copy(), A[:3, 3].copy()), box,
+                              tf_b, req, res)
+            if best is None or d < best[0]:
+                best = (float(d), int(i))
+    return best
+
+
+def set_down_from_above(task, placed: Sequence[tuple[int, Array]], size_m, params):
+    """``(task, repair text)``: the task with its set-down straight from above when the
+    demonstrated one comes too close to a neighbour (see the module docstring), else
+    ``(task, None)``."""
+    import dataclasses
+
+    from stages.common import se3
+
+    c = setdown_clearance(task, placed, size_m, params)
+    if c is None or c[0] >= params.setdown_clearance_m:
+        return task, None
+    G = np.asarray(task.T_world_G, dtype=float)
+    O2 = np.asarray(task.T_world_O2, dtype=float)
+    keep = [T for T in G if float(T[2, 3] - O2[2, 3]) >= params.setdown_height_m]
+    G_new = np.stack(keep + [se3.trans(0.0, 0.0, params.setdown_height_m) @ O2, O2])
+    text = (f"set down from {params.setdown_height_m * 1000:.0f} mm straight above its goal: "
+            f"the demonstrated set-down came within {c[0] * 1000:.1f} mm of brick {c[1]}")
+    return dataclasses.replace(task, T_world_G=G_new), text
+
+
+__all__ = ["reorder_for_clearance", "set_down_from_above", "setdown_clearance"]
