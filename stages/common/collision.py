@@ -236,9 +236,10 @@ class CollisionChecker:
         finger_m: opening of each finger [m] (0.035 open; half the brick breadth closed).
         ground_z_m: ground height (None: no ground).
         allowed: ``(robot body, scene body)`` pairs that are not checked.
-        margin_m: bodies closer than this count as touching (coal's security margin). The
-            checks are at discrete configurations; a margin covers what moves between two of
-            them (used for free transits, where no contact is ever needed).
+        margin_m: boxes closer than this count as touching (coal's security margin; not
+            applied to the ground, on which the robot stands). The checks are at discrete
+            configurations; a margin covers what moves between two of them (used for free
+            transits, where no contact is ever needed).
     """
 
     def __init__(self, geo: RobotGeometry, T_world_base: Array, bodies: Sequence[Body],
@@ -312,9 +313,11 @@ class CollisionChecker:
                 if (self.part_names[a], self.body_names[b]) in allowed:
                     self.mask[a, b] = False
         self.ground_mask = np.array([(nm, GROUND) not in allowed for nm in self.part_names])
+        self.part_r_ground = self.part_r_arr.copy()
         self.part_r_arr = self.part_r_arr + float(margin_m)  # broad phase
         self.req = coal.CollisionRequest()
         self.req.security_margin = float(margin_m)
+        self.req_ground = coal.CollisionRequest()
         self.res = coal.CollisionResult()
         self._coal = coal
         self.stats = CheckStats()
@@ -365,12 +368,13 @@ class CollisionChecker:
         centres = (np.einsum("npij,pj->npi", Tj[..., :3, :3], self.part_c_arr[parts])
                    + Tj[..., :3, 3])  # (N, P, 3)
         r = self.part_r_arr[parts]
+        r_g = self.part_r_ground[parts]
         gmask = self.ground_mask[parts]
         mask = self.mask[parts]
         rows: dict[int, list[tuple[int, int]]] = {}
         if self.ground is not None:
             nb, d = self.ground
-            near_g = ((centres @ nb - d) < r[None]) & gmask[None]
+            near_g = ((centres @ nb - d) < r_g[None]) & gmask[None]
             for k, a in zip(*np.nonzero(near_g), strict=True):
                 rows.setdefault(int(k), []).append((int(a), -1))
         if len(self.box_T):
@@ -393,7 +397,7 @@ class CollisionChecker:
                 self.stats.pairs += 1
                 if b < 0:
                     coal.collide(self.part_shapes[pa], tf, self.ground_shape, self.ground_tf,
-                                 self.req, self.res)
+                                 self.req_ground, self.res)
                 else:
                     coal.collide(self.part_shapes[pa], tf, self.box_shapes[b], self.box_tf[b],
                                  self.req, self.res)
