@@ -27,8 +27,9 @@ class Params:
         "Layout sizes are ours: walls have room for more bricks than the planners manage, so "
         "the count measures the planner (the paper's walls had 12 bricks in its text but up to "
         "21 in its Table I).",
-        "Bricks placed are counted until the first failure of any kind (planner or simulation); "
-        "the paper counts until the planner first hits a joint limit.",
+        "Table I shows two counts per wall cell: bricks placed until the first failure of any "
+        "kind (planner, collision check or simulation) and, as the paper counts, until the "
+        "planner first fails; our planner also checks collisions, which the paper's did not.",
         "The tile tool is ours (the paper does not say how its tile is held): a vacuum pad on a "
         "0.15 m rod leaning 15 degrees, near the edge that goes up last; the demonstrations tilt "
         "the tile about 40 degrees (docs/DECISIONS.md, 'Ceiling tiles'). A tile activity "
