@@ -90,9 +90,50 @@ def check_motion(t_s: Array, T_world_obj: Array, params: Params,
                          f"stationary_chordal = {params.stationary_chordal})")
 
 
-def segment_boundaries(T_world_obj: Array, params: Params) -> tuple[NDArray[np.int64],
-                                                                    NDArray[np.int64], int]:
+def prefilter_steps(T_world_obj: Array, params: Params, t_s: Array | None = None
+                    ) -> dict[str, Any]:
+    """The pre-filter's position [m] and chordal steps, and the noise they come from.
+
+    With ``params.prefilter_rule == "noise"`` both fixed steps are multiplied by one scale
+    ``s = max(1, f sigma_p / prefilter_pos_m, f sigma_r / prefilter_chordal)`` (``f =
+    prefilter_noise_factor``; the tracking noise ``sigma_p``, ``sigma_r`` estimated from the
+    recording by :func:`stages.segment.noise.estimate_noise`; ``t_s`` None = evenly spaced
+    samples): both steps grow together, so a pose kept for its rotation is not closer, in
+    noise units, than one kept for its translation.
+
+    Example:
+        >>> T = np.stack([se3.trans(0.001 * k, 0.0, 0.0) for k in range(50)])
+        >>> steps = prefilter_steps(T, Params())
+        >>> steps["prefilter_pos_m"], steps["prefilter_chordal"], steps["position_noise_m"]
+        (0.005, 0.01, 0.0)
+    """
+    from stages.segment.noise import estimate_noise
+
+    T = np.asarray(T_world_obj, dtype=float)
+    t = np.arange(T.shape[0], dtype=float) if t_s is None else np.asarray(t_s, dtype=float)
+    out: dict[str, Any] = {"prefilter_rule": params.prefilter_rule,
+                           "prefilter_pos_m": params.prefilter_pos_m,
+                           "prefilter_chordal": params.prefilter_chordal}
+    if params.prefilter_rule == "noise":
+        noise = estimate_noise(t, T)
+        out.update(noise)
+        f = params.prefilter_noise_factor
+        scale = max(1.0, f * noise["position_noise_m"] / params.prefilter_pos_m,
+                    f * noise["rotation_noise_chordal"] / params.prefilter_chordal)
+        out["prefilter_scale"] = scale
+        out["prefilter_pos_m"] = params.prefilter_pos_m * scale
+        out["prefilter_chordal"] = params.prefilter_chordal * scale
+    return out
+
+
+def segment_boundaries(T_world_obj: Array, params: Params, t_s: Array | None = None
+                       ) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
     """Run the greedy segmentation; no input checks (see :func:`check_motion`).
+
+    Args:
+        T_world_obj: (N, 4, 4) poses.
+        params: thresholds and mode.
+        t_s: (N,) times for the noise estimate of the pre-filter (None: evenly spaced).
 
     Returns:
         ``(ends, kept_index, nearest_calls)``: segment end indices into the *original*
@@ -100,7 +141,8 @@ def segment_boundaries(T_world_obj: Array, params: Params) -> tuple[NDArray[np.i
     """
     P, Q, R = pose_arrays(np.asarray(T_world_obj, dtype=float))
     if params.prefilter:
-        kept = kernels.prefilter(P, Q, params.prefilter_pos_m, params.prefilter_chordal)
+        steps = prefilter_steps(T_world_obj, params, t_s)
+        kept = kernels.prefilter(P, Q, steps["prefilter_pos_m"], steps["prefilter_chordal"])
     else:
         kept = np.arange(P.shape[0], dtype=np.int64)
     Pk, Qk, Rk = (np.ascontiguousarray(a[kept]) for a in (P, Q, R))
@@ -171,7 +213,10 @@ def segment_trajectory(t_s: Array, T_world_obj: Array, params: Params,
 
     Returns:
         ``(segments, kept_index, stats)``; ``stats`` holds ``nearest_calls``, ``n_samples``,
-        ``n_kept``, ``n_segments`` and ``mode`` (no timings: artifacts must be deterministic).
+        ``n_kept``, ``n_segments``, ``mode`` and, with the pre-filter, the steps it used
+        (``prefilter_pos_m``, ``prefilter_chordal``, ``prefilter_rule``) and with the noise
+        rule the estimate (``position_noise_m``, ``rotation_noise_chordal``,
+        ``noise_samples``); no timings: artifacts must be deterministic.
 
     Raises:
         InputError: too short, stationary, or not a valid pose trajectory.
@@ -179,10 +224,13 @@ def segment_trajectory(t_s: Array, T_world_obj: Array, params: Params,
     t_s = np.asarray(t_s, dtype=float)
     T_world_obj = np.asarray(T_world_obj, dtype=float)
     check_motion(t_s, T_world_obj, params, source)
-    ends, kept, calls = segment_boundaries(T_world_obj, params)
+    ends, kept, calls = segment_boundaries(T_world_obj, params, t_s)
     segments = make_segments(t_s, T_world_obj, ends, params)
-    stats = {"mode": params.mode, "n_samples": int(t_s.shape[0]), "n_kept": int(kept.shape[0]),
-             "n_segments": len(segments), "nearest_calls": calls}
+    stats: dict[str, Any] = {"mode": params.mode, "n_samples": int(t_s.shape[0]),
+                             "n_kept": int(kept.shape[0]), "n_segments": len(segments),
+                             "nearest_calls": calls}
+    if params.prefilter:
+        stats.update(prefilter_steps(T_world_obj, params, t_s))
     return segments, kept, stats
 
 

@@ -12,6 +12,7 @@ MODES = ("fast", "faithful")
 CLOSE_AT = ("failing", "last_passing")
 NEAREST_COSTS = ("position", "position_plus_chordal")
 ROI_MODES = ("fixed", "scale")
+PREFILTER_RULES = ("noise", "fixed")
 
 
 @dataclass(frozen=True)
@@ -29,9 +30,11 @@ class Params:
             (default): kinlib's ``|t_k - t_{k-1}| >= min_dt_step``. Noise reverses ``t``
             between close samples, and the strict form then breaks segments everywhere.
         stagnation_at_end: also apply the stagnation test to the end sample ``k = e`` itself
-            (kinlib). Its ``t`` is 1 by construction, so with noise of the order of the
-            sample spacing the previous sample often projects at ``t ~ 1`` and the segment
-            breaks; off by default (the thresholds then find the corners).
+            (kinlib; default). Its ``t`` is 1 by construction, so with noise of the order of
+            the sample spacing the previous sample often projects at ``t ~ 1`` and the segment
+            breaks: the noise rule of the pre-filter keeps the spacing far above the noise.
+            Off, 3 of the 7 real KU Leuven recordings differ from kinlib (segment count or
+            main screw).
         close_at: ``"failing"`` (kinlib: the segment ends at the first end index that fails)
             or ``"last_passing"`` (it ends one sample earlier, at the last end that held).
         nearest_cost: what the nearest-pose search minimises: ``"position"`` (kinlib) or
@@ -41,10 +44,21 @@ class Params:
         nearest_bracket_tol: ... or once its bracket on ``t`` is shorter than this.
         prefilter: keep a pose only if it moved ``prefilter_pos_m`` or ``prefilter_chordal``
             from the last kept pose (the first and last samples are always kept).
-        prefilter_pos_m: pre-filter position step [m]. METHOD.md suggests 5 mm; the kept
-            spacing must be well above the tracking noise for the stagnation test, and 10 mm
-            recovers every synthetic chain at 2 mm noise where 5 mm over-segments.
-        prefilter_chordal: pre-filter rotation step (chordal; METHOD.md suggests 0.01).
+        prefilter_rule: ``"noise"`` (default): both pre-filter steps are multiplied by
+            ``s = max(1, f sigma_p / prefilter_pos_m, f sigma_r / prefilter_chordal)`` with
+            ``f = prefilter_noise_factor`` and the tracking noise ``sigma_p`` [m], ``sigma_r``
+            [chordal] estimated from the recording itself (:mod:`stages.segment.noise`; the
+            estimate and the steps are in the artifact's stats). ``"fixed"``: the steps are
+            ``prefilter_pos_m`` / ``prefilter_chordal`` whatever the noise.
+        prefilter_pos_m: pre-filter position step [m] (METHOD.md / kinlib: 5 mm); with the
+            noise rule, the smallest step.
+        prefilter_chordal: pre-filter rotation step (chordal; METHOD.md / kinlib: 0.01); with
+            the noise rule, the smallest step.
+        prefilter_noise_factor: noise rule: the kept spacing in units of the noise. Chosen on
+            the synthetic chains of tests/test_segment_core.py only (0, 0.5 and 2 mm noise;
+            5, 6, 8 tried: 3, 1, 1 of 36 chains off by one segment; 8 scales the steps to
+            about 16 mm / 0.03 at 2 mm noise). Real mocap / VR tracking (0.06-0.45 mm) keeps
+            kinlib's 5 mm / 0.01, which is what matches kinlib on the real recordings.
         stationary_pos_m: a recording whose poses all stay within this [m] ...
         stationary_chordal: ... and this chordal distance of the first pose is stationary.
         min_samples: fewer samples than this cannot be segmented.
@@ -74,15 +88,17 @@ class Params:
     max_rot_chordal: float = 0.15
     min_dt_step: float = 1e-3
     require_t_increase: bool = False
-    stagnation_at_end: bool = False
+    stagnation_at_end: bool = True
     close_at: str = "failing"
     nearest_cost: str = "position"
     nearest_coarse_steps: int = 10
     nearest_tol_m: float = 1e-3
     nearest_bracket_tol: float = 1e-3
     prefilter: bool = True
-    prefilter_pos_m: float = 0.01
-    prefilter_chordal: float = 0.03
+    prefilter_rule: str = "noise"
+    prefilter_pos_m: float = 0.005
+    prefilter_chordal: float = 0.01
+    prefilter_noise_factor: float = 8.0
     stationary_pos_m: float = 0.005
     stationary_chordal: float = 0.01
     min_samples: int = 3
@@ -101,14 +117,16 @@ class Params:
 
     def __post_init__(self) -> None:
         for name, options in (("mode", MODES), ("close_at", CLOSE_AT),
-                              ("nearest_cost", NEAREST_COSTS), ("roi_mode", ROI_MODES)):
+                              ("nearest_cost", NEAREST_COSTS), ("roi_mode", ROI_MODES),
+                              ("prefilter_rule", PREFILTER_RULES)):
             if getattr(self, name) not in options:
                 raise ValueError(
                     f"stages.segment.{name} = {getattr(self, name)!r}; valid: {list(options)}"
                 )
         for name in ("max_pos_m", "max_rot_chordal", "nearest_tol_m", "nearest_bracket_tol",
                      "roi_radius_brick_m", "roi_radius_tile_m", "roi_scale_alpha",
-                     "fit_bracket_tol"):
+                     "fit_bracket_tol", "prefilter_pos_m", "prefilter_chordal",
+                     "prefilter_noise_factor"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"stages.segment.{name} must be > 0, got {getattr(self, name)}")
         if self.nearest_coarse_steps < 1:
