@@ -8,6 +8,7 @@ import importlib
 import pytest
 
 MODULES = ["stages.common.se3", "stages.common.screw", "stages.segment.core",
+           "stages.segment.noise", "stages.segment.reference",
            "stages.segment.transfer", "stages.segment.synthetic"]
 
 

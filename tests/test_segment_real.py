@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,9 @@ from stages.common import se3
 from stages.segment.core import segment_boundaries, segment_demonstration
 from stages.segment.params import Params
 
-DATA = (Path(__file__).resolve().parents[2]
-        / "shared/data/real/kuleuven_pouring_segmentation_icra2024")
+#: ``../shared/data/real`` beside the repo; PIPELINE_REAL_DATA overrides (e.g. from a worktree).
+DATA = Path(os.environ.get("PIPELINE_REAL_DATA", Path(__file__).resolve().parents[1].parent
+                           / "shared/data/real")) / "kuleuven_pouring_segmentation_icra2024"
 FILES = sorted(DATA.glob("*/*.csv")) if DATA.is_dir() else []
 
 
@@ -25,7 +27,7 @@ def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return a[:, 0] - a[0, 0], se3.make_T(R, a[:, 1:4])
 
 
-@pytest.mark.skipif(not FILES, reason="shared real data not present")
+@pytest.mark.skipif(not FILES, reason=f"LOUD SKIP: real recordings absent ({DATA})")
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
 def test_real_pouring_segments(path: Path) -> None:
     t, T = load_csv(path)

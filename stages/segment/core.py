@@ -13,7 +13,7 @@ Example:
     >>> T = se3.make_T(np.eye(3), np.c_[xy, np.zeros(181)])
     >>> segs, kept, stats = segment_trajectory(t, T, Params())
     >>> [(s.start_index, s.end_index, s.kind) for s in segs]
-    [(0, 97, 'translation'), (97, 180, 'translation')]
+    [(0, 92, 'translation'), (92, 180, 'translation')]
 """
 
 from __future__ import annotations

@@ -35,11 +35,9 @@ def _residual_median(t: Array, x: Array) -> float:
     """Median norm of the high-pass residual of ``x`` (N, D) sampled at ``t`` (N,)."""
     if len(t) < 3:
         return 0.0
-    dt_prev = t[1:-1] - t[:-2]
-    span = t[2:] - t[:-2]
-    w = (t[2:] - t[1:-1]) / span
+    w = (t[2:] - t[1:-1]) / (t[2:] - t[:-2])
     interp = w[:, None] * x[:-2] + (1.0 - w[:, None]) * x[2:]
-    return float(np.median(np.linalg.norm(x[1:-1] - interp, axis=1))) if dt_prev.size else 0.0
+    return float(np.median(np.linalg.norm(x[1:-1] - interp, axis=1)))
 
 
 def estimate_noise(t_s: Array, T_world_obj: Array) -> dict[str, float]:
@@ -72,6 +70,6 @@ def estimate_noise(t_s: Array, T_world_obj: Array) -> dict[str, float]:
     idx = np.flatnonzero(moved)
     t, P, Q = t[idx], P[idx], Q[idx]
     k = MEDIAN_RESIDUAL_PER_SIGMA
-    return {"position_noise_m": _residual_median(t, P) / k,
-            "rotation_noise_chordal": _residual_median(t, Q) / k,
+    return {"position_noise_m": float(_residual_median(t, P) / k),
+            "rotation_noise_chordal": float(_residual_median(t, Q) / k),
             "noise_samples": int(len(t))}

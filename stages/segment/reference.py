@@ -140,7 +140,7 @@ def kinlib_segment(T_world_obj: Array, settings: KinlibSettings | None = None
         >>> T = np.stack([se3.trans(0.01 * k, 0.0, 0.0) for k in range(10)]
         ...              + [se3.trans(0.09, 0.01 * k, 0.0) for k in range(1, 10)])
         >>> kinlib_segment(T).tolist()
-        [10, 18]
+        [11, 18]
     """
     s = settings or KinlibSettings()
     T_all = np.asarray(T_world_obj, dtype=float)
