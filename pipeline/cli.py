@@ -198,13 +198,32 @@ def show_cmd(obj: _Ctx, path: Path, as_json: bool) -> None:
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also convert: write the canonical MCAP here.")
+@click.option("--init", "init", is_flag=True,
+              help="Draft PATH/recording.toml from the stream file (guesses commented).")
 @click.option("--json", "as_json", is_flag=True)
 @click.pass_obj
-def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, as_json: bool) -> None:
-    """Check (and with --out, convert) one recording folder, anywhere on disk."""
-    from stages.ingest.stage import check_recording
+def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, init: bool, as_json: bool) -> None:
+    """Check (and with --out, convert) one recording folder, anywhere on disk.
 
-    report = check_recording(path, out)
+    Uses the project's pipeline.toml [stages.ingest] (found from --root or the current folder;
+    built-in defaults when there is none).
+    """
+    from pipeline.errors import ConfigError
+    from stages.ingest.stage import check_recording, init_recording, project_params
+
+    try:
+        root: Path | None = obj.root
+    except ConfigError:
+        root = None                      # no project: the built-in defaults
+    params, where = project_params(root)
+    if init:
+        text = init_recording(path, params)
+        click.echo(text)
+        click.echo(f"written {Path(path) / 'recording.toml'}; check it with "
+                   f"`pipeline ingest {path}`", err=True)
+        return
+    report = check_recording(path, out, params)
+    report["params"] = where
     if as_json:
         click.echo(json.dumps(report.to_dict() if hasattr(report, "to_dict") else report,
                               indent=1, default=str))

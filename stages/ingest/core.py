@@ -4,8 +4,10 @@ the sidecar and the data agree (pure: no files).
 Checks (each a one-line :class:`pipeline.errors.InputError` naming the file and place):
 
 * enough samples (``min_samples``);
-* the object never moves faster than ``max_speed_m_s`` (wrong length unit or a glitch);
-* the first/last cleaned pose lies within ``task_pose_tol_m`` / ``task_rot_tol_rad`` of the
+* the object never moves faster than ``max_speed_m_s`` over ``speed_window_s`` (wrong length
+  unit or a glitch; faster single steps are timing artefacts, warned about);
+* O1 / O2 default to the first / last cleaned pose; when the sidecar gives them, the
+  first/last cleaned pose lies within ``task_pose_tol_m`` / ``task_rot_tol_rad`` of the
   sidecar's O1/O2 (the paper's O1 = D_1, O2 = D_v); when the positions disagree by about a
   factor 100 or 1000 the message names the unit mistake (cm or mm taken for m);
 * for a tile, O2 is the seat of the sidecar's cell in the sidecar's frame.
@@ -67,12 +69,24 @@ def _scale_hint(p_data: Array, p_sidecar: Array) -> str:
     return ""
 
 
+def task_poses(sidecar: Sidecar, cleaned: Cleaned) -> tuple[Array, Array]:
+    """O1 / O2: the sidecar's, or (when it leaves them out) the first / last cleaned pose."""
+    T = cleaned.T_world_obj
+    T_O1 = sidecar.T_world_O1 if sidecar.T_world_O1 is not None else T[0].copy()
+    T_O2 = sidecar.T_world_O2 if sidecar.T_world_O2 is not None else T[-1].copy()
+    return T_O1, T_O2
+
+
 def check_task_poses(sidecar: Sidecar, stream: PoseStream, cleaned: Cleaned,
                      params: Params) -> dict[str, float]:
-    """Compare the first/last cleaned poses with O1/O2; return the measured distances."""
+    """Compare the first/last cleaned poses with O1/O2 (those the sidecar gives); return the
+    measured distances."""
     T = cleaned.T_world_obj
     checks: dict[str, float] = {}
+    T_O1, T_O2 = task_poses(sidecar, cleaned)
     for key, T_task, k in (("O1", sidecar.T_world_O1, 0), ("O2", sidecar.T_world_O2, -1)):
+        if T_task is None:
+            continue
         d_m = float(se3.position_distance(T[k], T_task))
         d_rad = float(se3.angle_distance(T[k], T_task))
         checks[f"{key}_position_error_m"] = d_m
@@ -96,29 +110,66 @@ def check_task_poses(sidecar: Sidecar, stream: PoseStream, cleaned: Cleaned,
         i, j = sidecar.frame_cell
         T_seat = seat_poses(spec, n, m, sidecar.T_world_ref,
                             tuple(sidecar.object_size_m))[i * m + j]
-        d_seat = float(se3.position_distance(T_seat, sidecar.T_world_O2))
+        d_seat = float(se3.position_distance(T_seat, T_O2))
         checks["O2_seat_error_m"] = d_seat
         if d_seat > params.task_pose_tol_m:
-            hint = _scale_hint(sidecar.T_world_O2[:3, 3], T_seat[:3, 3])
+            hint = _scale_hint(T_O2[:3, 3], T_seat[:3, 3])
+            what = "[task.O2]" if sidecar.T_world_O2 is not None else "the last pose (O2)"
             raise InputError(sidecar.path, "[task.O2]",
-                             f"is {d_seat:.3f} m from the seat of cell {sidecar.frame_cell} of "
-                             f"[task.reference] + [task.frame]" + hint)
+                             f"{what} is {d_seat:.3f} m from the seat of cell "
+                             f"{sidecar.frame_cell} of [task.reference] + [task.frame]" + hint)
     return checks
 
 
-def check_speed(stream: PoseStream, cleaned: Cleaned, params: Params) -> float:
-    """Largest speed between consecutive cleaned samples [m/s]; error beyond the limit."""
-    if len(cleaned.t_s) < 2:
-        return 0.0
-    v = np.linalg.norm(np.diff(cleaned.position_m, axis=0), axis=1) / np.diff(cleaned.t_s)
+def check_speed(stream: PoseStream, cleaned: Cleaned, params: Params
+                ) -> tuple[float, list[str]]:
+    """Largest speed over windows of at least ``speed_window_s`` [m/s]; error beyond the limit.
+
+    Timing artefacts (a burst of samples after a tracking stall, two rows logged 0.1 ms apart)
+    give absurd speeds between consecutive samples while the object moved normally: the speed
+    is judged over the shortest interval from each sample that spans ``speed_window_s``, and a
+    step-wise speed beyond the limit that the windowed speed does not confirm is a warning.
+    Millimetres read as metres multiply every speed by 1000 and are still refused.
+
+    Returns:
+        ``(v_max_m_s, warnings)``.
+
+    Raises:
+        InputError: the windowed speed exceeds ``max_speed_m_s`` (wrong unit or a glitch).
+    """
+    t, P = cleaned.t_s, cleaned.position_m
+    if len(t) < 2:
+        return 0.0, []
+    j = np.searchsorted(t, t + params.speed_window_s, side="left")
+    j = np.minimum(j, len(t) - 1)
+    ok = j > np.arange(len(t))
+    i = np.flatnonzero(ok)
+    if not i.size:
+        return 0.0, []
+    v = np.linalg.norm(P[j[i]] - P[i], axis=1) / (t[j[i]] - t[i])
     k = int(np.argmax(v))
     if v[k] > params.max_speed_m_s:
-        src = cleaned.source_index[k + 1]
-        where = stream.where(int(src)) if src >= 0 else f"t = {cleaned.t_s[k + 1]:.3f} s"
+        src = cleaned.source_index[j[i[k]]]
+        where = stream.where(int(src)) if src >= 0 else f"t = {t[j[i[k]]]:.3f} s"
         raise InputError(stream.source_file, where,
-                         f"the object moves at {v[k]:.3g} m/s (max_speed_m_s "
+                         f"the object moves at {v[k]:.3g} m/s over "
+                         f"{(t[j[i[k]]] - t[i[k]]) * 1e3:.0f} ms (max_speed_m_s "
                          f"{params.max_speed_m_s:g}): wrong length unit or a tracking glitch")
-    return float(v[k])
+    warnings: list[str] = []
+    dt = np.diff(t)
+    v_step = np.linalg.norm(np.diff(P, axis=0), axis=1) / dt
+    fast = np.flatnonzero(v_step > params.max_speed_m_s)
+    if fast.size:
+        m = int(fast[np.argmax(v_step[fast])])
+        src = cleaned.source_index[m + 1]
+        where = stream.where(int(src)) if src >= 0 else f"t = {t[m + 1]:.3f} s"
+        stall = float(dt[m - 1]) if m > 0 else 0.0
+        warnings.append(
+            f"{where}: timing artefact: {fast.size} step(s) faster than {params.max_speed_m_s:g}"
+            f" m/s (up to {v_step[m]:.3g} m/s over {dt[m] * 1e3:.2g} ms, after a "
+            f"{stall * 1e3:.3g} ms interval) but at most {v[k]:.3g} m/s over "
+            f"{params.speed_window_s * 1e3:.0f} ms windows: kept as recorded")
+    return float(v[k]), warnings
 
 
 def ingest(sidecar: Sidecar, stream: PoseStream, params: Params) -> IngestResult:
@@ -141,18 +192,23 @@ def ingest(sidecar: Sidecar, stream: PoseStream, params: Params) -> IngestResult
                          f"only {len(cleaned.t_s)} samples after cleaning (min_samples "
                          f"{params.min_samples})")
     checks = check_task_poses(sidecar, stream, cleaned, params)
-    vmax = check_speed(stream, cleaned, params)
+    vmax, speed_warnings = check_speed(stream, cleaned, params)
     checks["max_speed_m_s"] = vmax
+    T_O1, T_O2 = task_poses(sidecar, cleaned)
     t0 = float(cleaned.t_s[0])
     demo = Demonstration(
         name=sidecar.name, task_kind=sidecar.task_kind,
         object_size_m=np.asarray(sidecar.object_size_m, dtype=float),
         t_s=cleaned.t_s - t0, T_world_obj=poses_from_pq(cleaned.position_m, cleaned.quat_wxyz),
-        T_world_O1=sidecar.T_world_O1, T_world_O2=sidecar.T_world_O2,
+        T_world_O1=T_O1, T_world_O2=T_O2,
         T_world_ref=sidecar.T_world_ref, frame=sidecar.frame, cleaning=dict(cleaned.counts),
         source_format=stream.source_format,
     )
-    return IngestResult(demo, stream, cleaned, t0, checks, stream.warnings)
+    warnings = stream.warnings + tuple(speed_warnings) + tuple(
+        f"[task.{key}] not given: the {which} cleaned pose is {key}"
+        for key, which, T in (("O1", "first", sidecar.T_world_O1),
+                              ("O2", "last", sidecar.T_world_O2)) if T is None)
+    return IngestResult(demo, stream, cleaned, t0, checks, warnings)
 
 
 def report(result: IngestResult, sidecar: Sidecar) -> dict[str, Any]:

@@ -24,7 +24,10 @@ class Params:
         task_pose_tol_m: the first/last cleaned pose must lie this close to the sidecar's
             O1/O2 (the paper's O1 = D_1, O2 = D_v).
         task_rot_tol_rad: the same for the rotation angle.
-        max_speed_m_s: a faster object between two samples means wrong units or a glitch.
+        max_speed_m_s: a faster object means wrong units or a glitch.
+        speed_window_s: the speed is judged over the shortest interval of at least this
+            long from each sample, so timing artefacts (a burst of samples after a stall,
+            rows logged 0.1 ms apart) are not refused; faster single steps are warned about.
         min_samples: fewer cleaned samples than this is an error.
         size_ratio_max: the sidecar's object size may differ from the kind's nominal size by
             at most this factor (beyond it: a unit mistake is reported).
@@ -42,13 +45,14 @@ class Params:
     task_pose_tol_m: float = 0.03
     task_rot_tol_rad: float = 0.15
     max_speed_m_s: float = 5.0
+    speed_window_s: float = 0.05
     min_samples: int = 10
     size_ratio_max: float = 10.0
     mcap_pose_stride: int = 3
 
     def __post_init__(self) -> None:
         for name in ("quat_norm_tol", "hold_min_s", "max_gap_s", "task_pose_tol_m",
-                     "task_rot_tol_rad", "max_speed_m_s"):
+                     "task_rot_tol_rad", "max_speed_m_s", "speed_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"[stages.ingest] {name} must be > 0, got {getattr(self, name)}")
         if self.gap_factor <= 1.0:

@@ -79,8 +79,27 @@ NOMINAL_SIZE_M = {"brick": (0.1016, 0.0508, 0.0508), "tile": (0.302, 0.302, 0.01
 
 _TOP_KEYS = ("format_version", "name", "description", "synthetic", "task_kind", "object_size_m",
              "source", "task", "generator")
-_SOURCE_KEYS = ("file", "format", "frame", "length_unit", "time_unit", "quaternion_order",
-                "header", "delimiter", "comment", "columns", "rotation", "topic", "time_source")
+_COMMON_SOURCE_KEYS = ("file", "format", "frame", "length_unit", "time_unit")
+_TEXT_KEYS = ("delimiter", "comment", "skip_lines")
+#: The [source] keys each format uses; any other key is an error (it would do nothing).
+SOURCE_KEYS: dict[str, tuple[str, ...]] = {
+    "csv": (*_COMMON_SOURCE_KEYS, *_TEXT_KEYS, "header", "quaternion_order", "columns",
+            "euler_order", "angle_unit", "duration_s"),
+    "unity_log": (*_COMMON_SOURCE_KEYS, *_TEXT_KEYS),
+    "unreal_csv": (*_COMMON_SOURCE_KEYS, *_TEXT_KEYS, "columns", "rotation", "duration_s"),
+    "tum": (*_COMMON_SOURCE_KEYS, *_TEXT_KEYS, "duration_s"),
+    "mcap": (*_COMMON_SOURCE_KEYS, "topic", "time_source"),
+}
+_SOURCE_KEYS = tuple(sorted({k for keys in SOURCE_KEYS.values() for k in keys}))
+#: Column roles per format ([source.columns]).
+FORMAT_ROLES: dict[str, tuple[str, ...]] = {
+    "csv": ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw"),
+    "unreal_csv": ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "pitch", "yaw", "roll"),
+}
+#: ``delimiter`` spellings that mean "runs of spaces and tabs".
+WHITESPACE_DELIMITERS = ("whitespace", r"\s+", " ")
+#: Euler angle units.
+ANGLE_UNITS_RAD = {"deg": float(np.pi / 180.0), "rad": 1.0}
 _TASK_KEYS = ("O1", "O2", "reference", "frame")
 _POSE_KEYS = ("position_m", "quat_wxyz", "rpy_deg")
 _REF_KEYS = ("kind", *_POSE_KEYS)
@@ -99,8 +118,17 @@ class SourceSpec:
         time_unit: ``s``, ``ms``, ``us``, ``ns`` or ``ticks``.
         quaternion_order: ``xyzw`` or ``wxyz`` (positional CSV columns).
         header: whether a CSV has a header row (None: the format's default).
-        delimiter: CSV field separator (None: the format's default).
+        delimiter: CSV field separator: one character, ``"whitespace"`` (runs of spaces and
+            tabs; also spelled ``"\\s+"`` or ``" "``), or None (the format's default).
+        whitespace: True when fields are separated by runs of whitespace.
         comment: comment prefix; such lines are skipped.
+        skip_lines: lines at the start of the file to skip (metadata before the table).
+        euler_order: csv only: the orientation is given by ``roll, pitch, yaw`` columns,
+            composed in this order about the fixed source axes: ``"xyz"`` means
+            ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (roll applied first); None = quaternion.
+        angle_unit: ``deg`` or ``rad`` for Euler columns.
+        duration_s: the time column is normalised (0 at the first sample, 1 at the last):
+            this many seconds is the real length of the demonstration.
         columns: role -> column name (header) or 0-based index (no header).
         rotation: unreal_csv only: ``rotator``, ``quaternion`` or ``auto``.
         topic: mcap only: the pose topic (None: the only pose channel).
@@ -116,7 +144,12 @@ class SourceSpec:
     quaternion_order: str = "xyzw"
     header: bool | None = None
     delimiter: str | None = None
+    whitespace: bool = False
     comment: str = "#"
+    skip_lines: int = 0
+    euler_order: str | None = None
+    angle_unit: str = "deg"
+    duration_s: float | None = None
     columns: Mapping[str, str | int] = field(default_factory=dict)
     rotation: str = "auto"
     topic: str | None = None
@@ -144,7 +177,8 @@ class Sidecar:
         task_kind: ``brick`` or ``tile``.
         object_size_m: (l, b, h) [m].
         source: how to read the stream.
-        T_world_O1, T_world_O2: the task instance (canonical frame).
+        T_world_O1, T_world_O2: the task instance (canonical frame); None when the sidecar
+            leaves it out: the first / last cleaned pose is then used.
         T_world_ref: the reference brick, or the ceiling frame's frame for a tile.
         reference_kind: ``brick`` or ``ceiling_frame``.
         frame: tile only: ``CeilingFrameSpec`` fields; None for a brick.
@@ -159,8 +193,8 @@ class Sidecar:
     task_kind: str
     object_size_m: Array
     source: SourceSpec
-    T_world_O1: Array
-    T_world_O2: Array
+    T_world_O1: Array | None
+    T_world_O2: Array | None
     T_world_ref: Array
     reference_kind: str
     frame: dict[str, float] | None = None
@@ -290,11 +324,10 @@ def read_sidecar(folder_or_file: str | Path, size_ratio_max: float = 10.0) -> Si
     if not isinstance(task, Mapping):
         raise InputError(path, "[task]", "must be a table")
     _unknown(task, _TASK_KEYS, path, "[task]")
-    for key in ("O1", "O2", "reference"):
-        if key not in task:
-            raise InputError(path, "[task]", f"missing [task.{key}]")
-    T_O1 = parse_pose(task["O1"], path, "[task.O1]")
-    T_O2 = parse_pose(task["O2"], path, "[task.O2]")
+    if "reference" not in task:
+        raise InputError(path, "[task]", "missing [task.reference]")
+    T_O1 = parse_pose(task["O1"], path, "[task.O1]") if "O1" in task else None
+    T_O2 = parse_pose(task["O2"], path, "[task.O2]") if "O2" in task else None
     T_ref = parse_pose(task["reference"], path, "[task.reference]")
     ref_kind = task["reference"].get("kind", REFERENCE_KINDS[kind])
     if ref_kind != REFERENCE_KINDS[kind]:
@@ -327,6 +360,11 @@ def _parse_source(src: Any, path: Path) -> SourceSpec:
     fmt = src["format"]
     if fmt not in FORMATS:
         raise InputError(path, "[source] format", f"unknown format {fmt!r}; known: {list(FORMATS)}")
+    unused = sorted(set(src) - set(SOURCE_KEYS[fmt]))
+    if unused:
+        raise InputError(path, f"[source] {unused[0]}",
+                         f"not used by format {fmt!r} (it would do nothing); the keys of "
+                         f"{fmt!r} are {sorted(SOURCE_KEYS[fmt])}")
     d = FORMAT_DEFAULTS[fmt]
     frame = str(src.get("frame", d["frame"]))
     try:
@@ -344,10 +382,32 @@ def _parse_source(src: Any, path: Path) -> SourceSpec:
     qo = src.get("quaternion_order", "xyzw")
     if qo not in ("xyzw", "wxyz"):
         raise InputError(path, "[source] quaternion_order", f"must be 'xyzw' or 'wxyz', got {qo!r}")
+    if "quaternion_order" in src and src.get("header", True) is not False:
+        raise InputError(path, "[source] quaternion_order",
+                         "only used without a header (header = false): with a header, name the "
+                         "quaternion columns in [source.columns]")
     cols = src.get("columns", {})
     if not isinstance(cols, Mapping):
         raise InputError(path, "[source.columns]", "must be a table of role = column")
-    _unknown(cols, COLUMN_ROLES, path, "[source.columns]")
+    _unknown(cols, FORMAT_ROLES.get(fmt, COLUMN_ROLES), path, "[source.columns]")
+    euler = src.get("euler_order")
+    if euler is not None:
+        if not (isinstance(euler, str) and sorted(euler) == ["x", "y", "z"]):
+            raise InputError(path, "[source] euler_order",
+                             f"must be an order of the fixed axes x, y, z such as 'xyz' "
+                             f"(roll about x first), got {euler!r}")
+        if any(r in cols for r in ("qw", "qx", "qy", "qz")):
+            raise InputError(path, "[source.columns]",
+                             "give quaternion columns or Euler columns (euler_order), not both")
+    elif any(r in cols for r in ("roll", "pitch", "yaw")) and fmt == "csv":
+        raise InputError(path, "[source.columns]",
+                         "roll / pitch / yaw columns need [source] euler_order (e.g. 'xyz') "
+                         "and angle_unit")
+    au = src.get("angle_unit", "deg")
+    if au not in ANGLE_UNITS_RAD:
+        raise InputError(path, "[source] angle_unit", f"must be 'deg' or 'rad', got {au!r}")
+    if "angle_unit" in src and euler is None:
+        raise InputError(path, "[source] angle_unit", "only used with euler_order")
     rotation = src.get("rotation", "auto")
     if rotation not in ("auto", "rotator", "quaternion"):
         raise InputError(path, "[source] rotation",
@@ -356,13 +416,60 @@ def _parse_source(src: Any, path: Path) -> SourceSpec:
     if ts not in ("header", "log_time"):
         raise InputError(path, "[source] time_source",
                          f"must be 'header' or 'log_time', got {ts!r}")
-    file = path.parent / str(src["file"])
+    delim = src.get("delimiter")
+    whitespace = False
+    if delim is not None:
+        if not isinstance(delim, str) or delim == "":
+            raise InputError(path, "[source] delimiter", f"must be a string, got {delim!r}")
+        if delim in WHITESPACE_DELIMITERS:
+            whitespace, delim = True, None
+        elif delim == "\\t":
+            delim = "\t"
+        elif len(delim) != 1:
+            raise InputError(path, "[source] delimiter",
+                             f"must be one character or \"whitespace\" (runs of spaces and "
+                             f"tabs), got {delim!r}")
+    skip = src.get("skip_lines", 0)
+    if not isinstance(skip, int) or isinstance(skip, bool) or skip < 0:
+        raise InputError(path, "[source] skip_lines", f"must be an integer >= 0, got {skip!r}")
+    dur = src.get("duration_s")
+    if dur is not None and (isinstance(dur, bool) or not isinstance(dur, int | float)
+                            or not dur > 0):
+        raise InputError(path, "[source] duration_s", f"must be a number > 0, got {dur!r}")
+    comment = src.get("comment", "#")
+    if not isinstance(comment, str):
+        raise InputError(path, "[source] comment", f"must be a string, got {comment!r}")
+    file = resolve_stream_file(path, src["file"])
     return SourceSpec(
         file=file, format=fmt, frame=frame, length_unit=lu, time_unit=tu, quaternion_order=qo,
-        header=src.get("header"), delimiter=src.get("delimiter"), comment=src.get("comment", "#"),
+        header=src.get("header"), delimiter=delim, whitespace=whitespace, comment=comment,
+        skip_lines=skip, euler_order=euler, angle_unit=au,
+        duration_s=None if dur is None else float(dur),
         columns=dict(cols), rotation=rotation, topic=src.get("topic"), time_source=ts,
         sidecar=path,
     )
+
+
+def resolve_stream_file(sidecar: Path, name: Any) -> Path:
+    """The stream file a sidecar names, which must lie inside the recording folder.
+
+    The check is made after resolving symlinks (of the folder, of the file and of every
+    folder between), so neither ``../``, an absolute path nor a symlink can reach a file
+    elsewhere; the refusal names the sidecar and the key and prints nothing of that file.
+
+    Raises:
+        InputError: not a string, or resolving outside the folder.
+
+    """
+    if not isinstance(name, str) or not name:
+        raise InputError(sidecar, "[source] file", f"must be a file name, got {name!r}")
+    folder = sidecar.parent.resolve()
+    target = (folder / name).resolve()
+    if not target.is_relative_to(folder) or target == folder:
+        raise InputError(sidecar, "[source] file",
+                         f"{name!r} is outside the recording folder (the stream file must be "
+                         "inside it, after symlinks)")
+    return sidecar.parent / name
 
 
 def _parse_frame(tab: Any, path: Path, tile_size_m: Array

@@ -1,7 +1,8 @@
 """The ingest stage shell: recording folder -> ``outputs/ingest/<rec>.mcap`` + ``.rrd``.
 
 ``pipeline ingest PATH [--out FILE]`` calls :func:`check_recording`, the same code path as the
-stage, on any recording folder.
+stage, on any recording folder, with the project's ``pipeline.toml`` [stages.ingest];
+``pipeline ingest PATH --init`` drafts the folder's sidecar (:func:`init_recording`).
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ class IngestReport(dict):
                 f"{k} {v:.4g}" for k, v in ch.items()),
         ]
         lines += [f"warning     {w}" for w in self.get("warnings", [])]
+        if self.get("params"):
+            lines.append(f"params      {self['params']}")
         if self.get("written"):
             lines.append(f"written     {self['written']}")
         lines.append("OK")
@@ -104,7 +107,8 @@ def check_recording(path: Path, out: Path | None = None, params: Params | None =
     Args:
         path: a recording folder (or its ``recording.toml``).
         out: if given, write the ingest MCAP there (atomically).
-        params: ingest parameters (default: the dataclass defaults).
+        params: ingest parameters (default: the dataclass defaults; the CLI passes the
+            project's ``pipeline.toml`` [stages.ingest], see :func:`project_params`).
 
     Returns:
         The validation report.
@@ -125,6 +129,61 @@ def check_recording(path: Path, out: Path | None = None, params: Params | None =
         os.replace(tmp, out)
         rep["written"] = str(out)
     return rep
+
+
+def project_params(root: Path | None) -> tuple[Params, str]:
+    """The ingest parameters of a project's ``pipeline.toml`` ``[stages.ingest]``.
+
+    Args:
+        root: the project root (None or no ``pipeline.toml``: the built-in defaults).
+
+    Returns:
+        ``(params, where)``: ``where`` names the source, for the report.
+
+    Raises:
+        pipeline.errors.ConfigError: an invalid ``pipeline.toml``.
+    """
+    from pipeline.config import CONFIG_NAME, build_params, load
+
+    if root is None or not (Path(root) / CONFIG_NAME).is_file():
+        return Params(), "built-in defaults (no pipeline.toml)"
+    cfg = load(Path(root))
+    section = cfg.get("stages", {}).get("ingest")
+    params = build_params(Params, section, f"{Path(root) / CONFIG_NAME}: [stages.ingest]")
+    return params, f"{Path(root) / CONFIG_NAME} [stages.ingest]"
+
+
+def init_recording(path: Path, params: Params | None = None, write: bool = True) -> str:
+    """``pipeline ingest PATH --init``: draft ``PATH/recording.toml`` from the stream file.
+
+    Args:
+        path: a folder holding one pose stream file (or that file).
+        params: ingest parameters (for the cleaning that finds the first / last pose).
+        write: write the draft (refused when a sidecar exists); False: only return it.
+
+    Returns:
+        The draft's text.
+
+    Raises:
+        pipeline.errors.InputError: a sidecar already exists, or the guesses cannot read it.
+    """
+    from pipeline.errors import InputError
+    from stages.ingest.sidecar import find_sidecar
+    from stages.ingest.sniff import draft_sidecar
+
+    folder = Path(path).parent if Path(path).is_file() else Path(path)
+    if not folder.is_dir():
+        raise InputError(folder, None, "not a folder")
+    existing = find_sidecar(folder)
+    if write and existing is not None:
+        raise InputError(existing, None, "already exists; --init does not overwrite a sidecar "
+                                         "(move it away to draft a new one)")
+    text = draft_sidecar(folder, params or Params())
+    if write:
+        tmp = folder / ".recording.toml.tmp"
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, folder / "recording.toml")
+    return text
 
 
 class IngestStage(Stage):

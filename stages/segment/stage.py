@@ -161,7 +161,9 @@ class SegmentStage(Stage):
         if not root.is_dir():
             return []
         units = []
-        for folder in sorted(p for p in root.iterdir() if (p / SIDECAR_NAME).is_file()):
+        from stages.ingest.sidecar import find_sidecar
+
+        for folder in sorted(p for p in root.iterdir() if p.is_dir() and find_sidecar(p)):
             rec = folder.name
             units.append(Unit(
                 unit_id=rec, deps=(f"outputs/ingest/{rec}.mcap",),

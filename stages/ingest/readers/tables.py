@@ -82,23 +82,95 @@ def _resolve(source: SourceSpec, table: Table, roles: tuple[str, ...],
     return out
 
 
+def _delimiter(source: SourceSpec, default: str | None = ",") -> str | None:
+    """The field separator for read_table (None = runs of whitespace)."""
+    if source.whitespace:
+        return None
+    return source.delimiter or default
+
+
+def _table(source: SourceSpec, delim: str | None, header: bool, **kw: object) -> Table:
+    return read_table(source.file, delimiter=delim, comment=source.comment, header=header,
+                      skip_lines=source.skip_lines, **kw)  # type: ignore[arg-type]
+
+
+def times_s(source: SourceSpec, t_raw: Array, line: NDArray[np.int64]) -> Array:
+    """Source time column -> seconds; a normalised [0, 1] column needs ``duration_s``.
+
+    Raises:
+        InputError: a column running from exactly 0 to 1 without ``duration_s`` (a
+            normalised time taken for a 1-second demonstration would be silently wrong), or
+            ``duration_s`` with a column that does not run from 0 to 1.
+    """
+    t = np.asarray(t_raw, dtype=float)
+    normalised = len(t) > 2 and abs(t[0]) < 1e-9 and abs(t[-1] - 1.0) < 1e-9
+    if source.duration_s is not None:
+        if not normalised:
+            raise InputError(source.sidecar or source.file, "[source] duration_s",
+                             f"given, but the time column runs from {t[0]:.6g} to {t[-1]:.6g}, "
+                             "not from 0 to 1 (normalised time)")
+        return t * source.duration_s
+    if normalised:
+        raise InputError(source.file, f"line {int(line[-1])}",
+                         "the time column runs from 0 to 1: normalised time? give the "
+                         "demonstration's length as [source] duration_s (seconds)")
+    return t * source.time_scale_s
+
+
+def _no_orientation(source: SourceSpec, table: Table, wanted: tuple[str, ...]) -> None:
+    raise InputError(source.file, "line 1 (header)",
+                     f"this file has no orientation: none of the columns "
+                     f"{list(wanted)} in the header {list(table.header)}; the pipeline needs "
+                     "the object's full pose (name the quaternion columns in [source.columns], "
+                     "or Euler columns with euler_order; a marker-only export cannot be used)")
+
+
+def euler_to_quat_wxyz(order: str, angles: dict[str, Array], unit: str) -> Array:
+    """Euler columns -> quaternions: ``order`` of the fixed axes, roll = x, pitch = y, yaw = z.
+
+    Example:
+        >>> q = euler_to_quat_wxyz("xyz", {"roll": np.array([0.0]), "pitch": np.array([0.0]),
+        ...                                "yaw": np.array([90.0])}, "deg")
+        >>> q.round(4).tolist()
+        [[0.7071, 0.0, 0.0, 0.7071]]
+    """
+    from scipy.spatial.transform import Rotation
+
+    from stages.ingest.sidecar import ANGLE_UNITS_RAD
+
+    role = {"x": "roll", "y": "pitch", "z": "yaw"}
+    a = np.stack([angles[role[ax]] for ax in order], axis=1) * ANGLE_UNITS_RAD[unit]
+    xyzw = Rotation.from_euler(order, a).as_quat()
+    return np.roll(xyzw, 1, axis=1)
+
+
 def read_csv(source: SourceSpec) -> PoseStream:
-    """Generic CSV: time, position and quaternion columns, names/order/units from the sidecar."""
+    """Generic CSV: time, position and quaternion (or Euler) columns; names/order/units from
+    the sidecar. Fields may be separated by one character or by runs of whitespace."""
     header = True if source.header is None else bool(source.header)
-    delim = source.delimiter or ","
-    table = read_table(source.file, delimiter=delim, comment=source.comment, header=header)
+    delim = _delimiter(source)
+    table = _table(source, delim, header)
+    rot_roles = ("roll", "pitch", "yaw") if source.euler_order else ("qw", "qx", "qy", "qz")
     if header:
         defaults: Mapping[str, str | int] = CSV_DEFAULT_COLUMNS
+        cols = {**defaults, **source.columns}
+        if not any(cols.get(r) in table.header for r in rot_roles):
+            _no_orientation(source, table, tuple(str(cols.get(r, r)) for r in rot_roles))
+    elif source.euler_order:
+        defaults = {r: i for i, r in enumerate(("t", "x", "y", "z", "roll", "pitch", "yaw"))}
     else:
         qcols = ("qx", "qy", "qz", "qw") if source.quaternion_order == "xyzw" else (
             "qw", "qx", "qy", "qz")
         defaults = {r: i for i, r in enumerate(("t", "x", "y", "z", *qcols))}
-    idx = _resolve(source, table, POSE_ROLES, defaults, delim)
+    idx = _resolve(source, table, ("t", "x", "y", "z", *rot_roles), defaults, delim)
     v = parse_columns(source.file, table, delim, idx)
     p = np.stack([v["x"], v["y"], v["z"]], axis=1)
-    q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
-    return make_stream(source, v["t"] * source.time_scale_s, p, q, table.line, table.warnings,
-                       table.dropped_lines)
+    if source.euler_order:
+        q = euler_to_quat_wxyz(source.euler_order, v, source.angle_unit)
+    else:
+        q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
+    return make_stream(source, times_s(source, v["t"], table.line), p, q, table.line,
+                       table.warnings, table.dropped_lines)
 
 
 def read_unity_log(source: SourceSpec) -> PoseStream:
@@ -107,11 +179,11 @@ def read_unity_log(source: SourceSpec) -> PoseStream:
     Time = the UTC .NET ticks column (100 ns); the logger ends every row with a line break,
     so a last line without one is dropped with a warning (the real Quest logs end mid-row).
     """
-    table = read_table(source.file, delimiter=source.delimiter or ",", comment=source.comment,
-                       header=bool(source.header), n_fields=len(UNITY_LOG_COLUMNS),
-                       drop_unterminated_last=True)
+    delim = _delimiter(source)
+    table = _table(source, delim, False, n_fields=len(UNITY_LOG_COLUMNS),
+                   drop_unterminated_last=True)
     idx = {"ticks": 1, "x": 9, "y": 10, "z": 11, "qx": 12, "qy": 13, "qz": 14, "qw": 15}
-    v = parse_columns(source.file, table, source.delimiter or ",", idx, int_roles=("ticks",))
+    v = parse_columns(source.file, table, delim, idx, int_roles=("ticks",))
     ticks = v["ticks"]
     t_s = (ticks - ticks[0]).astype(float) * source.time_scale_s
     p = np.stack([v["x"], v["y"], v["z"]], axis=1)
@@ -127,14 +199,16 @@ def read_unreal_csv(source: SourceSpec) -> PoseStream:
     QuatY, QuatZ, QuatW`` are an ``FQuat``. ``rotation = "auto"`` picks the rotator when its
     columns are present.
     """
-    delim = source.delimiter or ","
-    table = read_table(source.file, delimiter=delim, comment=source.comment, header=True)
+    delim = _delimiter(source)
+    table = _table(source, delim, True)
     cols = {**UNREAL_DEFAULT_COLUMNS, **source.columns}
     mode = source.rotation
     if mode == "auto":
         has_rot = all(cols[r] in table.header for r in ("pitch", "yaw", "roll"))
         mode = "rotator" if has_rot else "quaternion"
     rot_roles = ("pitch", "yaw", "roll") if mode == "rotator" else ("qw", "qx", "qy", "qz")
+    if not any(cols[r] in table.header for r in rot_roles):
+        _no_orientation(source, table, tuple(str(cols[r]) for r in rot_roles))
     idx = _resolve(source, table, ("t", "x", "y", "z", *rot_roles), UNREAL_DEFAULT_COLUMNS,
                    delim)
     v = parse_columns(source.file, table, delim, idx)
@@ -143,17 +217,18 @@ def read_unreal_csv(source: SourceSpec) -> PoseStream:
         q = unreal_rotator_to_quat_wxyz(v["pitch"], v["yaw"], v["roll"])
     else:
         q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
-    return make_stream(source, v["t"] * source.time_scale_s, p, q, table.line, table.warnings,
-                       table.dropped_lines)
+    return make_stream(source, times_s(source, v["t"], table.line), p, q, table.line,
+                       table.warnings, table.dropped_lines)
 
 
 def read_tum(source: SourceSpec) -> PoseStream:
     """TUM trajectory: ``timestamp tx ty tz qx qy qz qw``, whitespace-separated, ``#`` comments."""
-    table = read_table(source.file, delimiter=source.delimiter, comment=source.comment or "#",
-                       header=False, n_fields=8)
+    delim = _delimiter(source, None)
+    table = read_table(source.file, delimiter=delim, comment=source.comment or "#",
+                       header=False, n_fields=8, skip_lines=source.skip_lines)
     idx = {"t": 0, "x": 1, "y": 2, "z": 3, "qx": 4, "qy": 5, "qz": 6, "qw": 7}
-    v = parse_columns(source.file, table, source.delimiter, idx)
+    v = parse_columns(source.file, table, delim, idx)
     p = np.stack([v["x"], v["y"], v["z"]], axis=1)
     q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
-    t = v["t"] * source.time_scale_s
+    t = times_s(source, v["t"], table.line)
     return make_stream(source, t, p, q, table.line, table.warnings, table.dropped_lines)

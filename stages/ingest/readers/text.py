@@ -75,8 +75,24 @@ def _field_counts(raw: bytes, n_lines: int, delimiter: str | None) -> NDArray[np
         np.int64)
 
 
+#: Metadata keywords of marker-only exports (Qualisys TSV 3D: marker positions, no orientation).
+MARKER_ONLY_KEYWORDS = ("NO_OF_MARKERS", "MARKER_NAMES")
+
+
+def refuse_marker_only(path: Path, lines: list[str], limit: int = 64) -> None:
+    """Raise when the first lines show a marker-only export (positions, no orientation)."""
+    for k, ln in enumerate(lines[:limit]):
+        key = ln.split("\t")[0].split(",")[0].strip().strip('"')
+        if key in MARKER_ONLY_KEYWORDS:
+            raise InputError(path, f"line {k + 1}",
+                             f"this file has no orientation: a marker export ({key}: marker "
+                             "positions only); the pipeline needs the object's full pose, "
+                             "export the rigid body (6DOF) instead")
+
+
 def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
-               n_fields: int | None = None, drop_unterminated_last: bool = False) -> Table:
+               n_fields: int | None = None, drop_unterminated_last: bool = False,
+               skip_lines: int = 0) -> Table:
     """Split a text pose log into header and data rows, checking the field count of each row.
 
     Args:
@@ -88,6 +104,7 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
         drop_unterminated_last: drop a last line without a line break even when it has the
             right field count (loggers that always end rows with a newline: a missing one
             means the file was cut).
+        skip_lines: lines at the start of the file to skip (metadata before the table).
 
     Raises:
         InputError: file missing, not UTF-8, empty (no data rows), or a row (other than a
@@ -112,13 +129,15 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
     skipped = {i for i, ln in enumerate(lines) if not ln or ln[0] in skip_first}
     skipped = {i for i in skipped if not lines[i].strip()
                or (comment and lines[i].strip().startswith(comment))}
+    skipped |= set(range(min(skip_lines, len(lines))))
+    refuse_marker_only(path, lines)
     kept = np.array([i for i in range(len(lines)) if i not in skipped], dtype=np.int64) \
         if skipped else np.arange(len(lines), dtype=np.int64)
     if not kept.size:
         raise InputError(path, None, "empty file (no data rows)")
     names: tuple[str, ...] = ()
     if header:
-        names = tuple(c.strip() for c in _split(lines[int(kept[0])], delimiter))
+        names = tuple(_unquote(c) for c in _split(lines[int(kept[0])], delimiter))
         kept = kept[1:]
         if not kept.size:
             raise InputError(path, None, "empty file (a header but no data rows)")
@@ -142,6 +161,14 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
         raise InputError(path, f"line {int(kept[k]) + 1}",
                          f"expected {n_fields} fields, got {int(counts[k])}")
     return Table(names, lines, kept, tuple(warnings), tuple(dropped))
+
+
+def _unquote(name: str) -> str:
+    """A header name without surrounding spaces and quotes (``"pos x"`` -> ``pos x``)."""
+    name = name.strip()
+    if len(name) >= 2 and name[0] == name[-1] and name[0] in "\"'":
+        name = name[1:-1].strip()
+    return name
 
 
 def _split(row: str, delimiter: str | None) -> list[str]:
