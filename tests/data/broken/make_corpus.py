@@ -210,7 +210,59 @@ def main() -> None:
                                                           task_toml=tile_task),
                                 "poses.csv": good},
          "recording.toml", "[task.O2]", "from the seat of cell (0, 0)")
+    _issue15_cases(good)
     print(f"wrote {sum(1 for d in HERE.iterdir() if d.is_dir())} cases to {HERE}")
+
+
+def _issue15_cases(good: str) -> None:
+    """Real-world oddities that must be refused with the reason (issues 15 and 16)."""
+    case("sidecar_delimiter_regex", {
+        "recording.toml": sidecar(CSV_SRC + 'delimiter = ";;"\n'), "poses.csv": good},
+        "recording.toml", "[source] delimiter", "must be one character or")
+    case("tum_quaternion_order_unused", {
+        "recording.toml": sidecar('file = "traj.txt"\nformat = "tum"\n'
+                                  'quaternion_order = "wxyz"\n'),
+        "traj.txt": "\n".join(" ".join(f"{v:.6f}" for v in r) for r in rows()) + "\n"},
+        "recording.toml", "[source] quaternion_order", "not used by format 'tum'")
+    case("csv_quaternion_order_with_header", {
+        "recording.toml": sidecar(CSV_SRC + 'quaternion_order = "wxyz"\n'), "poses.csv": good},
+        "recording.toml", "[source] quaternion_order", "only used without a header")
+    case("csv_euler_without_order", {
+        "recording.toml": sidecar(CSV_SRC + '[source.columns]\nroll = "r"\npitch = "p"\n'
+                                  'yaw = "y"\n'), "poses.csv": good},
+        "recording.toml", "[source.columns]", "need [source] euler_order")
+    rs = rows()
+    norm = [[k / (len(rs) - 1), *r[1:]] for k, r in enumerate(rs)]
+    case("csv_normalised_time", {"recording.toml": sidecar(CSV_SRC),
+                                 "poses.csv": csv_text(norm)},
+         "poses.csv", "line 41", "normalised time")
+    case("csv_duration_without_normalised_time", {
+        "recording.toml": sidecar(CSV_SRC + "duration_s = 4.0\n"), "poses.csv": good},
+        "recording.toml", "[source] duration_s", "not from 0 to 1")
+    qualisys = ("NO_OF_FRAMES\t40\nNO_OF_CAMERAS\t8\nNO_OF_MARKERS\t2\nFREQUENCY\t100\n"
+                "NO_OF_ANALOG\t0\nDESCRIPTION\t--\nTIME_STAMP\t2024-01-31, 13:07:04\n"
+                "DATA_INCLUDED\t3D\nMARKER_NAMES\tm1\tm2\n"
+                + "".join(f"{k + 1}\t{k / 100:.3f}\t{400 + k:.1f}\t-300.0\t25.4\t"
+                          f"{500 + k:.1f}\t-300.0\t25.4\n" for k in range(40)))
+    case("qualisys_marker_only", {
+        "recording.toml": sidecar('file = "markers.tsv"\nformat = "csv"\n'
+                                  'delimiter = "\\t"\nlength_unit = "mm"\n'),
+        "markers.tsv": qualisys},
+        "markers.tsv", "line 3", "this file has no orientation")
+    pos_only = "\n".join(["t,x,y,z"] + [",".join(f"{v:.6f}" for v in r[:4]) for r in rows()])
+    case("csv_positions_only", {"recording.toml": sidecar(CSV_SRC), "poses.csv": pos_only + "\n"},
+         "poses.csv", "line 1 (header)", "this file has no orientation")
+    case("stream_file_outside_folder", {
+        "recording.toml": sidecar('file = "../csv_gap_too_long/poses.csv"\nformat = "csv"\n')},
+        "recording.toml", "[source] file", "outside the recording folder")
+    case("stream_file_absolute", {
+        "recording.toml": sidecar('file = "/etc/hostname"\nformat = "csv"\n')},
+        "recording.toml", "[source] file", "outside the recording folder")
+    # a real 1 ms speed glitch is still refused when it lasts (mm read as m: x1000 everywhere)
+    case("csv_sustained_speed", {
+        "recording.toml": sidecar(CSV_SRC, task_toml=task(o2=(40.0, 0.10, 0.0254))),
+        "poses.csv": csv_text(rows(o2=(40.0, 0.10, 0.0254)))},
+        "poses.csv", "line 24", "wrong length unit or a tracking glitch")
 
 
 def _mcap_without_poses() -> bytes:
