@@ -10,6 +10,11 @@ pandas, mcap, foxglove; the figure the 300 MB budget applies to) and the tracema
 one ingest with the MCAP written.
 
 Run: ``python bench/bench_ingest.py`` (add ``--samples N`` to change the size).
+
+``--memory-mb M`` (issue 16, item 9) instead writes a generic CSV of about M MB and measures,
+in a fresh subprocess, the peak RSS of ``check_recording(folder)`` (read, validate, clean)
+and of ``check_recording(folder, out)`` (also the MCAP) above the RSS after the imports, as a
+multiple of the file size. Target: at most ~2x the file size plus a fixed overhead.
 """
 
 from __future__ import annotations
@@ -52,6 +57,50 @@ print(json.dumps({"time_s": min(full), "core_time_s": min(core),
                   "samples_read": rep["samples_read"],
                   "samples_out": rep["samples_out"], "mcap_mb": out.stat().st_size / 2**20}))
 """
+
+
+MEMORY_CHILD = r"""
+import json, resource, sys
+from pathlib import Path
+import numpy, pandas, mcap, foxglove, scipy.ndimage, scipy.spatial  # warm imports
+from stages.ingest.stage import check_recording
+import stages.ingest.readers.tables, stages.common.ceiling
+def rss_mb():
+    with open("/proc/self/status") as f:
+        for ln in f:
+            if ln.startswith("VmRSS:"):
+                return int(ln.split()[1]) / 1024
+base = rss_mb()
+folder, out, mode = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
+rep = check_recording(folder, out if mode == "mcap" else None)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({"base_mb": base, "peak_mb": peak, "samples": rep["samples_read"]}))
+"""
+
+
+def memory_check(size_mb: float, root: Path) -> bool:
+    """Peak ingest memory for a CSV of about ``size_mb`` MB, as a multiple of its size."""
+    n = int(size_mb * 2**20 / 83)           # ~83 bytes per row of make_recording's CSV
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "big_csv"
+        make_recording(folder, "csv", n, rate_hz=300.0)
+        size = (folder / "poses.csv").stat().st_size / 2**20
+        for mode in ("core", "mcap"):
+            res = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(folder),
+                                  str(Path(tmp) / "big.mcap"), mode], capture_output=True,
+                                 text=True, cwd=root, check=False)
+            if res.returncode != 0:
+                print(res.stderr[-2000:])
+                return False
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+            extra = r["peak_mb"] - r["base_mb"]
+            good = extra <= 2.0 * size + 100.0
+            ok &= good
+            print(f"{mode:4s} file {size:.0f} MB ({r['samples']} rows): peak RSS {r['peak_mb']:.0f}"
+                  f" MB, {extra:.0f} MB above the imports ({extra / size:.2f} x the file) "
+                  f"{'OK' if good else 'OVER 2x + 100 MB'}")
+    return ok
 
 
 def make_recording(folder: Path, fmt: str, n: int, rate_hz: float = 90.0, seed: int = 7) -> None:
@@ -114,9 +163,13 @@ def make_recording(folder: Path, fmt: str, n: int, rate_hz: float = 90.0, seed: 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=54_000)
+    ap.add_argument("--memory-mb", type=float, default=0.0,
+                    help="measure peak memory on a generated CSV of this size instead")
     args = ap.parse_args()
     ok = True
     root = Path(__file__).resolve().parents[1]
+    if args.memory_mb > 0:
+        return 0 if memory_check(args.memory_mb, root) else 1
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"ingest benchmark: {args.samples} samples at 90 Hz "
           f"({args.samples / 90 / 60:.1f} min); limits {TIME_LIMIT_S} s, {MEMORY_LIMIT_MB} MB")

@@ -130,8 +130,14 @@ def drop_repeats(stream: PoseStream, hold_min_s: float
         return np.all(p[a] == p[b], axis=1) & (np.all(q[a] == q[b], axis=1)
                                                 | np.all(q[a] == -q[b], axis=1))
 
+    def same_adjacent(pp: Array, qq: Array) -> NDArray[np.bool_]:
+        # the same test on consecutive rows, on views (no copies of the columns)
+        eq_q = np.all(qq[1:] == qq[:-1], axis=1)
+        eq_q |= np.all(qq[1:] == -qq[:-1], axis=1)
+        return np.all(pp[1:] == pp[:-1], axis=1) & eq_q
+
     same_pose = np.zeros(n, dtype=bool)
-    same_pose[1:] = same(np.arange(1, n), np.arange(n - 1))
+    same_pose[1:] = same_adjacent(p, q)
     same_t = np.zeros(n, dtype=bool)
     same_t[1:] = stream.t_s[1:] == stream.t_s[:-1]
     clash = np.flatnonzero(same_t & ~same_pose)
@@ -143,7 +149,10 @@ def drop_repeats(stream: PoseStream, hold_min_s: float
     idx = np.flatnonzero(~same_t)
     t = stream.t_s[idx]
     sp = np.zeros(len(idx), dtype=bool)
-    sp[1:] = same(idx[1:], idx[:-1])
+    if len(idx) == n:
+        sp[1:] = same_pose[1:]
+    else:
+        sp[1:] = same(idx[1:], idx[:-1])
     run_start = ~sp
     starts = np.flatnonzero(run_start)
     ends = np.append(starts[1:] - 1, len(idx) - 1)

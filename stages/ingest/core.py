@@ -69,9 +69,15 @@ def _scale_hint(p_data: Array, p_sidecar: Array) -> str:
     return ""
 
 
+def _end_poses(cleaned: Cleaned) -> Array:
+    """(2, 4, 4): the first and the last cleaned pose (without building every pose)."""
+    idx = [0, len(cleaned.t_s) - 1]
+    return poses_from_pq(cleaned.position_m[idx], cleaned.quat_wxyz[idx])
+
+
 def task_poses(sidecar: Sidecar, cleaned: Cleaned) -> tuple[Array, Array]:
     """O1 / O2: the sidecar's, or (when it leaves them out) the first / last cleaned pose."""
-    T = cleaned.T_world_obj
+    T = _end_poses(cleaned)
     T_O1 = sidecar.T_world_O1 if sidecar.T_world_O1 is not None else T[0].copy()
     T_O2 = sidecar.T_world_O2 if sidecar.T_world_O2 is not None else T[-1].copy()
     return T_O1, T_O2
@@ -81,7 +87,7 @@ def check_task_poses(sidecar: Sidecar, stream: PoseStream, cleaned: Cleaned,
                      params: Params) -> dict[str, float]:
     """Compare the first/last cleaned poses with O1/O2 (those the sidecar gives); return the
     measured distances."""
-    T = cleaned.T_world_obj
+    T = _end_poses(cleaned)
     checks: dict[str, float] = {}
     T_O1, T_O2 = task_poses(sidecar, cleaned)
     for key, T_task, k in (("O1", sidecar.T_world_O1, 0), ("O2", sidecar.T_world_O2, -1)):

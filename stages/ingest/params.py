@@ -31,6 +31,9 @@ class Params:
         min_samples: fewer cleaned samples than this is an error.
         size_ratio_max: the sidecar's object size may differ from the kind's nominal size by
             at most this factor (beyond it: a unit mistake is reported).
+        max_stream_mb: a pose stream file larger than this [MB] is refused before it is
+            read (ingest holds about 300 bytes per sample plus the file's bytes while parsing:
+            bench/bench_ingest.py --memory-mb measures it); 0 = no limit.
         mcap_pose_stride: write every n-th cleaned sample as a foxglove.PoseInFrame (the full
             arrays always go to /demonstration). Default 3: 24-30 Hz for Foxglove's 3D view,
             a third of the writing time of a full-rate copy.
@@ -49,6 +52,7 @@ class Params:
     min_samples: int = 10
     size_ratio_max: float = 10.0
     mcap_pose_stride: int = 3
+    max_stream_mb: float = 256.0
 
     def __post_init__(self) -> None:
         for name in ("quat_norm_tol", "hold_min_s", "max_gap_s", "task_pose_tol_m",
@@ -61,5 +65,7 @@ class Params:
             raise ValueError("[stages.ingest] resample_hz and smooth_window_s must be >= 0")
         if self.min_samples < 2 or self.mcap_pose_stride < 1:
             raise ValueError("[stages.ingest] min_samples must be >= 2, mcap_pose_stride >= 1")
+        if self.max_stream_mb < 0:
+            raise ValueError("[stages.ingest] max_stream_mb must be >= 0 (0 = no limit)")
         if self.size_ratio_max <= 1.0:
             raise ValueError("[stages.ingest] size_ratio_max must be > 1")

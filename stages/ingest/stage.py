@@ -54,12 +54,27 @@ class IngestReport(dict):
         return "\n".join(lines)
 
 
+def check_stream_size(path: Path, params: Params) -> None:
+    """Refuse a stream file larger than ``params.max_stream_mb`` (before reading it)."""
+    from pipeline.errors import InputError
+
+    if params.max_stream_mb <= 0 or not path.is_file():
+        return
+    mb = path.stat().st_size / 2**20
+    if mb > params.max_stream_mb:
+        raise InputError(path, None, f"{mb:.0f} MB is larger than max_stream_mb "
+                         f"{params.max_stream_mb:g} ([stages.ingest] in pipeline.toml): ingest "
+                         "needs about 300 bytes of memory per sample plus the file while "
+                         "parsing; split the recording or raise the limit")
+
+
 def _run_core(folder: Path, params: Params) -> tuple[Any, Any, IngestReport]:
     from stages.ingest.core import ingest, report
     from stages.ingest.readers import read_stream
     from stages.ingest.sidecar import read_sidecar
 
     sidecar = read_sidecar(folder, size_ratio_max=params.size_ratio_max)
+    check_stream_size(sidecar.source.file, params)
     stream = read_stream(sidecar.source)
     result = ingest(sidecar, stream, params)
     rep = IngestReport(report(result, sidecar))

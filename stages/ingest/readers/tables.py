@@ -73,7 +73,7 @@ def _resolve(source: SourceSpec, table: Table, roles: tuple[str, ...],
                                  f"the file has no header: give column {role!r} as a 0-based "
                                  f"index, not {ref!r}")
             idx = ref
-        first = table.lines[int(table.kept[0])]
+        first = table.row(0)
         n = len(table.header) if table.header else count_fields(first, delimiter)
         if not 0 <= idx < n:
             raise InputError(source.file, f"line {table.line[0]}",
@@ -164,13 +164,14 @@ def read_csv(source: SourceSpec) -> PoseStream:
         defaults = {r: i for i, r in enumerate(("t", "x", "y", "z", *qcols))}
     idx = _resolve(source, table, ("t", "x", "y", "z", *rot_roles), defaults, delim)
     v = parse_columns(source.file, table, delim, idx)
-    p = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    line, warns, dropped = table.line, table.warnings, table.dropped_lines
+    del table                                        # the file's bytes: free before converting
+    p = np.stack([v.pop("x"), v.pop("y"), v.pop("z")], axis=1)
     if source.euler_order:
         q = euler_to_quat_wxyz(source.euler_order, v, source.angle_unit)
     else:
-        q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
-    return make_stream(source, times_s(source, v["t"], table.line), p, q, table.line,
-                       table.warnings, table.dropped_lines)
+        q = np.stack([v.pop("qw"), v.pop("qx"), v.pop("qy"), v.pop("qz")], axis=1)
+    return make_stream(source, times_s(source, v["t"], line), p, q, line, warns, dropped)
 
 
 def read_unity_log(source: SourceSpec) -> PoseStream:
@@ -184,11 +185,13 @@ def read_unity_log(source: SourceSpec) -> PoseStream:
                    drop_unterminated_last=True)
     idx = {"ticks": 1, "x": 9, "y": 10, "z": 11, "qx": 12, "qy": 13, "qz": 14, "qw": 15}
     v = parse_columns(source.file, table, delim, idx, int_roles=("ticks",))
-    ticks = v["ticks"]
+    line, warns, dropped = table.line, table.warnings, table.dropped_lines
+    del table                                        # the file's bytes: free before converting
+    ticks = v.pop("ticks")
     t_s = (ticks - ticks[0]).astype(float) * source.time_scale_s
-    p = np.stack([v["x"], v["y"], v["z"]], axis=1)
-    q = np.stack([v["qw"], v["qx"], v["qy"], v["qz"]], axis=1)
-    return make_stream(source, t_s, p, q, table.line, table.warnings, table.dropped_lines)
+    p = np.stack([v.pop("x"), v.pop("y"), v.pop("z")], axis=1)
+    q = np.stack([v.pop("qw"), v.pop("qx"), v.pop("qy"), v.pop("qz")], axis=1)
+    return make_stream(source, t_s, p, q, line, warns, dropped)
 
 
 def read_unreal_csv(source: SourceSpec) -> PoseStream:

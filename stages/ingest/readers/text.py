@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,62 +18,6 @@ from numpy.typing import NDArray
 from pipeline.errors import InputError
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True, eq=False)
-class Table:
-    """Rows of a text table with their source lines.
-
-    Attributes:
-        header: column names (empty when the file has no header).
-        lines: every line of the file (without line breaks).
-        kept: (N,) 0-based indices into ``lines`` of the data rows.
-        warnings: notes for the report (e.g. the dropped truncated last line).
-        dropped_lines: lines read but discarded (the truncated last line).
-    """
-
-    header: tuple[str, ...]
-    lines: list[str]
-    kept: NDArray[np.int64]
-    warnings: tuple[str, ...]
-    dropped_lines: tuple[int, ...]
-
-    @property
-    def line(self) -> NDArray[np.int64]:
-        """(N,) 1-based source line of each data row."""
-        return self.kept + 1
-
-    @property
-    def rows(self) -> list[str]:
-        """The data rows' text."""
-        return [self.lines[i] for i in self.kept]
-
-    def data_text(self) -> str:
-        """The data rows joined by line breaks (pandas' input)."""
-        k = self.kept
-        if len(k) and k[-1] - k[0] == len(k) - 1:          # contiguous: one slice
-            return "\n".join(self.lines[int(k[0]):int(k[-1]) + 1])
-        return "\n".join(self.rows)
-
-
-def _field_counts(raw: bytes, n_lines: int, delimiter: str | None) -> NDArray[np.int64]:
-    """Fields per line, vectorised over the bytes (UTF-8 keeps ``\\n`` a single byte)."""
-    b = np.frombuffer(raw, dtype=np.uint8)
-    nl = np.flatnonzero(b == 10)
-    ends = np.append(nl, len(b))[:n_lines]                  # exclusive end of each line
-    starts = np.concatenate([[0], nl + 1])[:n_lines]
-    if delimiter is None:
-        sep = (b == 32) | (b == 9) | (b == 13) | (b == 10)
-        marks = np.flatnonzero(~sep & np.concatenate([[True], sep[:-1]]))  # token starts
-        extra = 0
-    else:
-        d = np.frombuffer(delimiter.encode(), dtype=np.uint8)
-        if len(d) != 1:
-            raise ValueError(f"delimiter must be one character, got {delimiter!r}")
-        marks = np.flatnonzero(b == d[0])
-        extra = 1
-    return (np.searchsorted(marks, ends) - np.searchsorted(marks, starts) + extra).astype(
-        np.int64)
 
 
 #: Metadata keywords of marker-only exports (Qualisys TSV 3D: marker positions, no orientation).
@@ -90,10 +35,121 @@ def refuse_marker_only(path: Path, lines: list[str], limit: int = 64) -> None:
                              "export the rigid body (6DOF) instead")
 
 
+#: Rows per pandas chunk (bounds the parser's temporary columns).
+PARSE_CHUNK_ROWS = 200_000
+#: Bytes per block when counting fields (bounds the temporary arrays).
+BLOCK_BYTES = 1 << 23
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """Rows of a text table with their source lines.
+
+    The file's bytes are kept once; a line's text is decoded only when needed (the header,
+    an error message), so memory stays near the file size.
+
+    Attributes:
+        header: column names (empty when the file has no header).
+        raw: the file's bytes (without a UTF-8 byte-order mark).
+        starts: (L,) byte offset of each line.
+        ends: (L,) byte offset of each line's end (its line break, or the end of the file).
+        kept: (N,) 0-based indices of the data rows among the lines.
+        warnings: notes for the report (e.g. the dropped truncated last line).
+        dropped_lines: lines read but discarded (the truncated last line).
+    """
+
+    header: tuple[str, ...]
+    raw: bytes
+    starts: NDArray[np.int64]
+    ends: NDArray[np.int64]
+    kept: NDArray[np.int64]
+    warnings: tuple[str, ...]
+    dropped_lines: tuple[int, ...]
+
+    @property
+    def line(self) -> NDArray[np.int64]:
+        """(N,) 1-based source line of each data row."""
+        return self.kept + 1
+
+    def text(self, i: int) -> str:
+        """The text of line ``i`` (0-based), without its line break."""
+        return _decode(self.raw[int(self.starts[i]):int(self.ends[i])]).rstrip("\r")
+
+    def row(self, k: int) -> str:
+        """The text of data row ``k``."""
+        return self.text(int(self.kept[k]))
+
+    @property
+    def rows(self) -> list[str]:
+        """The data rows' text (decodes every row: for error paths only)."""
+        return [self.row(k) for k in range(len(self.kept))]
+
+
+def _decode(b: bytes) -> str:
+    return b.decode("utf-8", errors="replace")
+
+
+def _line_offsets(b: NDArray[np.uint8], terminated: bool) -> tuple[NDArray[np.int64],
+                                                                 NDArray[np.int64]]:
+    parts = [np.flatnonzero(b[a:a + BLOCK_BYTES] == 10) + a
+             for a in range(0, len(b), BLOCK_BYTES)]
+    nl = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
+    starts = np.concatenate([[0], nl + 1]).astype(np.int64)
+    ends = np.append(nl, len(b)).astype(np.int64)
+    if terminated:
+        starts, ends = starts[:-1], ends[:-1]
+    return starts, ends
+
+
+def _field_counts(b: NDArray[np.uint8], starts: NDArray[np.int64], ends: NDArray[np.int64],
+                  delimiter: str | None) -> NDArray[np.int64]:
+    """Fields per line, vectorised over the bytes in blocks of whole lines."""
+    counts = np.empty(len(starts), dtype=np.int64)
+    d = None if delimiter is None else np.frombuffer(delimiter.encode(), dtype=np.uint8)
+    if d is not None and len(d) != 1:
+        raise ValueError(f"delimiter must be one character, got {delimiter!r}")
+    i = 0
+    while i < len(starts):
+        j = int(np.searchsorted(starts, starts[i] + BLOCK_BYTES, side="left"))
+        j = max(j, i + 1)
+        a, z = int(starts[i]), int(ends[j - 1])
+        blk = b[a:z]
+        st, en = starts[i:j] - a, ends[i:j] - a
+        if d is None:
+            sep = (blk == 32) | (blk == 9) | (blk == 13) | (blk == 10)
+            prev = np.empty_like(sep)
+            prev[0] = True
+            prev[1:] = sep[:-1]
+            marks = np.flatnonzero(~sep & prev)
+            extra = 0
+        else:
+            marks = np.flatnonzero(blk == d[0])
+            extra = 1
+        counts[i:j] = np.searchsorted(marks, en) - np.searchsorted(marks, st) + extra
+        i = j
+    return counts
+
+
+def _check_utf8(path: Path, raw: bytes) -> None:
+    b = np.frombuffer(raw, dtype=np.uint8)
+    if not any(np.any(b[a:a + BLOCK_BYTES] >= 0x80) for a in range(0, len(b), BLOCK_BYTES)):
+        return
+    for a in range(0, len(raw), BLOCK_BYTES):
+        z = min(len(raw), a + BLOCK_BYTES + 4)
+        chunk = raw[a:z]
+        try:
+            chunk.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            if exc.start < BLOCK_BYTES or z == len(raw):   # not a character cut by the block
+                raise InputError(path, f"byte {a + exc.start}", "not UTF-8 text") from None
+
+
 def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
                n_fields: int | None = None, drop_unterminated_last: bool = False,
                skip_lines: int = 0) -> Table:
     """Split a text pose log into header and data rows, checking the field count of each row.
+
+    Memory: the file's bytes plus about 16 bytes per line (offsets) and bounded blocks.
 
     Args:
         path: the file.
@@ -115,39 +171,42 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
     raw = path.read_bytes()
     if raw.startswith(b"\xef\xbb\xbf"):
         raw = raw[3:]
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"byte {exc.start}", "not UTF-8 text") from None
-    terminated = text.endswith("\n")
-    lines = text.split("\n")
-    if terminated:
-        lines.pop()
-    if "\r" in text:
-        lines = [ln.rstrip("\r") for ln in lines]
-    skip_first = " \t" + (comment or "")
-    skipped = {i for i, ln in enumerate(lines) if not ln or ln[0] in skip_first}
-    skipped = {i for i in skipped if not lines[i].strip()
-               or (comment and lines[i].strip().startswith(comment))}
-    skipped |= set(range(min(skip_lines, len(lines))))
-    refuse_marker_only(path, lines)
-    kept = np.array([i for i in range(len(lines)) if i not in skipped], dtype=np.int64) \
-        if skipped else np.arange(len(lines), dtype=np.int64)
+    _check_utf8(path, raw)
+    b = np.frombuffer(raw, dtype=np.uint8)
+    terminated = raw.endswith(b"\n")
+    starts, ends = _line_offsets(b, terminated)
+    n_lines = len(starts)
+
+    def text(i: int) -> str:
+        return _decode(raw[int(starts[i]):int(ends[i])]).rstrip("\r")
+
+    # blank lines, comments and the leading metadata lines: candidates by their first byte
+    first = np.where(ends > starts, b[np.minimum(starts, max(len(b) - 1, 0))], 10) \
+        if len(b) else np.full(n_lines, 10)
+    odd = (first == 32) | (first == 9) | (first == 13) | (first == 10)
+    if comment:
+        odd |= first == ord(comment[0]) if ord(comment[0]) < 128 else True
+    skip_mask = np.zeros(n_lines, dtype=bool)
+    for i in np.flatnonzero(odd):
+        ln = text(int(i)).strip()
+        skip_mask[i] = not ln or bool(comment and ln.startswith(comment))
+    skip_mask[:min(skip_lines, n_lines)] = True
+    refuse_marker_only(path, [text(i) for i in range(min(64, n_lines))])
+    kept = np.flatnonzero(~skip_mask).astype(np.int64)
     if not kept.size:
         raise InputError(path, None, "empty file (no data rows)")
     names: tuple[str, ...] = ()
     if header:
-        names = tuple(_unquote(c) for c in _split(lines[int(kept[0])], delimiter))
+        names = tuple(_unquote(c) for c in _split(text(int(kept[0])), delimiter))
         kept = kept[1:]
         if not kept.size:
             raise InputError(path, None, "empty file (a header but no data rows)")
-    counts_all = _field_counts(raw, len(lines), delimiter)
-    counts = counts_all[kept]
+    counts = _field_counts(b, starts[kept], ends[kept], delimiter)
     if n_fields is None:
         n_fields = len(names) if names else int(counts[0])
     warnings: list[str] = []
     dropped: list[int] = []
-    last_cut = not terminated and int(kept[-1]) == len(lines) - 1
+    last_cut = not terminated and int(kept[-1]) == n_lines - 1
     if last_cut and (counts[-1] != n_fields or drop_unterminated_last):
         warnings.append(f"line {int(kept[-1]) + 1}: truncated last line dropped "
                         f"({int(counts[-1])} of {n_fields} fields, no line break)")
@@ -160,7 +219,7 @@ def read_table(path: Path, *, delimiter: str | None, comment: str, header: bool,
         k = int(bad[0])
         raise InputError(path, f"line {int(kept[k]) + 1}",
                          f"expected {n_fields} fields, got {int(counts[k])}")
-    return Table(names, lines, kept, tuple(warnings), tuple(dropped))
+    return Table(names, raw, starts, ends, kept, tuple(warnings), tuple(dropped))
 
 
 def _unquote(name: str) -> str:
@@ -191,36 +250,78 @@ def parse_columns(path: Path, table: Table, delimiter: str | None, wanted: dict[
 
     sep = r"\s+" if delimiter is None else delimiter
     usecols = sorted(set(wanted.values()))
-    df = pd.read_csv(io.StringIO(table.data_text()), sep=sep, header=None, usecols=usecols,
-                     engine="c", keep_default_na=False,
-                     na_filter=False, skip_blank_lines=False)
+    k = table.kept
+    first, last = int(k[0]), int(k[-1])
+    # every line between the first and the last data row that is not one (comments, blanks)
+    gaps = np.setdiff1d(np.arange(first, last + 1), k, assume_unique=True) - first
+    # bytes of the data rows only: a view, no copy (the header and leading lines left out)
+    buf = memoryview(table.raw)[int(table.starts[first]):int(table.ends[last])]
+    n = len(k)
+    cols: dict[int, np.ndarray] = {}
+    ints = {idx for role, idx in wanted.items() if role in int_roles}
+    for idx in usecols:
+        cols[idx] = np.empty(n, dtype=np.int64 if idx in ints else np.float64)
+    bad_col: dict[int, bool] = {}
+    reader = pd.read_csv(io.BufferedReader(_Reader(buf), BLOCK_BYTES), sep=sep, header=None,
+                         usecols=usecols, engine="c", keep_default_na=False, na_filter=False,
+                         skip_blank_lines=False, skiprows=gaps.tolist() if gaps.size else None,
+                         nrows=n, chunksize=PARSE_CHUNK_ROWS)
+    row = 0
+    with reader:
+        for df in reader:
+            m = len(df)
+            for idx in usecols:
+                c = df[idx]
+                if idx in ints:
+                    if c.dtype.kind not in "iu":
+                        bad_col[idx] = True
+                        continue
+                elif c.dtype.kind not in "fiu":
+                    bad_col[idx] = True
+                    continue
+                cols[idx][row:row + m] = c.to_numpy()
+            row += m
     out: dict[str, np.ndarray] = {}
     for role, idx in wanted.items():
-        col = df[idx]
         name = table.header[idx] if table.header else f"{idx + 1}"
         label = f"column {name!r} ({role})" if table.header else f"column {name} ({role})"
+        if bad_col.get(idx) or row != n:
+            _raise_bad(path, table, idx, delimiter, label, integer=role in int_roles)
+        vals = cols[idx]
         if role in int_roles:
-            if col.dtype.kind not in "iu":
-                _raise_bad(path, table, idx, delimiter, label, integer=True)
-            out[role] = col.to_numpy(dtype=np.int64)
+            out[role] = vals
             continue
-        if col.dtype.kind not in "fiu":
-            _raise_bad(path, table, idx, delimiter, label, integer=False)
-        vals = col.to_numpy(dtype=np.float64)
         bad = np.flatnonzero(~np.isfinite(vals))
         if bad.size:
-            k = int(bad[0])
-            text = _split(table.lines[int(table.kept[k])], delimiter)[idx].strip()
-            raise InputError(path, f"line {table.line[k]}", f"non-finite value {text!r} in {label}")
+            j = int(bad[0])
+            text = _split(table.row(j), delimiter)[idx].strip()
+            raise InputError(path, f"line {table.line[j]}", f"non-finite value {text!r} in {label}")
         out[role] = vals
     return out
+
+
+class _Reader(io.RawIOBase):
+    """A read-only file object over a memoryview (pandas reads it in blocks, no copy)."""
+
+    def __init__(self, buf: memoryview) -> None:
+        self._buf = buf
+        self._pos = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b: Any) -> int:
+        n = min(len(b), len(self._buf) - self._pos)
+        b[:n] = self._buf[self._pos:self._pos + n]
+        self._pos += n
+        return n
 
 
 def _raise_bad(path: Path, table: Table, idx: int, delimiter: str | None, label: str,
                integer: bool) -> None:
     """Find the first bad value of a column that pandas could not convert, and raise."""
-    for k, row in enumerate(table.rows):
-        text = _split(row, delimiter)[idx].strip()
+    for k in range(len(table.kept)):
+        text = _split(table.row(k), delimiter)[idx].strip()
         if text == "":
             what = "missing value"
         else:
