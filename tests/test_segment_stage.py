@@ -63,6 +63,9 @@ def test_stage_writes_readable_artifacts(tmp_path: Path) -> None:
     seg = read_segmentation(mcap)
     ref, _, _ = segment_boundaries(c.T_world_obj, Params(mode="faithful"))
     np.testing.assert_array_equal(seg.boundaries, ref)
+    # the tracking noise estimate and the pre-filter steps it gave are in the artifact
+    assert abs(seg.stats["position_noise_m"] - 0.0005) < 0.0002, seg.stats
+    assert seg.stats["prefilter_pos_m"] == summary["prefilter_pos_m"] >= 0.005
     # guiding poses: one PoseInFrame each, in the world and in the object's frame
     r = McapReader(mcap)
     n_g = sum(len(g.sample_index) for g in seg.groups)

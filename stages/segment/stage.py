@@ -182,7 +182,9 @@ class SegmentStage(Stage):
                 "groups": {g.object_id: len(g.sample_index) for g in seg.groups},
                 "kinds": {k: sum(s.kind == k for s in seg.segments)
                           for k in sorted({s.kind for s in seg.segments})},
-                "nearest_calls": seg.stats.get("nearest_calls")}
+                "nearest_calls": seg.stats.get("nearest_calls"),
+                "prefilter_pos_m": seg.stats.get("prefilter_pos_m"),
+                "position_noise_m": seg.stats.get("position_noise_m")}
 
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
         from stages.segment.io import read_segmentation
