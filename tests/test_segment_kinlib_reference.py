@@ -106,3 +106,22 @@ def test_real_recordings_match_the_kinlib_reference() -> None:
     for name, (ok, msg) in results.items():
         print(f"{name}: {'match' if ok else 'DIFFERS'}: {msg}")
     assert sum(ok for ok, _ in results.values()) == len(KUL_FILES), results
+
+
+QUEST_LOG = (REAL / "quest_headset_vs_optitrack_ismar2024" / "quest2" / "center_eye_data"
+             / "traj1.txt")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not QUEST_LOG.is_file(), reason=f"LOUD SKIP: real recordings absent ({REAL})")
+def test_real_quest_log_windows_match_the_kinlib_reference() -> None:
+    """The raw Quest 2 log (a head trajectory, 130 s): the 10-20 s window (19 segments)."""
+    spec = SourceSpec(file=QUEST_LOG, format="unity_log", frame="unity", length_unit="m",
+                      time_unit="ticks")
+    c = clean(read_stream(spec), IngestParams())
+    t, T = c.t_s - c.t_s[0], poses_from_pq(c.position_m, c.quat_wxyz)
+    for w0 in (10.0,):
+        m = (t >= w0) & (t < w0 + 10.0)
+        segs, _, _ = segment_trajectory(t[m] - t[m][0], T[m], Params())
+        ok, msg = agrees(T[m], np.array([s.end_index for s in segs]), kinlib_segment(T[m]))
+        assert ok, (w0, msg)
