@@ -225,6 +225,21 @@ def test_init_finds_the_quaternion_and_time_unit_of_a_headerless_file(tmp_path: 
     assert "GUESS" in why["columns"]                 # the order cannot be read off the data
 
 
+@pytest.mark.parametrize("name", ["brick_demo_1", "brick_demo_2", "brick_demo_3",
+                                  "brick_demo_4", "tile_demo_3", "tile_demo_4"])
+def test_init_guesses_the_bundled_recordings_conventions(name: str) -> None:
+    """Six formats and conventions (Unity log, Unreal rotator / quaternion CSV, a Y-up mm / ms
+    wxyz CSV, TUM, a headerless CSV): --init guesses what their sidecars say."""
+    from stages.ingest.sidecar import FORMAT_DEFAULTS
+
+    folder = ROOT / "recordings" / name
+    sc = tomllib.loads((folder / "recording.toml").read_text())["source"]
+    guess, _ = guess_source(folder / sc["file"])
+    keys = ("format", "frame", "length_unit", "time_unit")
+    d = FORMAT_DEFAULTS[sc["format"]]
+    assert {k: guess.get(k) for k in keys} == {k: sc.get(k, d.get(k)) for k in keys}
+
+
 def test_init_refuses_a_file_without_orientation(tmp_path: Path) -> None:
     t, p, _ = motion()
     (tmp_path / "m").mkdir()

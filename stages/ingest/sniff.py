@@ -4,20 +4,25 @@ Pure guessing from the file's bytes and values; the draft is then read back thro
 ordinary readers (so a wrong guess fails the same way a hand-written sidecar would):
 
 * format: ``.mcap`` -> mcap; 16 fields with two integer .NET tick columns -> unity_log;
-  8 whitespace-separated fields without header -> tum; else csv;
+  a header with ``LocX, LocY, LocZ`` and a rotator or quaternion -> unreal_csv; 8
+  whitespace-separated fields without header -> tum; else csv;
 * delimiter: the one of ``,``, tab, ``;``, whitespace that splits the body into a constant
   field count >= 7; metadata lines: the leading lines with another count (``skip_lines``);
 * header: a first row with a non-numeric field (quotes are stripped by the reader);
-* time column: the first non-decreasing column; time unit: the unit that puts the median
-  interval closest to 1/60 s (``s, ms, us, ns, ticks``);
+* time column: a non-decreasing column named like a time (``t``, ``timestamp``, ``*time*``),
+  else the first non-decreasing column with fractions, else the first one; time unit: the
+  unit that puts the median interval closest to 1/60 s (``s, ms, us, ns, ticks``);
 * quaternion: 4 adjacent columns whose rows have unit norm; scalar first or last: a header
   name containing ``w``, else the end column that never goes negative, else scalar last (the
   ROS / TUM / Unity convention; flagged as a guess: a permutation of the components is as
   smooth as the true order, the values cannot tell);
 * positions: the 3 columns before the quaternion (after the time); length unit: the unit that
   puts the motion's extent closest to 0.5 m (``m, cm, mm``);
-* frame: ``unity`` for a Unity log; ``rh_y_up`` when y is clearly the height (every y above
-  0.5 m and the largest of the three); else ``rh_z_up``.
+* frame: ``unity`` for a Unity log; else the axis the object is lifted along (it rises more
+  than 2 cm above the straight line from its start to its end, over twice as much as along
+  any other axis), or y when every y is above 0.5 m and the largest coordinate (a headset);
+  ``rh_y_up`` / ``rh_z_up`` accordingly, right-handed assumed; else ``rh_z_up``. Always to
+  be checked: O1 / O2 come from the data, so nothing else can refute a wrong frame.
 """
 
 from __future__ import annotations
@@ -86,6 +91,23 @@ def sniff_layout(path: Path) -> dict[str, Any]:
             "names": names, "data": data, "quoted": any(f.strip().startswith('"') for f in first)}
 
 
+def _up_axis(p_m: np.ndarray) -> tuple[str | None, str]:
+    """Which source axis is up: the one the object is lifted along (a pick-and-place rises
+    above both its start and its end), or a height above 0.5 m everywhere (a headset)."""
+    n = len(p_m)
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    chord = p_m[:1] + s * (p_m[-1:] - p_m[:1])
+    bulge = np.max(p_m - chord, axis=0)              # rise above the start-end line
+    order = np.argsort(bulge)[::-1]
+    if bulge[order[0]] > 0.02 and bulge[order[0]] > 2.0 * max(bulge[order[1]], 1e-9):
+        ax = "xyz"[int(order[0])]
+        return ax, (f"the object rises {bulge[order[0]]:.3f} m along {ax} above its start-end "
+                    f"line, over twice any other axis: {ax} up")
+    if np.all(p_m[:, 1] > 0.5) and np.mean(p_m[:, 1]) >= np.max(np.mean(p_m, axis=0)):
+        return "y", "y is the height (every y > 0.5 m, the largest): Y up"
+    return None, "no axis is clearly up: Z up assumed"
+
+
 def _closest(value: float, target: float, units: dict[str, float]) -> str:
     return min(units, key=lambda u: abs(np.log(max(value * units[u], 1e-300) / target)))
 
@@ -106,11 +128,25 @@ def guess_source(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
         src.update(format="unity_log", frame="unity", length_unit="m", time_unit="ticks")
         why["format"] = "16 fields, two integer .NET tick columns: a Unity / Quest pose log"
         return src, why
-    # time: first non-decreasing column
+    unreal = bool(names) and {"LocX", "LocY", "LocZ"} <= set(names) and (
+        {"Pitch", "Yaw", "Roll"} <= set(names) or {"QuatX", "QuatY", "QuatZ", "QuatW"}
+        <= set(names))
+    if unreal:
+        src.update(format="unreal_csv", frame="unreal", length_unit="cm", time_unit="s")
+        why["format"] = "a header with Unreal's LocX / LocY / LocZ and rotator or quaternion"
+        if lay["delimiter"] != ",":
+            src["delimiter"] = dname
+        if lay["skip_lines"]:
+            src["skip_lines"] = lay["skip_lines"]
+        return src, why
+    # time: a column named like a time, else the first non-decreasing non-integer column
     mono = [j for j in range(n) if np.all(np.diff(a[:, j]) >= 0) and np.ptp(a[:, j]) > 0]
     if not mono:
         raise InputError(path, None, "no column is a non-decreasing time")
-    jt = mono[0]
+    named = [j for j in mono if names and (names[j].lower() in ("t", "timestamp")
+                                           or "time" in names[j].lower())]
+    frac = [j for j in mono if not np.all(a[:, j] == np.round(a[:, j]))]
+    jt = (named or frac or mono)[0]
     qn = [j for j in range(n - 3)
           if np.median(np.abs(np.linalg.norm(a[:, j:j + 4], axis=1) - 1.0)) < 1e-3]
     if not qn:
@@ -140,14 +176,13 @@ def guess_source(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
     ext = float(np.max(np.ptp(a[:, jp:jp + 3], axis=0)))
     lu = _closest(ext, 0.5, LENGTH_UNITS_M)
     p_m = a[:, jp:jp + 3] * LENGTH_UNITS_M[lu]
-    y_up = bool(np.all(p_m[:, 1] > 0.5) and np.mean(p_m[:, 1]) >= np.max(np.mean(p_m, axis=0)))
-    frame = "rh_y_up" if y_up else "rh_z_up"
+    up, up_why = _up_axis(p_m)
+    frame = {"y": "rh_y_up", "z": "rh_z_up"}.get(up, "rh_z_up")
     src["format"] = "tum" if tum else "csv"
     why["format"] = ("8 whitespace fields, no header, t x y z qx qy qz qw: TUM" if tum else
                      f"{n} fields, {'a header' if lay['header'] else 'no header'}")
     src.update(frame=frame, length_unit=lu, time_unit=tu)
-    why["frame"] = ("y is the height (every y > 0.5 m, the largest): Y up, right-handed: CHECK"
-                    if y_up else "no axis is clearly the height: Z up assumed: CHECK")
+    why["frame"] = up_why + ": CHECK (right-handed assumed)"
     why["length_unit"] = f"the motion spans {ext:.4g} {lu}"
     why["time_unit"] = f"median interval {dt:.4g} {tu} ({1.0 / (dt * TIME_UNITS_S[tu]):.1f} Hz)"
     if not tum:
