@@ -160,7 +160,9 @@ class SegmentStage(Stage):
         if not root.is_dir():
             return []
         units = []
-        for folder in sorted(p for p in root.iterdir() if (p / SIDECAR_NAME).is_file()):
+        from stages.ingest.sidecar import find_sidecar
+
+        for folder in sorted(p for p in root.iterdir() if p.is_dir() and find_sidecar(p)):
             rec = folder.name
             units.append(Unit(
                 unit_id=rec, deps=(f"outputs/ingest/{rec}.mcap",),
@@ -179,7 +181,9 @@ class SegmentStage(Stage):
                 "groups": {g.object_id: len(g.sample_index) for g in seg.groups},
                 "kinds": {k: sum(s.kind == k for s in seg.segments)
                           for k in sorted({s.kind for s in seg.segments})},
-                "nearest_calls": seg.stats.get("nearest_calls")}
+                "nearest_calls": seg.stats.get("nearest_calls"),
+                "prefilter_pos_m": seg.stats.get("prefilter_pos_m"),
+                "position_noise_m": seg.stats.get("position_noise_m")}
 
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
         from stages.segment.io import read_segmentation
