@@ -98,26 +98,6 @@ def dumps_canonical(obj: Any) -> bytes:
                       allow_nan=False).encode()
 
 
-def _pose_msg(T: np.ndarray, q: np.ndarray | None = None) -> Any:
-    from foxglove.messages import Pose, Quaternion, Vector3
-
-    from stages.common.se3 import quat_xyzw_from_R  # shared maths, no robotics in pipeline logic
-
-    T = np.asarray(T, dtype=float)
-    if q is None:
-        q = quat_xyzw_from_R(T[:3, :3])
-    return Pose(
-        position=Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-        orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
-    )
-
-
-def _ts(log_time_ns: int) -> Any:
-    from foxglove.messages import Timestamp
-
-    return Timestamp(sec=int(log_time_ns // 1_000_000_000), nsec=int(log_time_ns % 1_000_000_000))
-
-
 class McapWriter:
     """Deterministic MCAP writer (a context manager).
 
@@ -192,12 +172,24 @@ class McapWriter:
             self._channels[topic] = ch
         return ch
 
+    def message(self, topic: str, channel_cls: str, msg: Any, log_time_ns: int) -> None:
+        """Log a Foxglove well-known message on ``topic`` (``channel_cls``: the name of its
+        ``foxglove.channels`` class, e.g. ``"FrameTransformsChannel"``)."""
+        self._typed(topic, channel_cls).log(msg, log_time=int(log_time_ns))
+
+    def attach(self, name: str, data: bytes, media_type: str, log_time_ns: int = 0) -> None:
+        """An MCAP attachment (e.g. a robot description) with explicit times."""
+        self._writer.attach(log_time=int(log_time_ns), create_time=int(log_time_ns), name=name,
+                            media_type=media_type, data=data)
+
     def pose(self, topic: str, log_time_ns: int, frame_id: str, T: np.ndarray) -> None:
         """A ``foxglove.PoseInFrame``: pose ``T`` of something in frame ``frame_id``."""
         from foxglove.messages import PoseInFrame
 
-        msg = PoseInFrame(timestamp=_ts(log_time_ns), frame_id=frame_id, pose=_pose_msg(T))
-        self._typed(topic, "PoseInFrameChannel").log(msg, log_time=int(log_time_ns))
+        from stages.common.scene import pose_msg, timestamp
+
+        msg = PoseInFrame(timestamp=timestamp(log_time_ns), frame_id=frame_id, pose=pose_msg(T))
+        self.message(topic, "PoseInFrameChannel", msg, log_time_ns)
 
     def poses(self, topic: str, log_time_ns: np.ndarray, frame_id: str, position_m: np.ndarray,
               quat_wxyz: np.ndarray) -> None:
@@ -227,55 +219,30 @@ class McapWriter:
     def frame_transforms(self, topic: str, log_time_ns: int,
                          transforms: Sequence[tuple[str, str, np.ndarray]]) -> None:
         """A ``foxglove.FrameTransforms`` of ``(parent_frame, child_frame, T_parent_child)``."""
-        from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Vector3
+        from stages.common.scene import frame_transforms_msg
 
-        from stages.common.se3 import quat_xyzw_from_R
-
-        items = []
-        for parent, child, T in transforms:
-            T = np.asarray(T, dtype=float)
-            q = quat_xyzw_from_R(T[:3, :3])
-            items.append(FrameTransform(
-                timestamp=_ts(log_time_ns), parent_frame_id=parent, child_frame_id=child,
-                translation=Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-                rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
-            ))
-        self._typed(topic, "FrameTransformsChannel").log(
-            FrameTransforms(transforms=items), log_time=int(log_time_ns))
+        self.message(topic, "FrameTransformsChannel",
+                     frame_transforms_msg(log_time_ns, transforms), log_time_ns)
 
     def boxes(self, topic: str, log_time_ns: int, frame_id: str,
               boxes: Sequence[Mapping[str, Any]]) -> None:
-        """A ``foxglove.SceneUpdate`` with one entity per box.
+        """A ``foxglove.SceneUpdate`` with one entity per box (see
+        :func:`stages.common.scene.scene_update_msg`)."""
+        from stages.common.scene import scene_update_msg
 
-        Each box: ``id`` (str), ``T`` (4x4 pose of the box centre in ``frame_id``),
-        ``size_m`` (x, y, z), optional ``rgba`` (four floats in [0, 1]).
-        """
-        from foxglove.messages import Color, CubePrimitive, SceneEntity, SceneUpdate, Vector3
-
-        from stages.common.se3 import quat_xyzw_from_R
-
-        ents = []
-        Ts = np.asarray([b["T"] for b in boxes], dtype=float).reshape(-1, 4, 4)
-        quats = quat_xyzw_from_R(Ts[:, :3, :3]) if len(Ts) else np.zeros((0, 4))
-        for b, T, q in zip(boxes, Ts, quats, strict=True):
-            sx, sy, sz = (float(v) for v in b["size_m"])
-            r, g, bl, a = (float(v) for v in b.get("rgba", (0.7, 0.3, 0.2, 1.0)))
-            ents.append(SceneEntity(
-                timestamp=_ts(log_time_ns), frame_id=frame_id, id=str(b["id"]),
-                cubes=[CubePrimitive(pose=_pose_msg(T, q), size=Vector3(x=sx, y=sy, z=sz),
-                                     color=Color(r=r, g=g, b=bl, a=a))],
-            ))
-        self._typed(topic, "SceneUpdateChannel").log(SceneUpdate(entities=ents),
-                                                     log_time=int(log_time_ns))
+        self.message(topic, "SceneUpdateChannel", scene_update_msg(log_time_ns, frame_id, boxes),
+                     log_time_ns)
 
     def joint_states(self, topic: str, log_time_ns: int, names: Sequence[str],
                      positions: Sequence[float]) -> None:
         """A ``foxglove.JointStates`` message (positions in rad or m)."""
         from foxglove.messages import JointState, JointStates
 
+        from stages.common.scene import timestamp
+
         js = [JointState(name=n, position=float(p)) for n, p in zip(names, positions, strict=True)]
-        self._typed(topic, "JointStatesChannel").log(
-            JointStates(timestamp=_ts(log_time_ns), joints=js), log_time=int(log_time_ns))
+        self.message(topic, "JointStatesChannel",
+                     JointStates(timestamp=timestamp(log_time_ns), joints=js), log_time_ns)
 
 
 def _meta_str(v: Any) -> str:

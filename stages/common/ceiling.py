@@ -168,7 +168,7 @@ def frame_boxes(spec: CeilingFrameSpec, n: int, m: int, T_world_frame: Array) ->
         T_world_frame: (4, 4) pose of the frame frame in the world.
 
     Returns:
-        ``stages.instances.model.Box`` list: per main runner (``m + 1``) a flange and a web
+        ``stages.common.scene.Box`` list: per main runner (``m + 1``) a flange and a web
         (role ``"frame_runner"``), per cross-tee segment (``(n + 1) m``) a flange and a web
         (role ``"frame_tee"``); ``2 (m + 1) + 2 (n + 1) m`` boxes.
 
@@ -177,7 +177,7 @@ def frame_boxes(spec: CeilingFrameSpec, n: int, m: int, T_world_frame: Array) ->
         >>> len(boxes), boxes[0].id, boxes[0].size_m
         (14, 'runner_j0_flange', (0.35, 0.036, 0.003))
     """
-    from stages.instances.model import Box
+    from stages.common.scene import Box
 
     _check_grid(n, m)
     T_world_frame = se3.check_pose(np.asarray(T_world_frame, dtype=float), "T_world_frame")

@@ -24,6 +24,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from stages.common import se3
+from stages.common.scene import ns_array
 from stages.ingest.model import Demonstration, poses_from_pq
 
 DEMO_TOPIC = "/demonstration"
@@ -170,7 +171,7 @@ def write_ingest_mcap(path: str | Path, demo: Demonstration, quat_wxyz: np.ndarr
         w.json(REPORT_TOPIC, {**report, **extras}, 0, "ingest.Report", REPORT_SCHEMA)
         w.boxes(SCENE_TOPIC, 0, WORLD_FRAME, scene_boxes(demo, frame_grid))
         step = max(int(pose_stride), 1)
-        write_poses(w, POSE_TOPIC, np.round(demo.t_s[::step] * 1e9).astype(np.int64),
+        write_poses(w, POSE_TOPIC, ns_array(demo.t_s[::step]),
                     WORLD_FRAME, demo.T_world_obj[::step, :3, 3], quat_wxyz[::step])
         w.metadata("ingest_cleaning", {k: str(v) for k, v in demo.cleaning.items()})
         w.metadata("ingest_source", {

@@ -16,27 +16,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from stages.common.scene import BOX_ROLES, Box
+
 Array = NDArray[np.float64]
 
-#: Roles a static box can have (the simulate stage builds its collision world from them).
-BOX_ROLES = ("frame_runner", "frame_tee", "pile", "tile_stack", "ground", "table")
-
-
-@dataclass(frozen=True, eq=False)
-class Box:
-    """A static, axis-aligned-in-its-own-frame box of the scene.
-
-    Attributes:
-        id: unique name, e.g. ``"runner_y0_flange"``.
-        T_world_box: (4, 4) pose of the box centre in the world frame.
-        size_m: full extents (x, y, z) along the box frame's axes [m].
-        role: one of :data:`BOX_ROLES`.
-    """
-
-    id: str
-    T_world_box: Array
-    size_m: tuple[float, float, float]
-    role: str
+# The scene box is shared with simulate and every view (stages.common.scene).
+__all__ = ["BOX_ROLES", "Box", "TaskInstance", "ActivityInstances"]
 
 
 @dataclass(frozen=True, eq=False)

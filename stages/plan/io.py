@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.common.scene import ns as _ns
 from stages.plan.model import ActivityPlan, InstancePlan
 
 TOPIC_ACTIVITY = "/plan/activity"
@@ -44,10 +45,6 @@ def instance_offsets_s(plan: ActivityPlan) -> list[float]:
         if p.trajectory is not None:
             t += p.trajectory.duration_s
     return out
-
-
-def _ns(t_s: float) -> int:
-    return int(round(t_s * 1e9))
 
 
 def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_names,

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.stage import Project, Stage, Unit, UnitIO
+from stages.common.scene import ns as _ns
 from stages.segment.params import Params
 
 #: Where the recordings live and what marks one (the ingest stage's convention).
@@ -34,10 +35,6 @@ _PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40
                      (148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127),
                      (188, 189, 34), (23, 190, 207)], dtype=np.uint8)
 _ROI_RGB = {"O1": (60, 180, 75), "O2": (230, 25, 75)}
-
-
-def _ns(t_s: float) -> int:
-    return int(round(float(t_s) * 1e9))
 
 
 def write_segment_mcap(path: Path, seg: Any, t_s: np.ndarray, meta: Mapping[str, Any] | None

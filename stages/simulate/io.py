@@ -32,6 +32,7 @@ import numpy as np
 from pipeline.errors import InputError
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS
+from stages.common.scene import ns
 from stages.simulate.activity import ActivityRun
 from stages.simulate.model import PlacementResult
 
@@ -69,16 +70,6 @@ RESULT_SCHEMA: dict[str, Any] = {
 OBJECT_RGBA = {"brick": (0.75, 0.2, 0.12, 1.0), "tile": (0.92, 0.92, 0.88, 1.0)}
 GOAL_RGBA = {"brick": (0.2, 0.8, 0.3, 0.25), "tile": (0.2, 0.8, 0.3, 0.25)}
 STATIC_RGBA = (0.6, 0.6, 0.65, 1.0)
-
-
-def ns(t_s: float) -> int:
-    """Sim time [s] -> integer nanoseconds (the MCAP log time).
-
-    Example:
-        >>> ns(1.5)
-        1500000000
-    """
-    return int(round(float(t_s) * 1e9))
 
 
 def _moved_mask(T: np.ndarray) -> np.ndarray:

@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from stages.common.scene import Box
+
 Array = NDArray[np.float64]
 
 #: Status values of a placement record.
@@ -22,21 +24,8 @@ STATUSES = ("success", "failure", "not_attempted")
 GRIPPER_ACTIONS = ("close", "open")
 
 
-@dataclass(frozen=True, eq=False)
-class StaticBox:
-    """A fixed collision box (ground slab, pile support, frame flange or web).
-
-    Attributes:
-        id: unique name.
-        T_world_box: (4, 4) pose of the box centre.
-        size_m: full extents along the box axes [m].
-        role: e.g. ``"frame_runner"``, ``"frame_tee"``, ``"pile"``, ``"ground"``.
-    """
-
-    id: str
-    T_world_box: Array
-    size_m: tuple[float, float, float]
-    role: str
+#: A fixed collision box (ground slab, pile support, frame flange or web): the scene's box.
+StaticBox = Box
 
 
 @dataclass(frozen=True, eq=False)
