@@ -368,14 +368,19 @@ def open_rrd(path: str | Path, recording_id: str,
     """A ``rerun.RecordingStream`` saving to ``path`` (the temporary path from ``UnitIO.out``).
 
     Stages of one chain pass the same ``recording_id`` so their files merge in the viewer.
-    The stream is flushed and closed when the block exits.
+    ``blueprint`` (a ``rerun.blueprint.Blueprint``) is the file's default layout. The time
+    is reset on entry and exit; the stream is flushed and closed when the block exits.
     """
     import rerun as rr
 
     rec = rr.RecordingStream(RERUN_APP_ID, recording_id=recording_id)
     rec.save(str(path), default_blueprint=blueprint)
+    # time is kept per thread and recording id: a stage run earlier in this thread on the
+    # same recording id would leak its timeline values (e.g. plan_step) into this file
+    rec.reset_time()
     try:
         yield rec
     finally:
+        rec.reset_time()
         rec.flush()
         rec.disconnect()

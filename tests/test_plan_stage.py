@@ -87,7 +87,7 @@ def test_stage_writes_plan_csv_and_rrd(tmp_path):
     entities = {str(c.entity_path) for c in RrdReader(rrd).store().stream()}
     for e in ("/sclerp_sew/plan/robot_tf/panda_joint4", "/sclerp_sew/plan/margin/joint1",
               "/sclerp_sew/plan/sew_psi", "/sclerp_sew/plan/events", "/sclerp_sew/plan/goals",
-              "/sclerp_sew/plan/tool_path/0",
+              "/sclerp_sew/plan/tool_path", "/sclerp_sew/plan/tcp/carried",
               "/sclerp_sew/panda_plan/visual_geometries/panda_link3/visual_0"):
         assert e in entities, e
 

@@ -18,7 +18,6 @@ from pipeline.stage import Project, UnitIO
 from stages.common import se3
 from stages.common.grasp import T_obj_tcp
 from stages.common.panda_assets import ARM_JOINTS
-from stages.common.robot import load_panda
 from stages.instances.io import write_instances_mcap
 from stages.instances.model import ActivityInstances, TaskInstance
 from stages.plan.io import write_plan_mcap
@@ -40,7 +39,6 @@ def test_stage_runs_a_planned_activity_end_to_end(tmp_path: Path):
                      @ se3.rot_z(np.pi / 2), np.eye(4), SIZE, "pile:slot=1"),
     ]
     acts = ActivityInstances("brick", insts, [], layout="test")
-    panda = load_panda()
     plans = []
     for i in insts:
         t, q, g = brick_pick_place(i.T_world_base, i.T_world_O1, i.T_world_O2)
@@ -61,8 +59,7 @@ def test_stage_runs_a_planned_activity_end_to_end(tmp_path: Path):
     for rel in unit.deps:
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
     write_instances_mcap(tmp_path / unit.deps[0], acts, {}, {"stage": "instances"})
-    write_plan_mcap(tmp_path / unit.deps[1], plan, {"stage": "plan"},
-                    lambda Q: np.stack([panda.fk(q) for q in Q]), ARM_JOINTS)
+    write_plan_mcap(tmp_path / unit.deps[1], plan, {"stage": "plan"}, ARM_JOINTS)
     outs = {rel: tmp_path / f"tmp_{k}{Path(rel).suffix}" for k, rel in enumerate(unit.outs)}
     io = UnitIO(project, unit, {"stage": "simulate", "unit": unit.unit_id}, outs,
                 logging.getLogger("test_simulate_stage"))

@@ -99,10 +99,10 @@ def pose_msg(T: Any, q_xyzw: Any = None) -> Any:
     )
 
 
-def frame_transforms_msg(log_time_ns: int,
-                         transforms: Sequence[tuple[str, str, Any]]) -> Any:
-    """A ``foxglove.messages.FrameTransforms`` of ``(parent, child, T_parent_child)`` triples."""
-    from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Vector3
+def frame_transform_items(log_time_ns: int,
+                          transforms: Sequence[tuple[str, str, Any]]) -> list[Any]:
+    """``foxglove.messages.FrameTransform`` list of ``(parent, child, T_parent_child)``."""
+    from foxglove.messages import FrameTransform, Quaternion, Vector3
 
     ts = timestamp(log_time_ns)
     items = []
@@ -115,7 +115,15 @@ def frame_transforms_msg(log_time_ns: int,
                 timestamp=ts, parent_frame_id=parent, child_frame_id=child,
                 translation=Vector3(x=p[0], y=p[1], z=p[2]),
                 rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))
-    return FrameTransforms(transforms=items)
+    return items
+
+
+def frame_transforms_msg(log_time_ns: int,
+                         transforms: Sequence[tuple[str, str, Any]]) -> Any:
+    """A ``foxglove.messages.FrameTransforms`` of ``(parent, child, T_parent_child)`` triples."""
+    from foxglove.messages import FrameTransforms
+
+    return FrameTransforms(transforms=frame_transform_items(log_time_ns, transforms))
 
 
 def scene_update_msg(log_time_ns: int, frame_id: str, boxes: Sequence[Any]) -> Any:
@@ -187,44 +195,150 @@ def robot_description_urdf() -> str:
     return text
 
 
-def link_transforms(model: Any, data: Any, q_full: Any) -> list[tuple[str, str, Array]]:
-    """Every joint's placement ``(parent link, child link, T_parent_child)`` at ``q_full``.
+class RobotLinks:
+    """Every link of the Panda URDF as ``parent link -> child link`` transforms, batched.
 
-    Args:
-        model: the full pinocchio model of the URDF (all joints, fingers included) built with
-            ``pin.buildModelFromUrdf``; its frames carry the URDF's link names.
-        data: ``model.createData()``.
-        q_full: (model.nq,) configuration.
+    Built from the full pinocchio model (9 joints: 7 arm + 2 fingers), so the names are the
+    URDF's; :meth:`transforms` gives what a ``tf`` channel needs for Foxglove to place each
+    link's mesh.
     """
-    import pinocchio as pin
 
-    pin.forwardKinematics(model, data, np.asarray(q_full, dtype=float))
-    pin.updateFramePlacements(model, data)
-    out = []
-    for f in model.frames:
-        if f.type != pin.FrameType.BODY:
-            continue
-        parent = model.frames[f.parentFrame]
-        while parent.type != pin.FrameType.BODY and parent.parentFrame != 0 \
-                and parent.name != "universe":
-            parent = model.frames[parent.parentFrame]
-        if parent.name == "universe" or f.name == parent.name:
-            continue
-        T_w_p = data.oMf[model.getFrameId(parent.name)].homogeneous
-        T_w_c = data.oMf[model.getFrameId(f.name)].homogeneous
-        out.append((parent.name, f.name, np.linalg.solve(T_w_p, T_w_c)))
-    return out
+    def __init__(self) -> None:
+        import pinocchio as pin
+
+        from stages.common import panda_assets
+
+        self.model = pin.buildModelFromUrdf(str(panda_assets.urdf_path()))
+        self.data = self.model.createData()
+        frames = self.model.frames
+        pairs = []
+        for fid, f in enumerate(frames):
+            if f.type != pin.FrameType.BODY:
+                continue
+            p = frames[f.parentFrame]
+            while p.type != pin.FrameType.BODY and p.name != "universe":
+                p = frames[p.parentFrame]
+            if p.name == "universe":
+                continue
+            pairs.append((p.name, f.name, self.model.getFrameId(p.name), fid))
+        #: (parent link, child link) per transform, parents before children.
+        self.pairs = [(a, b) for a, b, _, _ in pairs]
+        used = sorted({i for *_, a, b in pairs for i in (a, b)})
+        self._slot = {fid: k for k, fid in enumerate(used)}
+        self._used = used
+        self._pi = [self._slot[a] for *_, a, _b in pairs]
+        self._ci = [self._slot[b] for *_, b in pairs]
+        self.nq = self.model.nq
+
+    def transforms(self, q_full: Any) -> Array:
+        """(N, L, 4, 4) ``T_parent_child`` for (N, 9) configurations (arm + finger joints)."""
+        import pinocchio as pin
+
+        Q = np.atleast_2d(np.asarray(q_full, dtype=float))
+        O = np.empty((len(Q), len(self._used), 4, 4))
+        m, d = self.model, self.data
+        for k, q in enumerate(Q):
+            pin.framesForwardKinematics(m, d, q)
+            for j, fid in enumerate(self._used):
+                O[k, j] = d.oMf[fid].homogeneous
+        return se3.inv(O[:, self._pi]) @ O[:, self._ci]
 
 
 @functools.cache
-def full_panda_model() -> tuple[Any, Any]:
-    """The Panda URDF as a full pinocchio model (9 joints) and its data, for link transforms."""
-    import pinocchio as pin
+def robot_links() -> RobotLinks:
+    """The (cached) :class:`RobotLinks` of the Panda."""
+    return RobotLinks()
+
+
+def robot_tf_messages(log_time_ns: Sequence[int], q_full: Any, T_world_base: Any,
+                      world_frame: str = "world",
+                      extra: Sequence[Sequence[tuple[str, str, Any]]] | None = None
+                      ) -> list[Any]:
+    """One ``FrameTransforms`` per sample: ``world -> panda_link0`` and every link.
+
+    Args:
+        log_time_ns: (N,) integer nanoseconds.
+        q_full: (N, 9) joint values (7 arm, 2 finger) [rad, m].
+        T_world_base: (4, 4) or (N, 4, 4) base pose(s).
+        extra: per sample, more ``(parent, child, T)`` triples to put in the same message.
+    """
+    from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Vector3
+
+    links = robot_links()
+    L = links.transforms(q_full)
+    N = len(L)
+    B = np.asarray(T_world_base, dtype=float)
+    B = np.broadcast_to(B, (N, 4, 4)) if B.ndim == 2 else B
+    allT = np.concatenate([B[:, None], L], axis=1)  # (N, 1 + L, 4, 4)
+    P = allT[..., :3, 3].tolist()
+    Qx = se3.quat_xyzw_from_R(allT[..., :3, :3].reshape(-1, 3, 3)).reshape(N, -1, 4).tolist()
+    names = [(world_frame, "panda_link0"), *links.pairs]
+    out = []
+    for k in range(N):
+        ts = timestamp(log_time_ns[k])
+        items = [FrameTransform(timestamp=ts, parent_frame_id=a, child_frame_id=b,
+                                translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                                rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+                 for (a, b), p, q in zip(names, P[k], Qx[k], strict=True)]
+        if extra is not None and extra[k]:
+            items += frame_transform_items(log_time_ns[k], extra[k])
+        out.append(FrameTransforms(transforms=items))
+    return out
+
+
+def robot_model_scene(log_time_ns: int = 0) -> Any:
+    """A ``SceneUpdate`` with one mesh (``ModelPrimitive``, embedded STL) per link, each in its
+    link's frame: with the link transforms on a ``tf`` channel, Foxglove's 3D panel draws the
+    arm with no URDF layer to configure."""
+    import xml.etree.ElementTree as ET
+
+    from foxglove.messages import Color, ModelPrimitive, SceneEntity, SceneUpdate, Vector3
 
     from stages.common import panda_assets
 
-    model = pin.buildModelFromUrdf(str(panda_assets.urdf_path()))
-    return model, model.createData()
+    pkg = panda_assets.package_dir() / "robots" / "panda_description" / "meshes" / "collision"
+    ts = timestamp(log_time_ns)
+    ents = []
+    for link in ET.fromstring(panda_assets.urdf_path().read_text()).iter("link"):
+        prims = []
+        for vis in link.iter("visual"):
+            mesh = vis.find("geometry/mesh")
+            if mesh is None:
+                continue
+            stl = pkg / f"{Path(mesh.get('filename', '')).stem}.stl"
+            if not stl.is_file():
+                continue
+            org = vis.find("origin")
+            xyz = [float(v) for v in (org.get("xyz", "0 0 0") if org is not None
+                                      else "0 0 0").split()]
+            rpy = [float(v) for v in (org.get("rpy", "0 0 0") if org is not None
+                                      else "0 0 0").split()]
+            T = se3.make_T(se3.rot_z(rpy[2])[:3, :3] @ se3.rot_y(rpy[1])[:3, :3]
+                           @ se3.rot_x(rpy[0])[:3, :3], np.asarray(xyz))
+            prims.append(ModelPrimitive(pose=pose_msg(T), scale=Vector3(x=1.0, y=1.0, z=1.0),
+                                        color=Color(r=0.85, g=0.85, b=0.88, a=1.0),
+                                        override_color=True, media_type="model/stl",
+                                        data=stl.read_bytes()))
+        if prims:
+            ents.append(SceneEntity(timestamp=ts, frame_id=link.get("name"),
+                                    id=f"panda/{link.get('name')}", models=prims))
+    return SceneUpdate(entities=ents)
+
+
+#: Topics of the robot on every MCAP that shows it.
+TOPIC_ROBOT_MODEL = "/robot/model"
+
+
+def write_robot_description(w: Any) -> None:
+    """Put the Panda on an MCAP (``pipeline.artifacts.McapWriter``) for Foxglove, at t = 0:
+    the URDF (meshes embedded) as the attachment :data:`URDF_ATTACHMENT` and on
+    :data:`TOPIC_ROBOT_DESCRIPTION` (``std_msgs/String``-shaped JSON, for the URDF layer),
+    and the link meshes on :data:`TOPIC_ROBOT_MODEL` (a ``SceneUpdate`` in the link frames)."""
+    urdf = robot_description_urdf()
+    w.attach(URDF_ATTACHMENT, urdf.encode(), "application/xml", 0)
+    w.json(TOPIC_ROBOT_DESCRIPTION, {"data": urdf}, 0, "std_msgs/String",
+           {"type": "object", "properties": {"data": {"type": "string"}}})
+    w.message(TOPIC_ROBOT_MODEL, "SceneUpdateChannel", robot_model_scene(0), 0)
 
 
 # ------------------------------------------------------------------------------ Rerun
@@ -336,3 +450,13 @@ class RerunRobot:
         for c, name in enumerate(joint_names):
             self.rec.log(f"{self.root}/robot_tf/{name}",
                          self.joints[name].compute_transform(float(q[c]), clamp=False))
+
+
+# ------------------------------------------------------------------------------ look
+#: Colours (RGBA in [0, 1]) every view uses: static boxes by role, objects, goal ghosts.
+ROLE_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75, 1.0),
+             "pile": (0.55, 0.45, 0.35, 1.0), "tile_stack": (0.45, 0.45, 0.5, 1.0),
+             "ground": (0.35, 0.35, 0.35, 1.0), "table": (0.5, 0.4, 0.3, 1.0)}
+OBJECT_RGBA = {"brick": (0.75, 0.2, 0.12, 1.0), "tile": (0.92, 0.92, 0.88, 1.0)}
+GOAL_RGBA = {"brick": (0.2, 0.8, 0.3, 0.25), "tile": (0.2, 0.8, 0.3, 0.25)}
+SOURCE_RGBA = {"brick": (0.75, 0.45, 0.2, 0.5), "tile": (0.75, 0.75, 0.7, 0.5)}

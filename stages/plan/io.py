@@ -7,8 +7,13 @@ MCAP topics (log times: activity time, instances back to back, in integer nanose
   failure, every leg (joint path, status, failure record, errors, iterations, time, Mode 2
   episodes) and the timed trajectory (t, q, qd, qdd, gripper events).
 * ``/plan/failure`` (one JSON record per failure).
-* ``/plan/tool`` (foxglove FrameTransforms ``world -> panda_link0 -> panda_hand_tcp``) and
+* ``/plan/tf`` (foxglove FrameTransforms ``world -> panda_link0`` and every link of the URDF,
+  ``panda_link0 -> panda_link1 -> ... -> panda_hand -> panda_hand_tcp`` and the fingers) and
   ``/plan/joint_states`` (foxglove JointStates), every ``stride``-th trajectory sample.
+* The robot for Foxglove (:func:`stages.common.scene.write_robot_description`): the URDF with
+  its meshes embedded (attachment ``panda.urdf`` and ``/robot_description``) and the link
+  meshes on ``/robot/model`` (a SceneUpdate in the link frames), so the 3D panel draws the
+  arm moving with ``/plan/tf``.
 
 The CSV (one row per trajectory sample, instances back to back on one clock) has the columns
 ``t_s, q1..q7, qd1..qd7, gripper, instance``: ``gripper`` is 1 while closed; a controller
@@ -28,7 +33,7 @@ from stages.plan.model import ActivityPlan, InstancePlan
 TOPIC_ACTIVITY = "/plan/activity"
 TOPIC_INSTANCE = "/plan/instance"
 TOPIC_FAILURE = "/plan/failure"
-TOPIC_TOOL = "/plan/tool"
+TOPIC_TF = "/plan/tf"
 TOPIC_JOINTS = "/plan/joint_states"
 CSV_COLUMNS = (
     ["t_s"] + [f"q{i}" for i in range(1, 8)] + [f"qd{i}" for i in range(1, 8)]
@@ -47,7 +52,7 @@ def instance_offsets_s(plan: ActivityPlan) -> list[float]:
     return out
 
 
-def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_names,
+def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, joint_names,
                     stride: int = 5) -> None:
     """Write the plan MCAP.
 
@@ -55,15 +60,19 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_
         path: output path (the temporary path from ``UnitIO.out``).
         plan: the activity plan.
         meta: the ``pipeline`` metadata record (``io.meta``).
-        fk: ``fk(Q (N, 7)) -> T_base_tcp (N, 4, 4)`` (the compiled batch FK).
         joint_names: the 7 arm joint names.
         stride: write every ``stride``-th trajectory sample to the foxglove channels.
     """
     from pipeline.artifacts import McapWriter
+    from stages.common import scene
 
     offsets = instance_offsets_s(plan)
+    # fingers: open, or closed on the object's width while a brick is held
+    closed = min(0.04, max(0.0, float(plan.object_size_m[1]) / 2.0)) \
+        if plan.kind == "brick" else 0.04
     with McapWriter(path, meta=meta) as w:
         w.json(TOPIC_ACTIVITY, plan.header_dict(), 0, "plan.Activity")
+        scene.write_robot_description(w)
         for p, t0 in zip(plan.instances, offsets, strict=True):
             rec = p.to_dict()
             for leg in rec["legs"]:  # wall-clock time: a measurement, kept out of the bytes
@@ -75,12 +84,13 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, fk, joint_
             if tr is None:
                 continue
             idx = np.unique(np.r_[np.arange(0, len(tr.t_s), stride), len(tr.t_s) - 1])
-            T_tcp = fk(tr.q[idx])
-            for k, T in zip(idx, T_tcp, strict=True):
-                tn = _ns(t0 + float(tr.t_s[k]))
-                w.frame_transforms(TOPIC_TOOL, tn, [("world", "panda_link0", p.T_world_base),
-                                                    ("panda_link0", "panda_hand_tcp", T)])
-                w.joint_states(TOPIC_JOINTS, tn, list(joint_names), tr.q[k].tolist())
+            tn = [_ns(t0 + float(tr.t_s[k])) for k in idx]
+            fingers = np.where(tr.gripper_state()[idx, None] > 0, closed, 0.04)
+            tfs = scene.robot_tf_messages(tn, np.c_[tr.q[idx], fingers, fingers],
+                                          p.T_world_base)
+            for k, t, msg in zip(idx, tn, tfs, strict=True):
+                w.message(TOPIC_TF, "FrameTransformsChannel", msg, t)
+                w.joint_states(TOPIC_JOINTS, t, list(joint_names), tr.q[k].tolist())
 
 
 def write_timing(path: str | Path, plan: ActivityPlan) -> None:

@@ -9,7 +9,11 @@ Rerun recording (recording id = the activity; entities under ``/<planner>/plan/.
 * ``robot_tf/<joint>`` + ``robot_base``: the Panda (Rerun's URDF loader; its meshes under
   ``/<planner>/panda_plan``) moving through every planned configuration on the
   ``plan_step`` timeline (failed legs included, up to where they stopped);
-* ``tool_path/<index>``: the tool path of each instance (world frame);
+* ``tool_path``: the tool path of the current instance (world frame; each instance's path
+  replaces the one before on ``plan_step``);
+* ``tcp`` (the tool pose) with ``tcp/carried`` (the object while held) and, for tiles,
+  ``tcp/pad_rod`` / ``tcp/pad`` (the vacuum tool);
+* ``scene``: the static boxes (ceiling frame, piles, stacks; labels on hover);
 * ``goals`` / ``sources``: the objects' goal and pick-up poses;
 * ``margin/joint<k>``: each joint's distance to its nearest limit [rad];
 * ``sew_psi``: the SEW angle [rad]; ``mode``: 1 (RMRC) or 2 (SEW self-motion);
@@ -98,7 +102,6 @@ class PlanStage(Stage):
         from stages.instances.io import read_instances
         from stages.plan.io import write_csv, write_plan_mcap, write_timing
         from stages.plan.planner import plan_activity
-        from stages.plan.rmrc import RmrcPlanner
         from stages.segment.io import read_segmentation
 
         spec = unit.spec
@@ -114,8 +117,7 @@ class PlanStage(Stage):
         for f in plan.failures():
             io.log.warning("instance %d, leg %s: %s: %s", f.instance, f.leg, f.kind, f.message)
         mcap, csv, rrd, timing = unit_outs(spec["activity"], spec["planner"])
-        fk = RmrcPlanner(panda, params.rmrc).tool_poses
-        write_plan_mcap(io.out(mcap), plan, io.meta, fk, panda.joint_names,
+        write_plan_mcap(io.out(mcap), plan, io.meta, panda.joint_names,
                         stride=params.mcap_stride)
         rows = write_csv(io.out(csv), plan)
         write_timing(io.out(timing), plan)
@@ -146,36 +148,53 @@ class PlanStage(Stage):
         return {"instances": rows}
 
 
-#: Robot name in the URDF given to Rerun: its meshes go to ``/<planner>/panda_plan/...`` (the
-#: simulate stage uses ``panda_sim``), so the two stages' robots do not collide when merged.
-RERUN_ROBOT_NAME = "panda_plan"
+def blueprint(planner: str) -> object:
+    """The plan view: the 3D scene large on the left; joint margins, SEW angle / mode and the
+    events stacked on the right; the ``plan_step`` timeline."""
+    import rerun.blueprint as rrb
 
-
-def _rerun_urdf() -> Path:
-    """The Panda URDF (absolute mesh paths) with its robot renamed :data:`RERUN_ROBOT_NAME`."""
-    from stages.common import panda_assets
-
-    return panda_assets.urdf_copy(RERUN_ROBOT_NAME)
+    root = f"/{planner}/plan"
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"plan {planner}", origin="/",
+                              contents=[f"/{planner}/**", f"- {root}/margin/**",
+                                        f"- {root}/sew_psi", f"- {root}/mode"]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="joint margin [rad]", origin=f"{root}/margin"),
+                rrb.TimeSeriesView(name="SEW angle [rad] and mode", contents=[
+                    f"{root}/sew_psi", f"{root}/mode"]),
+                rrb.TextLogView(name="events", origin=f"{root}/events"),
+                row_shares=[2, 1, 1]),
+            column_shares=[3, 1]),
+        rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
 
 
 def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Params) -> None:
-    """Write the plan's ``.rrd`` (see the module docstring)."""
+    """Write the plan's ``.rrd`` (see the module docstring).
+
+    The scene (static boxes, goals, sources) and the robot at its first base are logged even
+    when nothing was planned; on ``plan_step`` only the current instance's tool path is drawn,
+    and the carried object (plus the vacuum pad rod for tiles) rides on the tool.
+    """
     import rerun as rr
-    import rerun.urdf as ru
 
     from pipeline.artifacts import open_rrd
-    from stages.common import se3
+    from stages.common import grasp, scene, se3
     from stages.plan.rmrc import RmrcPlanner
 
     planner = plan.planner
     root = f"/{planner}/plan"
-    frame_prefix = f"{planner}/plan/"
     kin = RmrcPlanner(panda, params.rmrc)
+    kind = acts.kind
+    T_tcp_obj = se3.inv(np.asarray(plan.T_obj_tcp))
 
     # every planned configuration, instance after instance, on one plan_step counter
     Q_parts, base_parts, mode_parts, events = [], [], [], []
+    spans = []  # (instance, first step, n steps, status)
+    carry = []  # (first step, end step) while the object is held (guide legs)
     step = 0
     for p in plan.instances:
+        first = step
         for g in p.legs:
             if len(g.q) == 0:
                 continue
@@ -183,6 +202,11 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
             base_parts.append(np.repeat(p.T_world_base[None], len(g.q), axis=0))
             mode = g.mode if len(g.mode) == len(g.q) else np.ones(len(g.q), dtype=np.int8)
             mode_parts.append(mode)
+            if g.name.startswith("guide"):
+                if carry and carry[-1][1] == step:
+                    carry[-1] = (carry[-1][0], step + len(g.q))
+                else:
+                    carry.append((step, step + len(g.q)))
             for a, b in g.episodes:
                 events.append((step + int(a), rr.TextLogLevel.INFO,
                                f"instance {p.index} {g.name}: Mode 2 (SEW self-motion) rows "
@@ -190,40 +214,53 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
             if g.failure is not None:
                 f = g.failure
                 events.append((step + len(g.q) - 1, rr.TextLogLevel.ERROR,
-                               f"instance {f.instance} {f.leg}: {f.kind} {list(f.joints)}: "
-                               f"{f.message}"))
+                               f"{planner}: instance {f.instance} {f.leg}: {f.kind} "
+                               f"{list(f.joints)}: {f.message}"))
             step += len(g.q)
-    with open_rrd(path, recording_id) as rec:
+        spans.append((p.index, first, step - first, p.status))
+        if p.failure is not None and step == first:  # failed before moving: still say so
+            f = p.failure
+            events.append((first, rr.TextLogLevel.ERROR,
+                           f"{planner}: instance {f.instance} {f.leg}: {f.kind}: {f.message}"))
+    with open_rrd(path, recording_id, blueprint=blueprint(planner)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        tree = ru.UrdfTree.from_file_path(
-            _rerun_urdf(), entity_path_prefix=planner, frame_prefix=frame_prefix,
-            static_transform_entity_path=f"{root}/robot_tf_static")
-        tree.log_urdf_to_recording(rec)
-        for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances], (0, 160, 0)),
+        robot = scene.RerunRobot(rec, planner, "plan")
+        if acts.static_boxes:
+            rec.log(f"{root}/scene", scene.rr_scene_boxes(acts.static_boxes, scene.ROLE_RGBA),
+                    static=True)
+        for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances],
+                                scene.GOAL_RGBA[kind]),
                                ("sources", [i.T_world_O1 for i in acts.instances],
-                                (160, 120, 40))):
+                                scene.SOURCE_RGBA[kind])):
             if Ts:
-                T = np.stack(Ts)
-                rec.log(f"{root}/{name}", rr.Boxes3D(
-                    centers=T[:, :3, 3],
-                    half_sizes=[np.asarray(i.object_size_m) / 2 for i in acts.instances],
-                    quaternions=[rr.Quaternion(xyzw=q) for q in se3.quat_xyzw_from_R(T[:, :3, :3])],
-                    colors=[rgba] * len(T),
-                    labels=[f"{name[:-1]} {i.index}" for i in acts.instances]), static=True)
+                rec.log(f"{root}/{name}", scene.rr_boxes(
+                    np.stack(Ts), [i.object_size_m for i in acts.instances], rgba,
+                    labels=[f"{name[:-1]} {i.index}" for i in acts.instances],
+                    solid=name == "sources"), static=True)
+        # the robot where it starts, whether or not anything was planned
+        rec.set_time(TIMELINE, sequence=0)
+        T_b0 = (np.asarray(acts.instances[0].T_world_base) if acts.instances else np.eye(4))
+        q0 = Q_parts[0][0] if Q_parts else panda.q_neutral
+        robot.pose(T_b0, q0, panda.joint_names)
+        size = np.asarray(plan.object_size_m, dtype=float)
+        if kind == "tile":  # the vacuum tool: a rod from the flange's TCP to the pad
+            T_tcp_pad = grasp.pad_in_tcp(plan.T_obj_tcp, plan.object_size_m)
+            rec.log(f"{root}/tcp/pad_rod", rr.LineStrips3D(
+                [[[0.0, 0.0, 0.0], T_tcp_pad[:3, 3].tolist()]], radii=[0.006],
+                colors=[(90, 90, 100)]), static=True)
+            rec.log(f"{root}/tcp/pad", rr.Ellipsoids3D(
+                centers=[T_tcp_pad[:3, 3]], half_sizes=[[0.02, 0.02, 0.004]],
+                colors=[(40, 40, 40)], fill_mode="solid"), static=True)
         if not Q_parts:
+            rec.set_time(TIMELINE, sequence=0)
+            for _s, level, text in events:
+                rec.log(f"{root}/events", rr.TextLog(text, level=level))
             return
         Q = np.concatenate(Q_parts)
         B = np.concatenate(base_parts)
         mode = np.concatenate(mode_parts)
         steps = rr.TimeColumn(TIMELINE, sequence=np.arange(len(Q)))
-        rec.send_columns(f"{root}/robot_base", indexes=[steps], columns=rr.Transform3D.columns(
-            translation=B[:, :3, 3], quaternion=se3.quat_xyzw_from_R(B[:, :3, :3]),
-            parent_frame=["tf#/"] * len(Q), child_frame=[f"{frame_prefix}panda_link0"] * len(Q)))
-        joints = {j.name: j for j in tree.joints()}
-        for c, name in enumerate(panda.joint_names):
-            rec.send_columns(f"{root}/robot_tf/{name}", indexes=[steps],
-                             columns=joints[name].compute_transform_columns(Q[:, c].tolist(),
-                                                                            clamp=False))
+        robot.send([steps], B, Q, panda.joint_names)
         margin = np.minimum(Q - panda.lower, panda.upper - Q)
         for c in range(Q.shape[1]):
             rec.send_columns(f"{root}/margin/joint{c + 1}", indexes=[steps],
@@ -232,17 +269,28 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
                          columns=rr.Scalars.columns(scalars=kin.sew_angles(Q)))
         rec.send_columns(f"{root}/mode", indexes=[steps],
                          columns=rr.Scalars.columns(scalars=mode.astype(float)))
-        T_tcp = kin.tool_poses(Q)
-        T_world_tcp = B @ T_tcp
-        k = 0
-        for p in plan.instances:
-            n = sum(len(g.q) for g in p.legs)
+        T_world_tcp = B @ kin.tool_poses(Q)
+        rec.send_columns(f"{root}/tcp", indexes=[steps], columns=rr.Transform3D.columns(
+            translation=T_world_tcp[:, :3, 3],
+            quaternion=se3.quat_xyzw_from_R(T_world_tcp[:, :3, :3])))
+        # only the current instance's tool path: each replaces the one before
+        for index, first, n, status in spans:
+            rec.set_time(TIMELINE, sequence=first)
             if n:
-                rec.log(f"{root}/tool_path/{p.index}", rr.LineStrips3D(
-                    [T_world_tcp[k:k + n, :3, 3]], radii=[0.002],
-                    colors=[(40, 120, 255) if p.status == "success" else (230, 60, 60)]),
-                    static=True)
-            k += n
+                rec.log(f"{root}/tool_path", rr.LineStrips3D(
+                    [T_world_tcp[first:first + n, :3, 3]], radii=[0.002],
+                    colors=[(40, 120, 255) if status == "success" else (230, 60, 60)],
+                    labels=[f"instance {index} ({status})"], show_labels=False))
+            else:
+                rec.log(f"{root}/tool_path", rr.Clear(recursive=False))
+        # the carried object rides on the tool between grasp and release
+        for a, b in carry:
+            rec.set_time(TIMELINE, sequence=a)
+            rec.log(f"{root}/tcp/carried", scene.rr_boxes(
+                T_tcp_obj[None], size[None], scene.OBJECT_RGBA[kind], solid=True))
+            rec.set_time(TIMELINE, sequence=b)
+            rec.log(f"{root}/tcp/carried", rr.Clear(recursive=False))
         for s, level, text in sorted(events, key=lambda e: e[0]):
             rec.set_time(TIMELINE, sequence=s)
             rec.log(f"{root}/events", rr.TextLog(text, level=level))
+        rec.reset_time()

@@ -8,8 +8,12 @@ MCAP topics (log time = sim time in integer nanoseconds):
   states (7 arm + 2 fingers), commanded joints, and the poses of the objects that moved.
 * ``/sim/contacts`` - one JSON message per placement: its contact episodes.
 * ``/sim/joint_states`` - ``foxglove.JointStates`` at ``record_hz`` (decimated).
-* ``/sim/tf`` - ``foxglove.FrameTransforms``: ``world -> panda_link0`` (base) and
+* ``/sim/tf`` - ``foxglove.FrameTransforms`` per recorded sample: ``world -> panda_link0``
+  (base), every link of the URDF (``panda_link0 -> ... -> panda_hand_tcp``, fingers) and
   ``world -> <object id>`` for every object that moved since its last message.
+* the robot for Foxglove (:func:`stages.common.scene.write_robot_description`): URDF with
+  embedded meshes (attachment ``panda.urdf``, ``/robot_description``) and the link meshes on
+  ``/robot/model``, so the 3D panel draws the arm moving with ``/sim/tf``.
 * ``/scene/objects`` (boxes in their own frames), ``/scene/goals`` (translucent goal ghosts),
   ``/scene/static`` (frame, pile supports): ``foxglove.SceneUpdate`` at t = 0.
 * metadata ``simulate``: kind, planner, sim / wall time, the physics parameters.
@@ -22,7 +26,6 @@ went wrong, so the viewer can jump to it).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -101,8 +104,10 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         params: the stage parameters as a dict (metadata).
     """
     from pipeline.artifacts import McapWriter
+    from stages.common import scene
 
     with McapWriter(path, meta=meta) as w:
+        scene.write_robot_description(w)
         n_ok = sum(r.status == "success" for r in run.results)
         w.metadata("simulate", {
             "kind": run.kind, "planner": planner, "placements": str(len(run.results)),
@@ -139,14 +144,14 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
                     "index": index, "part": "hold" if part else "main",
                     "contacts": [c.to_dict() for c in tr.contacts],
                 }, ns(tr.t_s[0]) if len(tr.t_s) else 0, SCHEMA_CONTACTS)
-                for k in range(len(tr.t_s)):
-                    t = ns(tr.t_s[k])
+                tn = [ns(t) for t in tr.t_s]
+                objs = [[(WORLD_FRAME, tr.object_ids[c], tr.T_world_objs[k, c])
+                         for c in np.flatnonzero(moved[k])] for k in range(len(tn))]
+                tfs = scene.robot_tf_messages(tn, tr.q, base, WORLD_FRAME, extra=objs) \
+                    if len(tn) else []
+                for k, (t, msg) in enumerate(zip(tn, tfs, strict=True)):
                     w.joint_states(TOPIC_JOINTS, t, JOINT_NAMES, tr.q[k].tolist())
-                    tfs = [(WORLD_FRAME, BASE_FRAME, base)] if k == 0 else []
-                    tfs += [(WORLD_FRAME, tr.object_ids[c], tr.T_world_objs[k, c])
-                            for c in np.flatnonzero(moved[k])]
-                    if tfs:
-                        w.frame_transforms(TOPIC_TF, t, tfs)
+                    w.message(TOPIC_TF, "FrameTransformsChannel", msg, t)
         for r in sorted(run.results, key=lambda r: (_t(r.t_end_s), r.index)):
             w.json(TOPIC_RESULTS, r.to_dict(), ns(_t(r.t_end_s)), SCHEMA_RESULT, RESULT_SCHEMA)
 
@@ -174,75 +179,74 @@ def read_results(path: str | Path) -> list[PlacementResult]:
 
 
 # ------------------------------------------------------------------------------ Rerun
-def _rerun_urdf() -> Path:
-    """The Panda URDF with its robot renamed ``panda_sim`` (so its Rerun entities do not
-    collide with other stages' robot); mesh URIs stay ``package://`` (ROS_PACKAGE_PATH)."""
-    from stages.common.panda_assets import urdf_copy
+def blueprint(planner: str) -> Any:
+    """The simulate view: the 3D scene large, the placement events beside it, ``sim_time``."""
+    import rerun.blueprint as rrb
 
-    return urdf_copy("panda_sim", absolute_meshes=False)
+    root = f"/{planner}/sim"
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"simulate {planner}", origin="/",
+                              contents=[f"/{planner}/**"]),
+            rrb.TextLogView(name="placements", origin=f"{root}/events"),
+            column_shares=[3, 1]),
+        rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
 
 
-def _quat_xyzw(T: np.ndarray) -> np.ndarray:
-    return se3.quat_xyzw_from_R(np.asarray(T)[..., :3, :3])
+def _contact_frames(contacts: Any) -> list[tuple[float, list[Any]]]:
+    """``(t_s, active episodes)`` at every episode start and end: what is touching when."""
+    times = sorted({float(c.t_start_s) for c in contacts} | {float(c.t_end_s) for c in contacts})
+    out = []
+    for k, t in enumerate(times):
+        last = k == len(times) - 1
+        active = [c for c in contacts
+                  if c.t_start_s <= t and (t < c.t_end_s or (t == c.t_end_s == c.t_start_s
+                                                             and not last))]
+        out.append((t, active))
+    return out
 
 
-def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRun) -> None:
-    """Write the ``.rrd`` of a simulated activity (see the module docstring)."""
+def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRun,
+              T_world_base0: Any = None) -> None:
+    """Write the ``.rrd`` of a simulated activity (see the module docstring).
+
+    Args:
+        T_world_base0: where the robot stands before the first placement (the first
+            instance's base); the robot is drawn there even when no placement ran.
+    """
     import rerun as rr
-    import rerun.urdf as ru
 
     from pipeline.artifacts import open_rrd
-    from stages.common.panda_assets import ros_package_path
+    from stages.common import scene
+    from stages.common.robot import Q_NEUTRAL
 
-    share, cur = ros_package_path(), os.environ.get("ROS_PACKAGE_PATH", "")
-    if share not in cur.split(os.pathsep):  # Rerun resolves package:// meshes through it
-        os.environ["ROS_PACKAGE_PATH"] = os.pathsep.join(p for p in (cur, share) if p)
     root = f"/{planner}/sim"
-    frame_prefix = f"{planner}/sim/"
-    with open_rrd(path, recording_id) as rec:
+    with open_rrd(path, recording_id, blueprint=blueprint(planner)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        tree = ru.UrdfTree.from_file_path(
-            _rerun_urdf(), entity_path_prefix=planner, frame_prefix=frame_prefix,
-            static_transform_entity_path=f"{root}/robot_tf_static")
-        tree.log_urdf_to_recording(rec)
+        robot = scene.RerunRobot(rec, planner, "sim")
         if run.static_boxes:
-            T = np.stack([b.T_world_box for b in run.static_boxes])
-            rec.log(f"{root}/static", rr.Boxes3D(
-                centers=T[:, :3, 3], half_sizes=[np.asarray(b.size_m) / 2 for b in
-                                                 run.static_boxes],
-                quaternions=[rr.Quaternion(xyzw=q) for q in _quat_xyzw(T)],
-                colors=[STATIC_RGBA] * len(T), labels=[b.id for b in run.static_boxes],
-                fill_mode=rr.components.FillMode.Solid), static=True)
+            rec.log(f"{root}/static", scene.rr_scene_boxes(run.static_boxes, STATIC_RGBA),
+                    static=True)
         if run.goals:
             ids = list(run.goals)
-            T = np.stack([run.goals[o] for o in ids])
-            rec.log(f"{root}/goals", rr.Boxes3D(
-                centers=T[:, :3, 3], half_sizes=[np.asarray(run.object_sizes[o]) / 2
-                                                 for o in ids],
-                quaternions=[rr.Quaternion(xyzw=q) for q in _quat_xyzw(T)],
-                colors=[GOAL_RGBA[run.kind]] * len(T), labels=[f"goal {o}" for o in ids]),
-                static=True)
+            rec.log(f"{root}/goals", scene.rr_boxes(
+                np.stack([run.goals[o] for o in ids]), [run.object_sizes[o] for o in ids],
+                GOAL_RGBA[run.kind], labels=[f"goal {o}" for o in ids]), static=True)
         for oid, size in run.object_sizes.items():
-            rec.log(f"{root}/objects/{oid}", rr.Boxes3D(
-                half_sizes=[np.asarray(size) / 2], colors=[OBJECT_RGBA[run.kind]],
-                fill_mode=rr.components.FillMode.Solid), static=True)
-        joints = {j.name: j for j in tree.joints()}
+            rec.log(f"{root}/objects/{oid}", scene.rr_boxes(
+                np.eye(4)[None], [size], OBJECT_RGBA[run.kind], labels=[oid], solid=True),
+                static=True)
+        rec.set_time(TIMELINE, duration=0.0)
+        if T_world_base0 is None:
+            T_world_base0 = next(iter(run.base_poses.values()), np.eye(4))
+        robot.pose(T_world_base0, np.r_[Q_NEUTRAL, 0.0, 0.0], JOINT_NAMES)
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
             for tr in run.traces[index]:
                 if len(tr.t_s) == 0:
                     continue
                 times = rr.TimeColumn(TIMELINE, duration=tr.t_s)
-                rec.send_columns(
-                    f"{root}/robot_base", indexes=[times], columns=rr.Transform3D.columns(
-                    translation=np.repeat(base[None, :3, 3], len(tr.t_s), axis=0),
-                    quaternion=np.repeat(_quat_xyzw(base)[None], len(tr.t_s), axis=0),
-                    parent_frame=["tf#/"] * len(tr.t_s),
-                    child_frame=[f"{frame_prefix}panda_link0"] * len(tr.t_s)))
-                for c, name in enumerate(JOINT_NAMES):
-                    rec.send_columns(f"{root}/robot_tf/{name}", indexes=[times],
-                                     columns=joints[name].compute_transform_columns(
-                                         tr.q[:, c].tolist(), clamp=False))
+                robot.send([times], base, tr.q, JOINT_NAMES)
                 moved = _moved_mask(tr.T_world_objs)
                 for c, oid in enumerate(tr.object_ids):
                     k = np.flatnonzero(moved[:, c])
@@ -250,19 +254,25 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
                     rec.send_columns(
                         f"{root}/objects/{oid}",
                         indexes=[rr.TimeColumn(TIMELINE, duration=tr.t_s[k])],
-                        columns=rr.Transform3D.columns(translation=T[:, :3, 3],
-                                                       quaternion=_quat_xyzw(T)))
-                for ep in tr.contacts:
-                    rec.set_time(TIMELINE, duration=ep.t_start_s)
+                        columns=rr.Transform3D.columns(
+                            translation=T[:, :3, 3], quaternion=se3.quat_xyzw_from_R(T[:, :3, :3])))
+                # contacts: the points touching now, cleared when the episode ends
+                for t, active in _contact_frames(tr.contacts):
+                    rec.set_time(TIMELINE, duration=t)
+                    if not active:
+                        rec.log(f"{root}/contacts", rr.Clear(recursive=False))
+                        continue
                     rec.log(f"{root}/contacts", rr.Points3D(
-                        [ep.point_world], radii=[0.004], colors=[(1.0, 0.2, 0.2)],
+                        [ep.point_world for ep in active], radii=[0.004],
+                        colors=[(1.0, 0.2, 0.2)], show_labels=False,
                         labels=[f"{ep.body_a}/{ep.link_a} - {ep.body_b}: "
-                                f"{ep.max_force_n:.1f} N, {ep.max_depth_m * 1e3:.2f} mm"]))
+                                f"{ep.max_force_n:.1f} N, {ep.max_depth_m * 1e3:.2f} mm"
+                                for ep in active]))
         for r in run.results:
             t = _t(r.t_event_s) if r.status != "success" else _t(r.t_end_s)
             rec.set_time(TIMELINE, duration=t)
             level = rr.TextLogLevel.INFO if r.status == "success" else rr.TextLogLevel.WARN
-            text = f"instance {r.index} ({r.object_id or '-'}): {r.status}"
+            text = f"{planner}: instance {r.index} ({r.object_id or '-'}): {r.status}"
             if r.reason:
                 text += f": {r.reason}"
             rec.log(f"{root}/events", rr.TextLog(text, level=level))

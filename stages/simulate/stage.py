@@ -117,7 +117,8 @@ class SimulateStage(Stage):
                                     reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad)
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
                             dataclasses.asdict(params))
-        log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run)
+        log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run,
+                  acts.instances[0].T_world_base if acts.instances else None)
         counts = {s: sum(r.status == s for r in run.results)
                   for s in ("success", "failure", "not_attempted")}
         return {"kind": run.kind, "placements": len(run.results), **counts,
