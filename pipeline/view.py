@@ -27,7 +27,10 @@ def rrd_files(root: Path, unit: str | None) -> list[Path]:
             units = sorted({node.unit.unit_id for node in graph.nodes.values()})
             raise PipelineError(f"unknown unit {unit!r}; units: {', '.join(units[:30])}")
         ids = graph.closure(hits)
-    files = [root / o for n in ids for o in graph.nodes[n].unit.outs if o.endswith(".rrd")]
+    # most downstream first: the viewer shows the first recording it opens, so the activity's
+    # own (plan / simulate, with their timelines) comes before the demonstration's
+    files = [root / o for n in reversed(ids) for o in graph.nodes[n].unit.outs
+             if o.endswith(".rrd")]
     files = [f for f in files if f.exists()]
     if not files:
         raise PipelineError(f"no Rerun recordings for {unit or 'this project'} yet: "

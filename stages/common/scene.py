@@ -460,3 +460,40 @@ ROLE_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75
 OBJECT_RGBA = {"brick": (0.75, 0.2, 0.12, 1.0), "tile": (0.92, 0.92, 0.88, 1.0)}
 GOAL_RGBA = {"brick": (0.2, 0.8, 0.3, 0.25), "tile": (0.2, 0.8, 0.3, 0.25)}
 SOURCE_RGBA = {"brick": (0.75, 0.45, 0.2, 0.5), "tile": (0.75, 0.75, 0.7, 0.5)}
+
+
+# ------------------------------------------------------------------------------ blueprints
+def eye_on(points_m: Any, distance_factor: float = 1.6) -> Any:
+    """A ``rerun.blueprint.EyeControls3D`` that frames ``points_m`` (N, 3) (z up): the camera
+    is set by what matters, not by whatever large helper geometry (ROI spheres) is logged."""
+    import rerun.blueprint as rrb
+
+    P = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) == 0:
+        return None
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    c = 0.5 * (lo + hi)
+    r = max(0.15, 0.5 * float(np.linalg.norm(hi - lo)))
+    d = np.array([1.0, -1.2, 0.9]) / np.linalg.norm([1.0, -1.2, 0.9])
+    return rrb.EyeControls3D(position=(c + distance_factor * 2.0 * r * d).tolist(),
+                             look_target=c.tolist(), eye_up=[0.0, 0.0, 1.0])
+
+
+def demo_blueprint(name: str, points_m: Any, timeline: str, contents: Sequence[str],
+                   plots_origin: str, log_origin: str) -> Any:
+    """The ingest / segment layout: a large 3D view framed on the demonstration path, the
+    stage's plots and its text log stacked beside it, ``timeline`` selected."""
+    import rerun.blueprint as rrb
+
+    kw: dict[str, Any] = {}
+    eye = eye_on(points_m)
+    if eye is not None:
+        kw["eye_controls"] = eye
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=name, origin="/world", contents=list(contents), **kw),
+            rrb.Vertical(rrb.TimeSeriesView(name="plots", origin=plots_origin),
+                         rrb.TextLogView(name="log", origin=log_origin), row_shares=[2, 1]),
+            column_shares=[3, 1]),
+        rrb.TimePanel(timeline=timeline), collapse_panels=True)

@@ -198,7 +198,11 @@ def log_rerun(path: Path, recording_id: str, sidecar: Any, result: Any) -> None:
 
     demo, raw, cl = result.demo, result.raw, result.cleaned
     half = (demo.object_size_m / 2.0).tolist()
-    with open_rrd(path, recording_id) as rec:
+    from stages.common.scene import demo_blueprint
+
+    bp = demo_blueprint(f"ingest {demo.name}", cl.position_m, TIMELINE_TIME, ["$origin/**"],
+                        "/plots", "/log")
+    with open_rrd(path, recording_id, blueprint=bp) as rec:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("world/raw/path", rr.LineStrips3D([raw.position_m], colors=[(150, 150, 150)],
                                                    radii=0.0008), static=True)
@@ -233,5 +237,12 @@ def log_rerun(path: Path, recording_id: str, sidecar: Any, result: Any) -> None:
                          columns=rr.Scalars.columns(scalars=speed))
         rec.send_columns("plots/filled", indexes=idx,
                          columns=rr.Scalars.columns(scalars=cl.filled.astype(float)))
-        counts = ", ".join(f"{k}={v}" for k, v in demo.cleaning.items() if isinstance(v, int))
-        rec.log("log", rr.TextLog(f"ingest {demo.name}: {counts}"), static=True)
+        counts = ", ".join(f"{k}={v}" for k, v in demo.cleaning.items()
+                           if isinstance(v, (int, float, str, bool)))
+        n = len(demo.t_s)
+        rec.set_time(TIMELINE_TIME, duration=float(demo.t_s[0]) if n else 0.0)
+        rec.log("log", rr.TextLog(
+            f"ingest {demo.name}: {n} samples over "
+            f"{float(demo.t_s[-1] - demo.t_s[0]) if n else 0.0:.2f} s, "
+            f"{int(cl.dropped_index.size)} dropped, {int(np.sum(cl.filled))} filled"
+            + (f"; {counts}" if counts else "")))

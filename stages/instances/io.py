@@ -182,11 +182,18 @@ def _rr_boxes(rr: Any, T: np.ndarray, size: np.ndarray, rgba: tuple[float, ...])
 def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
     """Write the .rrd: static scene, goals added one per ``instance`` step, pile, base."""
     import rerun as rr
+    import rerun.blueprint as rrb
 
     from pipeline.artifacts import open_rrd
 
     n = len(acts.instances)
-    with open_rrd(path, recording_id) as rec:
+    bp = rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"instances {recording_id}", origin="/world"),
+            rrb.TextLogView(name="instances", origin="/world/instances/log"),
+            column_shares=[3, 1]),
+        rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
+    with open_rrd(path, recording_id, blueprint=bp) as rec:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for role in sorted({b.role for b in acts.static_boxes}):
             bs = [b for b in acts.static_boxes if b.role == role]
@@ -202,7 +209,8 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         reasons = dict(acts.unreachable)
         rec.log("world/instances/base_stops", rr.Points3D(
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
-            labels=[f"stop {s}" for s in range(len(acts.base_poses))]), static=True)
+            labels=[f"stop {s}" for s in range(len(acts.base_poses))], show_labels=False),
+            static=True)
         last_base: bytes | None = None
         for inst in acts.instances:
             rec.set_time(TIMELINE, sequence=inst.index)

@@ -16,7 +16,7 @@ def audit_rows(placements: pd.DataFrame) -> list[dict[str, Any]]:
     bad = placements[~placements["success"].astype(bool)]
     for _, r in bad.sort_values(["activity", "planner", "instance"]).iterrows():
         tl, tt = r["fail_timeline"], r["fail_time"]
-        view = f"pipeline view {r['activity']}"
+        view = f"pipeline view {r['activity']}/{r['planner']}"  # that planner's files only
         if isinstance(tl, str) and tt is not None and pd.notna(tt):
             view += f" --timeline {tl} --at {float(tt):.3f}"
         out.append({

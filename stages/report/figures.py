@@ -8,6 +8,25 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+#: One caption per figure file: what is plotted and how to read it.
+CAPTIONS = {
+    "bricks_per_layout.png": (
+        "Bricks placed before the first failure, per wall activity: solid bars are this run "
+        "(one per planner), hatched bars beside them the paper's Table I figure for the same "
+        "demonstration and layout (only for activities tagged with a Table I cell)."),
+    "placement_errors.png": (
+        "Position vs |yaw| error of every attempted brick placement; the dashed and dotted "
+        "lines are the success thresholds."),
+    "joint_margins.png": (
+        "Top: the smallest distance of any joint to its limit over every planned row (all "
+        "instances back to back on the plan_step counter of the Rerun view); dashed: the "
+        "SEW switch margin, dotted: the stop margin. Bottom: the SEW angle on the same steps "
+        "(sampled)."),
+    "plan_time.png": (
+        "Wall-clock planning time per instance (log scale; a measurement on this machine, "
+        "not part of the cached results)."),
+}
+
 
 def _plt() -> Any:
     import matplotlib
@@ -20,24 +39,40 @@ def _plt() -> Any:
 
 
 def bricks_per_layout(summary: pd.DataFrame, path: Path) -> None:
-    """Bar chart: bricks placed before the first failure, per activity and planner."""
+    """Bar chart: bricks placed before the first failure, per activity and planner, with the
+    paper's figure beside ours where the activity is tagged with a Table I cell."""
+    from stages.report.paper import paper_cell
+
     plt = _plt()
     walls = summary[summary["kind"] == "brick"]
-    fig, ax = plt.subplots(figsize=(max(4.0, 0.5 * len(walls)), 3.2))
+    fig, ax = plt.subplots(figsize=(max(4.5, 0.9 * len(walls)), 3.4))
     if walls.empty:
         ax.text(0.5, 0.5, "no wall activities", ha="center", va="center")
     else:
         acts = sorted(walls["activity"].unique())
         planners = sorted(walls["planner"].unique())
-        w = 0.8 / len(planners)
+        w = 0.8 / (2 * len(planners))
         x = np.arange(len(acts))
         for k, p in enumerate(planners):
-            vals = [int(walls[(walls["activity"] == a) & (walls["planner"] == p)]
-                        ["placed_before_first_failure"].sum()) for a in acts]
-            ax.bar(x + k * w, vals, w, label=p)
-        ax.set_xticks(x + 0.4 - w / 2, acts, rotation=45, ha="right")
+            color = f"C{k}"
+            ours, theirs = [], []
+            for a in acts:
+                g = walls[(walls["activity"] == a) & (walls["planner"] == p)]
+                ours.append(int(g["placed_before_first_failure"].sum()))
+                cell = None
+                if len(g) and pd.notna(g["row"].iloc[0]) and pd.notna(g["column"].iloc[0]):
+                    cell = paper_cell(str(g["row"].iloc[0]), str(g["column"].iloc[0]), p)
+                theirs.append(np.nan if cell is None else float(cell))
+            bars = ax.bar(x + 2 * k * w, ours, w, color=color, label=f"{p} (this run)")
+            ax.bar_label(bars, fontsize=7)
+            if np.isfinite(theirs).any():
+                bars = ax.bar(x + (2 * k + 1) * w, theirs, w, color="white", edgecolor=color,
+                              hatch="//", label=f"{p} (paper)")
+                ax.bar_label(bars, labels=["" if not np.isfinite(v) else f"{v:.0f}"
+                                           for v in theirs], fontsize=7)
+        ax.set_xticks(x + 0.4 - w / 2, acts, rotation=30, ha="right", fontsize=7)
         ax.set_ylabel("bricks placed before first failure")
-        ax.legend()
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
     plt.close(fig)
@@ -70,9 +105,11 @@ def joint_margins(series: dict[str, dict[str, np.ndarray]], path: Path) -> None:
     fig, axes = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
     for name, s in sorted(series.items()):
         if "min_margin_rad" in s:
-            axes[0].plot(s["min_margin_rad"], lw=0.8, label=name)
+            axes[0].plot(np.arange(len(s["min_margin_rad"])), s["min_margin_rad"], lw=0.8,
+                         label=name)
         if "sew_rad" in s:
-            axes[1].plot(s["sew_rad"], lw=0.8, label=name)
+            x = s.get("sew_step", np.arange(len(s["sew_rad"])))
+            axes[1].plot(x, s["sew_rad"], lw=0.8, label=name)
     axes[0].set_ylabel("min joint margin [rad]")
     axes[0].axhline(0.2, color="k", ls="--", lw=0.6)
     axes[0].axhline(0.01, color="r", ls=":", lw=0.6)
@@ -89,12 +126,17 @@ def plan_time(placements: pd.DataFrame, path: Path) -> None:
     """Plan time per instance, per planner."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3))
+    any_pos = False
     for (a, p), g in placements.groupby(["activity", "planner"]):
         g = g.sort_values("instance")
-        ax.plot(g["instance"], 1000 * g["plan_time_s"].astype(float), marker=".", lw=0.6,
-                label=f"{a}/{p}")
+        ms = 1000 * g["plan_time_s"].astype(float)
+        ok = ms > 0
+        any_pos |= bool(ok.any())
+        ax.plot(g["instance"][ok], ms[ok], marker=".", lw=0.6, label=f"{a}/{p}")
+    if any_pos:
+        ax.set_yscale("log")
     ax.set_xlabel("instance")
-    ax.set_ylabel("plan time [ms]")
+    ax.set_ylabel("plan time [ms] (log)")
     if len(placements) and placements.groupby(["activity", "planner"]).ngroups <= 8:
         ax.legend(fontsize=6)
     fig.tight_layout()

@@ -12,8 +12,11 @@ import pandas as pd
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
-table{border-collapse:collapse;font-size:12px;margin:1em 0}
-td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
+table{border-collapse:collapse;font-size:12px;margin:1em 0;max-width:100%}
+td,th{border:1px solid #ccc;padding:2px 6px;text-align:right;overflow-wrap:anywhere}
+th{white-space:normal}
+.wide{overflow-x:auto;max-width:100%}
+figure{margin:1em 0} figcaption{font-size:13px;color:#444;max-width:60em}
 th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
 .note{background:#fff8e0;border-left:4px solid #e0b000;padding:0.5em 1em}
 code{background:#f3f3f3;padding:0 3px}
@@ -49,8 +52,9 @@ def _md_table_to_html(md: str) -> str:
 
 
 def page(title: str, table1_md: str, differences: Sequence[str], figures: Mapping[str, Path],
-         summary: pd.DataFrame, audit_rows: Sequence[Mapping[str, Any]]) -> str:
-    """The HTML text."""
+         summary: pd.DataFrame, audit_rows: Sequence[Mapping[str, Any]],
+         captions: Mapping[str, str] | None = None) -> str:
+    """The HTML text (``captions``: figure name -> caption)."""
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
     parts.append("<h2>Table I: ours vs the paper</h2>")
@@ -58,22 +62,26 @@ def page(title: str, table1_md: str, differences: Sequence[str], figures: Mappin
     parts.append("<div class='note'><b>What differs from the paper's setup</b><ul>"
                  + "".join(f"<li>{html.escape(d)}</li>" for d in differences) + "</ul></div>")
     parts.append("<h2>Activities</h2>")
-    parts.append(summary.to_html(index=False, na_rep="-", float_format=lambda v: f"{v:.4g}"))
+    shown = summary.rename(columns=lambda c: str(c).replace("_", " "))
+    parts.append("<div class='wide'>" + shown.to_html(
+        index=False, na_rep="-", float_format=lambda v: f"{v:.4g}") + "</div>")
     parts.append("<h2>Figures</h2>")
-    for name, p in figures.items():
+    for k, (name, p) in enumerate(figures.items(), start=1):
         data = base64.b64encode(Path(p).read_bytes()).decode()
-        parts.append(f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' "
-                     f"src='data:image/png;base64,{data}'>")
+        cap = (captions or {}).get(name, "")
+        parts.append(f"<figure><img alt='{html.escape(name)}' "
+                     f"src='data:image/png;base64,{data}'><figcaption><b>Figure {k}</b> "
+                     f"({html.escape(name)}). {html.escape(cap)}</figcaption></figure>")
     parts.append(f"<h2>Failure audit ({len(audit_rows)})</h2>")
     if audit_rows:
-        parts.append("<table><tr><th>activity</th><th>planner</th><th>instance</th><th>leg</th>"
-                     "<th>cause</th><th>see it</th></tr>")
+        parts.append("<div class='wide'><table><tr><th>activity</th><th>planner</th>"
+                     "<th>instance</th><th>leg</th><th>cause</th><th>see it</th></tr>")
         for r in audit_rows:
             parts.append("<tr>" + "".join(
                 f"<td>{html.escape(str(r.get(k) if r.get(k) is not None else '-'))}</td>"
                 for k in ("activity", "planner", "instance", "leg", "cause"))
                 + f"<td><code>{html.escape(str(r['view']))}</code></td></tr>")
-        parts.append("</table>")
+        parts.append("</table></div>")
     else:
         parts.append("<p>No failed or skipped placements.</p>")
     parts.append("</body></html>")

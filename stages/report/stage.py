@@ -70,7 +70,8 @@ class ReportStage(Stage):
         figures.joint_margins(series, out["joint_margins.png"])
         figures.plan_time(df, out["plan_time.png"])
         figs = {n: out[n] for n in FIGURES}
-        out["index.html"].write_text(html.page(params.title, md, diffs, figs, summary, rows))
+        out["index.html"].write_text(html.page(params.title, md, diffs, figs, summary, rows,
+                                               figures.CAPTIONS))
         _write_mcap(out["report.mcap"], io.meta, summary, t1, rows)
         _write_rrd(out["report.rrd"], unit.recording_id, summary, rows)
         tot = core.totals(t1)

@@ -75,7 +75,11 @@ def log_rerun(path: Path, recording_id: str, demo: Any, seg: Any) -> None:
     for s in seg.segments:
         seg_of_sample[s.start_index:s.end_index + 1] = s.index
     colors = _PALETTE[np.arange(len(seg.segments)) % len(_PALETTE)]
-    with open_rrd(path, recording_id) as rec:
+    from stages.common.scene import demo_blueprint
+
+    bp = demo_blueprint(f"segment {seg.name}", P, TIMELINE_TIME, ["$origin/**"],
+                        "/plots", "/log")
+    with open_rrd(path, recording_id, blueprint=bp) as rec:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("world/segment/path", rr.LineStrips3D(
             [P[s.start_index:s.end_index + 1] for s in seg.segments], colors=colors,
@@ -100,12 +104,14 @@ def log_rerun(path: Path, recording_id: str, demo: Any, seg: Any) -> None:
                               f"theta={np.degrees(s.theta):.1f} deg")
         if strips:
             rec.log("world/segment/screw_axes", rr.LineStrips3D(
-                strips, radii=0.002, labels=labels, colors=[(20, 20, 20)]), static=True)
+                strips, radii=0.002, labels=labels, colors=[(20, 20, 20)], show_labels=False),
+                static=True)
         for r in seg.rois:
             rec.log(f"world/roi/{r.object_id}", rr.Ellipsoids3D(
                 centers=[r.center_m], half_sizes=[[r.radius_m] * 3],
                 colors=[_ROI_RGB.get(r.object_id, (100, 100, 100))], fill_mode="majorwireframe",
-                labels=[f"ROI {r.object_id} r={r.radius_m:.2f} m"]), static=True)
+                labels=[f"ROI {r.object_id} r={r.radius_m:.2f} m"], show_labels=False),
+                static=True)
         for g in seg.groups:
             T_world_G = seg.T_world_objects[g.object_id] @ g.T_obj_G
             for j, (k, T) in enumerate(zip(g.sample_index, T_world_G, strict=True)):
@@ -114,8 +120,8 @@ def log_rerun(path: Path, recording_id: str, demo: Any, seg: Any) -> None:
                 rec.log(ent, rr.Transform3D(translation=T[:3, 3], quaternion=rr.Quaternion(xyzw=q)),
                         rr.TransformAxes3D(FRAME_AXES_M), static=True)
                 rec.log(f"{ent}/label", rr.Points3D([[0.0, 0.0, 0.0]], radii=0.003,
-                                                    labels=[f"{g.object_id} G{j} (sample {k})"]),
-                        static=True)
+                                                    labels=[f"{g.object_id} G{j} (sample {k})"],
+                                                    show_labels=False), static=True)
         half = (np.asarray(demo.object_size_m) / 2.0).tolist()
         rec.log("world/object/box", rr.Boxes3D(half_sizes=[half], colors=[(230, 140, 60)]),
                 static=True)
@@ -126,11 +132,14 @@ def log_rerun(path: Path, recording_id: str, demo: Any, seg: Any) -> None:
             translation=P, quaternion=q_xyzw))
         rec.send_columns("plots/segment_index", indexes=idx,
                          columns=rr.Scalars.columns(scalars=seg_of_sample.astype(float)))
+        rec.set_time(TIMELINE_TIME, duration=float(demo.t_s[0]) if n else 0.0)
         rec.log("log", rr.TextLog(
             f"segment {seg.name}: {len(seg.segments)} segments, "
             f"{sum(len(g.sample_index) for g in seg.groups)} guiding poses "
-            f"({', '.join(g.object_id for g in seg.groups)}), mode {seg.stats.get('mode')}"),
-            static=True)
+            f"({', '.join(g.object_id for g in seg.groups)}), mode {seg.stats.get('mode')}"))
+        for s in seg.segments:
+            rec.set_time(TIMELINE_TIME, duration=float(demo.t_s[s.start_index]))
+            rec.log("log", rr.TextLog(f"segment #{s.index}: {s.kind}", level=rr.TextLogLevel.DEBUG))
 
 
 def segment_file(ingest_mcap: Path, params: Params) -> tuple[Any, Any]:
