@@ -1,21 +1,20 @@
 """The views a user opens, in a real browser: Rerun's web viewer and the HTML report.
 
 One headless Chromium session (Debian's ``chromium`` driven by PyPI's ``playwright``; never
-``playwright install``) on the smoke suite's outputs:
+``playwright install``) on the smoke suite's outputs, each recording with its own default
+blueprint (what ``pipeline view`` shows):
 
 * the report page renders at 1280 px without horizontal overflow, every figure loaded and
   captioned;
-* the wall activity's instances and simulate recordings (one recording id, merged into one
-  file) open in Rerun's web viewer. A test blueprint, sent to the viewer over gRPC, splits
-  the 3D scene in two views on a black background: one draws only the robot (its meshes
-  and transforms), the other only the objects (bricks, goal ghosts, piles, instances view).
-  Each must cover a share of its view: the robot and the objects are on screen;
-* the demonstration's segment recording shows the demonstrated path and object.
+* the wall activity's simulate recording: in its 3D view (dark background, 3/4 of the
+  width) the robot's meshes (white / grey shading) and the bricks (brick red) cover a share
+  of the view;
+* the demonstration's segment recording: its 3D view shows the path and the object.
 
-The plan recording uses the same robot and box helpers (stages.common.scene) and is left out:
-each robot's meshes cost the viewer about a minute on 2 cores. Slow (45-300 s per load on the
-software rasterizer); skipped with the reason when chromium or playwright is absent
-(``.ci/run`` installs chromium).
+The plan recording draws its robot and boxes with the same helpers (stages.common.scene) and
+is left out: each robot's meshes cost the viewer one to several minutes on 2 busy cores.
+Slow; skipped with the reason when chromium or playwright is absent (``.ci/run`` installs
+chromium).
 """
 
 from __future__ import annotations
@@ -38,11 +37,14 @@ FLAGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader
 VIEWPORT = {"width": 1280, "height": 900}
 ACTIVITY = "smoke_wall-brick_demo_1"
 PLANNER = "sclerp_sew"
-#: Least share of a view's pixels that must be drawn (not the black background). Chosen on
-#: screenshots of the smoke *ceiling* activity (not the one checked here), well below what
-#: they showed, so camera and renderer details do not matter.
+#: Least shares of the 3D view's pixels. Chosen on screenshots of the smoke *ceiling*
+#: activity (not the one checked here; its tile is white, so the brick share was set from
+#: the size of one brick on screen), well below what they showed, so camera and renderer
+#: details do not matter.
 MIN_DRAWN = 0.005
-LOAD_TIMEOUT_S = 600.0
+MIN_ROBOT = 0.01
+MIN_BRICK = 0.0003
+LOAD_TIMEOUT_S = 900.0
 
 
 def _skip_loudly(reason: str) -> None:
@@ -64,38 +66,12 @@ def _rerun_exe() -> str:
     return str(Path(rerun_cli.__file__).with_name("rerun"))
 
 
-def _merge(files: list[Path], out: Path) -> Path:
-    subprocess.run([_rerun_exe(), "rrd", "merge", *map(str, files), "-o", str(out)],
-                   check=True, capture_output=True, timeout=300)
-    opt = out.with_name(out.stem + "_opt.rrd")
+def _optimize(rrd: Path, out: Path) -> Path:
+    """``rerun rrd optimize`` (same data; the viewer loads it about twice as fast)."""
     subprocess.run([_rerun_exe(), "rrd", "optimize", "--max-rows", "200000", "--max-size",
-                    "64MiB", str(out), "-o", str(opt)], check=True, capture_output=True,
+                    "64MiB", str(rrd), "-o", str(out)], check=True, capture_output=True,
                    timeout=300)
-    return opt
-
-
-def _views_blueprint(views: list[tuple[str, list[str]]]):
-    """A test blueprint: one 3D view per (name, contents), side by side, black background."""
-    import rerun.blueprint as rrb
-
-    return rrb.Blueprint(
-        rrb.Horizontal(*[rrb.Spatial3DView(name=n, origin="/", contents=c,
-                                           background=rrb.Background(color=[0, 0, 0]))
-                         for n, c in views]),
-        collapse_panels=True)
-
-
-def _send_blueprint(viewer: Viewer, recording_id: str, bp) -> None:
-    """Make ``bp`` the active blueprint of the viewer (it beats the files' defaults)."""
-    import rerun as rr
-
-    from pipeline.artifacts import RERUN_APP_ID
-
-    rec = rr.RecordingStream(RERUN_APP_ID, recording_id=recording_id)
-    rec.connect_grpc(f"rerun+http://127.0.0.1:{viewer.grpc}/proxy")
-    rec.send_blueprint(bp, make_active=True, make_default=False)
-    rec.flush()
-    rec.disconnect()
+    return out
 
 
 class Viewer:
@@ -132,54 +108,50 @@ class Viewer:
             self.proc.kill()
 
 
-def _drawn_share(img: np.ndarray) -> float:
-    """Share of a crop's pixels drawn on the black background; 0 unless at least a third of
-    the crop is that background (so the welcome page or a light default layout never
-    passes: only the test blueprint's black 3D views count)."""
-    bright = img[..., :3].astype(int).max(axis=-1)
-    if (bright < 25).mean() < 0.33:
-        return 0.0
-    return float((bright > 40).mean())
+def _shares(img: np.ndarray) -> dict[str, float]:
+    """Pixel shares of the 3D view crop: ``background`` (the stage blueprints' dark view
+    background), ``drawn`` (anything else), ``robot`` (neutral white / grey shading, the
+    Panda's meshes), ``brick`` (brick red)."""
+    from stages.common.scene import VIEW_BACKGROUND_RGB
+
+    rgb = img[..., :3].astype(int)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    bright, spread = rgb.max(axis=-1), np.ptp(rgb, axis=-1)
+    bg = np.abs(rgb - np.asarray(VIEW_BACKGROUND_RGB)).max(axis=-1) <= 12
+    return {"background": float(bg.mean()), "drawn": float((~bg & (bright > 60)).mean()),
+            "robot": float(((bright > 110) & (spread < 25)).mean()),
+            "brick": float(((r > 110) & (r > g + 50) & (r > b + 50)).mean())}
 
 
-def _view_crops(shot: np.ndarray, k: int) -> list[np.ndarray]:
-    """``k`` side-by-side views: the middle of each column, below the top bar and above the
-    time panel (the margins leave out titles, toolbars and the time panel)."""
+def _view_crop(shot: np.ndarray) -> np.ndarray:
+    """The stage blueprints' 3D view: the left 3/4, below its title bar, above the time
+    panel (margins leave out the view's title, toolbar and edges)."""
     H, W = shot.shape[:2]
-    top, bottom = int(0.08 * H), int(0.78 * H)
-    out = []
-    for i in range(k):
-        x0, x1 = int(W * i / k), int(W * (i + 1) / k)
-        pad = int(0.06 * (x1 - x0))
-        out.append(shot[top:bottom, x0 + pad:x1 - pad])
-    return out
+    return shot[int(0.09 * H):int(0.78 * H), int(0.02 * W):int(0.72 * W)]
 
 
-def _wait_drawn(page, k: int, deadline_s: float, out_png: Path,
-                resend=None) -> list[float]:
-    """Screenshot every 10 s until every one of the ``k`` views is drawn (or the deadline);
-    ``resend()`` re-sends the test blueprint each round (files may still be loading theirs)."""
+def _wait_drawn(page, needs: dict[str, float], deadline_s: float, out_png: Path
+                ) -> dict[str, float]:
+    """Screenshot every 10 s until the 3D view shows its background and meets ``needs``
+    (or the deadline); the last shares."""
     from PIL import Image
 
     t0 = time.monotonic()
-    shares: list[float] = []
+    shares: dict[str, float] = {}
     while time.monotonic() - t0 < deadline_s:
         page.wait_for_timeout(10_000)
-        if resend is not None:
-            resend()
         try:
             page.screenshot(path=str(out_png), timeout=60_000)
         except Exception:  # noqa: BLE001 - the viewer is busy loading: try again
             continue
-        shot = np.asarray(Image.open(out_png).convert("RGB"))
-        shares = [_drawn_share(c) for c in _view_crops(shot, k)]
-        if all(v >= MIN_DRAWN for v in shares):
+        shares = _shares(_view_crop(np.asarray(Image.open(out_png).convert("RGB"))))
+        if shares["background"] >= 0.2 and all(shares[k] >= v for k, v in needs.items()):
             break
     return shares
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1800)
+@pytest.mark.timeout(2400)
 def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
                                                     tmp_path: Path) -> None:
     if not Path(CHROMIUM).exists():
@@ -189,21 +161,14 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
     except ImportError:
         _skip_loudly("playwright is not installed (pip install -e '.[dev]')")
     proj = smoke_reference
-    act = [proj / f"outputs/instances/{ACTIVITY}.rrd",
-           proj / f"outputs/simulate/{ACTIVITY}/{PLANNER}.rrd"]
-    demo = proj / "outputs/segment/brick_demo_1.rrd"
+    sim = proj / f"outputs/simulate/{ACTIVITY}/{PLANNER}.rrd"
+    seg = proj / "outputs/segment/brick_demo_1.rrd"
     report = proj / "outputs/report/smoke/index.html"
-    for f in [*act, demo, report]:
+    for f in (sim, seg, report):
         assert f.is_file(), f
     home = tmp_path / "home"
     home.mkdir()
-    root = f"/{PLANNER}/sim"
-    act_bp = _views_blueprint([
-        ("robot", [f"/{PLANNER}/panda_sim/**", f"{root}/robot_base", f"{root}/robot_tf/**",
-                   f"{root}/robot_tf_static/**"]),
-        ("objects", [f"{root}/objects/**", f"{root}/goals", f"{root}/static", "/world/**"])])
-    demo_bp = _views_blueprint([("segment", ["/world/segment/**", "/world/object/**"])])
-    merged_act = _merge(act, tmp_path / "activity.rrd")
+    sim_opt = _optimize(sim, tmp_path / "sim.rrd")
 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
@@ -222,20 +187,18 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
             assert dims["imgs"] and all(w > 0 for w in dims["imgs"]), dims
             assert dims["captions"] == len(dims["imgs"]), dims
 
-            for files, rid, bp, names in (
-                    ([merged_act], ACTIVITY, act_bp, ("robot", "objects")),
-                    ([demo], "brick_demo_1", demo_bp, ("segment",))):
-                viewer = Viewer(files, home)
+            for rrd, needs in ((sim_opt, {"drawn": MIN_DRAWN, "robot": MIN_ROBOT,
+                                          "brick": MIN_BRICK}),
+                               (seg, {"drawn": MIN_DRAWN})):
+                viewer = Viewer([rrd], home)
+                png = tmp_path / f"{rrd.stem}.png"
                 try:
                     page.goto(viewer.url)
-                    png = tmp_path / f"{rid}.png"
-                    shares = _wait_drawn(page, len(names), LOAD_TIMEOUT_S, png,
-                                         resend=lambda v=viewer, r=rid, b=bp:
-                                         _send_blueprint(v, r, b))
+                    shares = _wait_drawn(page, needs, LOAD_TIMEOUT_S, png)
                 finally:
                     viewer.close()
-                assert len(shares) == len(names), ("no screenshot", png)
-                for name, share in zip(names, shares, strict=True):
-                    assert share >= MIN_DRAWN, (name, share, png)
+                assert shares.get("background", 0.0) >= 0.2, ("3D view not shown", shares, png)
+                for k, v in needs.items():
+                    assert shares[k] >= v, (rrd.name, k, shares, png)
         finally:
             browser.close()

@@ -463,6 +463,18 @@ SOURCE_RGBA = {"brick": (0.75, 0.45, 0.2, 0.5), "tile": (0.75, 0.75, 0.7, 0.5)}
 
 
 # ------------------------------------------------------------------------------ blueprints
+#: Background of every stage's 3D view: plain and dark, so the white robot, the bricks and the
+#: tiles stand out whatever the viewer's theme (and a screenshot can tell them apart).
+VIEW_BACKGROUND_RGB = (24, 24, 28)
+
+
+def view_background() -> Any:
+    """The ``rerun.blueprint.Background`` of :data:`VIEW_BACKGROUND_RGB`."""
+    import rerun.blueprint as rrb
+
+    return rrb.Background(color=list(VIEW_BACKGROUND_RGB))
+
+
 def eye_on(points_m: Any, distance_factor: float = 1.6) -> Any:
     """A ``rerun.blueprint.EyeControls3D`` that frames ``points_m`` (N, 3) (z up): the camera
     is set by what matters, not by whatever large helper geometry (ROI spheres) is logged."""
@@ -492,7 +504,8 @@ def demo_blueprint(name: str, points_m: Any, timeline: str, contents: Sequence[s
         kw["eye_controls"] = eye
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=name, origin="/world", contents=list(contents), **kw),
+            rrb.Spatial3DView(name=name, origin="/world", contents=list(contents),
+                              background=view_background(), **kw),
             rrb.Vertical(rrb.TimeSeriesView(name="plots", origin=plots_origin),
                          rrb.TextLogView(name="log", origin=log_origin), row_shares=[2, 1]),
             column_shares=[3, 1]),

@@ -153,10 +153,12 @@ def blueprint(planner: str) -> object:
     events stacked on the right; the ``plan_step`` timeline."""
     import rerun.blueprint as rrb
 
+    from stages.common.scene import view_background
+
     root = f"/{planner}/plan"
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"plan {planner}", origin="/",
+            rrb.Spatial3DView(name=f"plan {planner}", origin="/", background=view_background(),
                               contents=[f"/{planner}/**", f"- {root}/margin/**",
                                         f"- {root}/sew_psi", f"- {root}/mode"]),
             rrb.Vertical(

@@ -183,10 +183,12 @@ def blueprint(planner: str) -> Any:
     """The simulate view: the 3D scene large, the placement events beside it, ``sim_time``."""
     import rerun.blueprint as rrb
 
+    from stages.common.scene import view_background
+
     root = f"/{planner}/sim"
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"simulate {planner}", origin="/",
+            rrb.Spatial3DView(name=f"simulate {planner}", origin="/", background=view_background(),
                               contents=[f"/{planner}/**"]),
             rrb.TextLogView(name="placements", origin=f"{root}/events"),
             column_shares=[3, 1]),
