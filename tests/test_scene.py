@@ -92,3 +92,35 @@ def test_robot_on_an_mcap_is_deterministic_and_complete(tmp_path):
         atts = list(make_reader(f).iter_attachments())
     assert [a.name for a in atts] == [scene.URDF_ATTACHMENT]
     assert atts[0].data.decode() == scene.robot_description_urdf()
+
+
+def test_contacts_shown_only_while_their_episode_lasts():
+    from types import SimpleNamespace as NS
+
+    from stages.simulate.io import _contact_frames
+
+    a, b = NS(t_start_s=1.0, t_end_s=2.0), NS(t_start_s=1.5, t_end_s=3.0)
+    frames = [(t, [id(c) for c in act]) for t, act in _contact_frames([a, b])]
+    assert frames == [(1.0, [id(a)]), (1.5, [id(a), id(b)]), (2.0, [id(b)]), (3.0, [])]
+
+
+def test_no_timeline_leaks_between_files_of_one_recording(tmp_path):
+    """A stage run after another in the same thread on the same recording id (plan, then
+    simulate) must not stamp its events with the first one's timeline."""
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    from pipeline.artifacts import open_rrd
+
+    with open_rrd(tmp_path / "a.rrd", "act") as rec:
+        rec.set_time("plan_step", sequence=19484)
+        rec.log("/a/events", rr.TextLog("plan"))
+    with open_rrd(tmp_path / "b.rrd", "act") as rec:
+        rec.set_time("sim_time", duration=1.0)
+        rec.log("/b/events", rr.TextLog("sim"))
+    timelines = set()
+    for ch in RrdReader(tmp_path / "b.rrd").store().stream():
+        if str(ch.entity_path) == "/b/events":
+            timelines |= set(ch.to_record_batch().schema.names)
+    assert any("sim_time" in n for n in timelines), timelines
+    assert not any("plan_step" in n for n in timelines), timelines
