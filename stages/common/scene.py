@@ -229,12 +229,36 @@ class RobotLinks:
         self._pi = [self._slot[a] for *_, a, _b in pairs]
         self._ci = [self._slot[b] for *_, b in pairs]
         self.nq = self.model.nq
+        # each URDF joint moves its child link about / along one axis of the child's frame:
+        # T_parent_child(q) = T_parent_child(0) @ exp(axis * q_j). Found once by probing.
+        q0 = np.zeros(self.nq)
+        T0 = self._pinocchio(q0[None])[0]
+        self._T0 = T0
+        self._joint = np.full(len(self.pairs), -1)
+        self._axis = np.zeros((len(self.pairs), 3))
+        self._revolute = np.zeros(len(self.pairs), dtype=bool)
+        for j in range(self.nq):
+            q1 = q0.copy()
+            q1[j] = 1.0
+            T1 = self._pinocchio(q1[None])[0]
+            for k in range(len(self.pairs)):
+                M = np.linalg.solve(T0[k], T1[k])
+                if np.allclose(M, np.eye(4), atol=1e-12):
+                    continue
+                if self._joint[k] >= 0:  # pragma: no cover - not a URDF tree
+                    raise ValueError(f"link {self.pairs[k][1]} moves with two joints")
+                self._joint[k] = j
+                if np.linalg.norm(M[:3, 3]) < 1e-9:  # pure rotation by 1 rad
+                    R = M[:3, :3]
+                    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+                    self._axis[k] = w / np.sin(1.0)
+                    self._revolute[k] = True
+                else:  # pure translation by 1 m
+                    self._axis[k] = M[:3, 3]
 
-    def transforms(self, q_full: Any) -> Array:
-        """(N, L, 4, 4) ``T_parent_child`` for (N, 9) configurations (arm + finger joints)."""
+    def _pinocchio(self, Q: Array) -> Array:
         import pinocchio as pin
 
-        Q = np.atleast_2d(np.asarray(q_full, dtype=float))
         O = np.empty((len(Q), len(self._used), 4, 4))
         m, d = self.model, self.data
         for k, q in enumerate(Q):
@@ -242,6 +266,24 @@ class RobotLinks:
             for j, fid in enumerate(self._used):
                 O[k, j] = d.oMf[fid].homogeneous
         return se3.inv(O[:, self._pi]) @ O[:, self._ci]
+
+    def transforms(self, q_full: Any) -> Array:
+        """(N, L, 4, 4) ``T_parent_child`` for (N, 9) configurations (arm + finger joints)."""
+        Q = np.atleast_2d(np.asarray(q_full, dtype=float))
+        N = len(Q)
+        out = np.broadcast_to(self._T0, (N, *self._T0.shape)).copy()
+        for k in np.flatnonzero(self._joint >= 0):
+            v = Q[:, self._joint[k]]
+            M = np.broadcast_to(np.eye(4), (N, 4, 4)).copy()
+            a = self._axis[k]
+            if self._revolute[k]:  # Rodrigues
+                K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+                s, c = np.sin(v)[:, None, None], np.cos(v)[:, None, None]
+                M[:, :3, :3] = np.eye(3) + s * K + (1 - c) * (K @ K)
+            else:
+                M[:, :3, 3] = v[:, None] * a
+            out[:, k] = self._T0[k] @ M
+        return out
 
 
 @functools.cache
