@@ -148,17 +148,19 @@ class PlanStage(Stage):
         return {"instances": rows}
 
 
-def blueprint(planner: str) -> object:
+def blueprint(planner: str, scene_points_m: Any = None) -> object:
     """The plan view: the 3D scene large on the left; joint margins, SEW angle / mode and the
     events stacked on the right; the ``plan_step`` timeline."""
     import rerun.blueprint as rrb
 
-    from stages.common.scene import view_background
+    from stages.common.scene import eye_on, view_background
 
     root = f"/{planner}/plan"
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name=f"plan {planner}", origin="/", background=view_background(),
+                              eye_controls=eye_on(scene_points_m) if scene_points_m is not None
+                              else None,
                               contents=[f"/{planner}/**", f"- {root}/margin/**",
                                         f"- {root}/sew_psi", f"- {root}/mode"]),
             rrb.Vertical(
@@ -224,7 +226,11 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
             f = p.failure
             events.append((first, rr.TextLogLevel.ERROR,
                            f"{planner}: instance {f.instance} {f.leg}: {f.kind}: {f.message}"))
-    with open_rrd(path, recording_id, blueprint=blueprint(planner)) as rec:
+    # the camera frames the scene and the arm's reach above each base
+    pts = [np.asarray(T)[:3, 3] + dz for i in acts.instances
+           for T, dz in ((i.T_world_O1, 0.0), (i.T_world_O2, 0.0), (i.T_world_base, 0.0),
+                         (i.T_world_base, np.array([0.0, 0.0, 0.9])))]
+    with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "plan")
         if acts.static_boxes:

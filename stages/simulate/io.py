@@ -179,16 +179,18 @@ def read_results(path: str | Path) -> list[PlacementResult]:
 
 
 # ------------------------------------------------------------------------------ Rerun
-def blueprint(planner: str) -> Any:
+def blueprint(planner: str, scene_points_m: Any = None) -> Any:
     """The simulate view: the 3D scene large, the placement events beside it, ``sim_time``."""
     import rerun.blueprint as rrb
 
-    from stages.common.scene import view_background
+    from stages.common.scene import eye_on, view_background
 
     root = f"/{planner}/sim"
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name=f"simulate {planner}", origin="/", background=view_background(),
+                              eye_controls=eye_on(scene_points_m) if scene_points_m is not None
+                              else None,
                               contents=[f"/{planner}/**"]),
             rrb.TextLogView(name="placements", origin=f"{root}/events"),
             column_shares=[3, 1]),
@@ -223,7 +225,11 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     from stages.common.robot import Q_NEUTRAL
 
     root = f"/{planner}/sim"
-    with open_rrd(path, recording_id, blueprint=blueprint(planner)) as rec:
+    # the camera frames the goals and the arm's reach above each base
+    bases = [*run.base_poses.values(), *([] if T_world_base0 is None else [T_world_base0])]
+    pts = [np.asarray(T)[:3, 3] for T in run.goals.values()]
+    pts += [np.asarray(T)[:3, 3] + dz for T in bases for dz in (0.0, np.array([0, 0, 0.9]))]
+    with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
         if run.static_boxes:
