@@ -197,6 +197,7 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
                     shares = _wait_drawn(page, needs, LOAD_TIMEOUT_S, png)
                 finally:
                     viewer.close()
+                print(f"{rrd.name}: 3D view pixel shares {shares}")  # shown with -s
                 assert shares.get("background", 0.0) >= 0.2, ("3D view not shown", shares, png)
                 for k, v in needs.items():
                     assert shares[k] >= v, (rrd.name, k, shares, png)
