@@ -7,12 +7,15 @@
   timestamps, Rerun duration columns).
 * Foxglove message builders (:func:`pose_msg`, :func:`frame_transforms_msg`,
   :func:`scene_update_msg`, :func:`timestamp`) that ``pipeline.artifacts.McapWriter`` logs.
-* Foxglove robot: :func:`robot_description_urdf` (the Panda URDF with its meshes embedded so
-  Foxglove resolves them without a ROS workspace) and :func:`link_transforms` (every link's
-  transform, parent link -> child link, for the ``tf`` channel).
+* Foxglove robot (:func:`write_robot_description`): :func:`robot_description_urdf` (the
+  Panda URDF with its meshes embedded so Foxglove resolves them without a ROS workspace),
+  :func:`robot_model_scene` (one mesh per link in its frame) and :func:`robot_tf_messages`
+  (every link's transform, parent link -> child link, for the ``tf`` channel; batched by
+  :class:`RobotLinks`).
 * Rerun helpers: :func:`rr_boxes` (one ``Boxes3D`` of many boxes, labels on hover),
   :class:`RerunRobot` (the Panda through Rerun's URDF loader: meshes, base and joint
-  transforms as columns).
+  transforms as columns), the views' look (colours, dark background) and blueprint parts
+  (:func:`eye_on`, :func:`demo_blueprint`).
 """
 
 from __future__ import annotations
@@ -482,7 +485,7 @@ class RerunRobot:
                                       Q[:, c].tolist(), clamp=False))
 
     def pose(self, T_world_base: Any, q: Any, joint_names: Sequence[str]) -> None:
-        """One configuration at the recording's current time (or static if none is set)."""
+        """One configuration at the recording's current time (set it first)."""
         import rerun as rr
 
         B = np.asarray(T_world_base, dtype=float)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError
-from stages.common import se3
+from stages.common import scene, se3
 from stages.instances.model import ActivityInstances, Box, TaskInstance
 
 TOPIC_INSTANCES = "/instances"
@@ -139,9 +139,7 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
                                  "unreachable": str(len(acts.unreachable)),
                                  "base_stops": str(len(acts.base_poses))})
         w.json(TOPIC_ALL, {**to_dict(acts), "extra": dict(extra)}, 0, SCHEMA_ALL)
-        w.boxes(TOPIC_STATIC, 0, "world", [
-            {"id": b.id, "T": b.T_world_box, "size_m": b.size_m,
-             "rgba": STATIC_RGBA.get(b.role, (0.5, 0.5, 0.5, 1.0))} for b in acts.static_boxes])
+        w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(acts.static_boxes, STATIC_RGBA))
         w.boxes(TOPIC_SOURCES, 0, "world", [
             {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
              "rgba": SOURCE_RGBA[acts.kind]} for i in acts.instances])

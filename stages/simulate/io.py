@@ -115,9 +115,7 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
             "params": dict(params),
         })
         # static scene at t = 0
-        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, [
-            dict(id=b.id, T=b.T_world_box, size_m=b.size_m, rgba=STATIC_RGBA)
-            for b in run.static_boxes])
+        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, scene.box_records(run.static_boxes, STATIC_RGBA))
         w.boxes(TOPIC_GOALS, 0, WORLD_FRAME, [
             dict(id=f"goal_{oid}", T=run.goals[oid], size_m=run.object_sizes[oid],
                  rgba=GOAL_RGBA[run.kind]) for oid in run.goals])
