@@ -520,7 +520,7 @@ def view_background() -> Any:
     return rrb.Background(color=list(VIEW_BACKGROUND_RGB))
 
 
-def eye_on(points_m: Any, distance_factor: float = 1.6) -> Any:
+def eye_on(points_m: Any, distance_factor: float = 2.4) -> Any:
     """A ``rerun.blueprint.EyeControls3D`` that frames ``points_m`` (N, 3) (z up): the camera
     is set by what matters, not by whatever large helper geometry (ROI spheres) is logged."""
     import rerun.blueprint as rrb
