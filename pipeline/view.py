@@ -71,7 +71,10 @@ def rrd_files(root: Path, unit: str | None, suite: str | None = None) -> list[Pa
             raise PipelineError(f"unknown unit {unit!r} in {where}; units: "
                                 f"{', '.join(units[:30])}")
         ids = graph.closure(hits)  # type: ignore[attr-defined]
-    files = [root / o for n in ids for o in graph.nodes[n].unit.outs  # type: ignore[attr-defined]
+    # most downstream first: the viewer shows the first recording it opens, so the activity's
+    # own (plan / simulate, with their timelines) comes before the demonstration's
+    files = [root / o for n in reversed(ids)
+             for o in graph.nodes[n].unit.outs  # type: ignore[attr-defined]
              if o.endswith(".rrd")]
     files = [f for f in files if f.exists()]
     if not files:

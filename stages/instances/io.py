@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError
-from stages.common import se3
+from stages.common import scene, se3
 from stages.instances.model import ActivityInstances, Box, TaskInstance
 
 TOPIC_INSTANCES = "/instances"
@@ -139,9 +139,7 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
                                  "unreachable": str(len(acts.unreachable)),
                                  "base_stops": str(len(acts.base_poses))})
         w.json(TOPIC_ALL, {**to_dict(acts), "extra": dict(extra)}, 0, SCHEMA_ALL)
-        w.boxes(TOPIC_STATIC, 0, "world", [
-            {"id": b.id, "T": b.T_world_box, "size_m": b.size_m,
-             "rgba": STATIC_RGBA.get(b.role, (0.5, 0.5, 0.5, 1.0))} for b in acts.static_boxes])
+        w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(acts.static_boxes, STATIC_RGBA))
         w.boxes(TOPIC_SOURCES, 0, "world", [
             {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
              "rgba": SOURCE_RGBA[acts.kind]} for i in acts.instances])
@@ -182,11 +180,20 @@ def _rr_boxes(rr: Any, T: np.ndarray, size: np.ndarray, rgba: tuple[float, ...])
 def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
     """Write the .rrd: static scene, goals added one per ``instance`` step, pile, base."""
     import rerun as rr
+    import rerun.blueprint as rrb
 
     from pipeline.artifacts import open_rrd
+    from stages.common.scene import view_background
 
     n = len(acts.instances)
-    with open_rrd(path, recording_id) as rec:
+    bp = rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"instances {recording_id}", origin="/world",
+                              background=view_background()),
+            rrb.TextLogView(name="instances", origin="/world/instances/log"),
+            column_shares=[3, 1]),
+        rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
+    with open_rrd(path, recording_id, blueprint=bp) as rec:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for role in sorted({b.role for b in acts.static_boxes}):
             bs = [b for b in acts.static_boxes if b.role == role]
@@ -202,7 +209,8 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         reasons = dict(acts.unreachable)
         rec.log("world/instances/base_stops", rr.Points3D(
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
-            labels=[f"stop {s}" for s in range(len(acts.base_poses))]), static=True)
+            labels=[f"stop {s}" for s in range(len(acts.base_poses))], show_labels=False),
+            static=True)
         last_base: bytes | None = None
         for inst in acts.instances:
             rec.set_time(TIMELINE, sequence=inst.index)
