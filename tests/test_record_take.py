@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def scripted_take(sc: dict, rate_hz: float = 72.0, lift_m: float = 0.12,
-                  through: bool = False) -> np.ndarray:
+                  through: bool = False, arc_m: float = 0.0) -> np.ndarray:
     """Minimum-jerk legs O1 -> above O1 -> above O2 -> O2 (or straight through the reference)
     with 0.5 s holds, stamped at ``rate_hz``; the penetration column from the box check."""
     p1 = np.array(sc["O1"]["position_m"])
@@ -33,7 +33,11 @@ def scripted_take(sc: dict, rate_hz: float = 72.0, lift_m: float = 0.12,
         Tr = se3.make_T(T2[:3, :3], pr)
         vias = [T1, up @ T1, up @ Tr, Tr, T2]
     else:
-        vias = [T1, up @ T1, up @ T2, T2]
+        mid = 0.5 * (p1 + p2)
+        out = np.r_[mid[:2] - np.array(sc["base"]["position_m"][:2]), 0.0]
+        out = out / np.linalg.norm(out)
+        Tm = se3.make_T(T1[:3, :3], mid + arc_m * out)
+        vias = [T1, up @ T1] + ([up @ Tm] if arc_m else []) + [up @ T2, T2]
     poses = [T1] * int(0.5 * rate_hz)
     for a, b in zip(vias[:-1], vias[1:], strict=True):
         n = int(1.2 * rate_hz)

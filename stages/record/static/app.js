@@ -174,7 +174,7 @@ let T_world_obj = T_world_O1.clone();
 const panelCanvas = document.createElement('canvas');
 panelCanvas.width = 1024; panelCanvas.height = 384;
 const panelTex = new THREE.CanvasTexture(panelCanvas);
-const panel3 = new THREE.Mesh(new THREE.PlaneGeometry(0.8, 0.3),
+const panel3 = new THREE.Mesh(new THREE.PlaneGeometry(0.64, 0.24),
   new THREE.MeshBasicMaterial({ map: panelTex, transparent: true }));
 panel3.position.set(0, 1.45, -1.1);
 scene3.add(panel3);
@@ -190,6 +190,18 @@ function drawPanel(lines) {
   });
   panelTex.needsUpdate = true;
 }
+
+// the emulated headset looks at the task from where the demonstrator stands
+if (xrDevice) {
+  const head = new THREE.Object3D();
+  head.position.set(0, 1.55, 0);
+  head.lookAt(c.clone().setZ(0.15).applyMatrix4(xrFromWorld));
+  head.rotateY(Math.PI);   // Object3D.lookAt points +Z at the target; a camera looks along -Z
+  xrDevice.position.set(head.position.x, head.position.y, head.position.z);
+  xrDevice.quaternion.set(head.quaternion.x, head.quaternion.y, head.quaternion.z, head.quaternion.w);
+}
+panel3.position.copy(new THREE.Vector3(c.x, c.y, 0.85).addScaledVector(d, -0.55).applyMatrix4(xrFromWorld));
+panel3.lookAt(new THREE.Vector3(0, 1.55, 0));
 
 // desktop camera (before entering VR, and for screenshots)
 const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight, 0.02, 20);
