@@ -124,7 +124,7 @@ def run_script(page: Any, spec: Mapping[str, Any], hz: int, save: bool = True,
                timeout_ms: int = 240000) -> dict[str, Any] | None:
     """Run a scripted demonstration (:func:`pick_and_place_vias`) and, with ``save``, wait
     for the server's result (also left in ``window.rec.lastResult``)."""
-    page.evaluate("() => { window.rec.lastResult = null; }")
+    page.evaluate("() => { window.rec.lastResult = null; window.rec.shownAt = 0; }")
     page.evaluate(_SCRIPT_JS, {**spec, "hz": hz, "save": save})
     if not save:
         page.wait_for_function("window.rec.script === null", timeout=timeout_ms)
