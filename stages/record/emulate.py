@@ -21,7 +21,9 @@ CHROMIUM_PATHS = ("/usr/bin/chromium", "/usr/bin/chromium-browser")
 
 # A scripted right controller: minimum-jerk legs between world-frame via-points (object-centre
 # positions: the grip starts at the object's centre), each with a duration and the squeeze
-# state, a 0.3 mm 9 Hz tremor, then {done, save}. Time is the frame index / hz.
+# state, a 0.3 mm 9 Hz tremor, then {done, save}. Time is the frame index / hz (with the
+# virtual display clock the same as the emulated headset's time), or with ``realtime`` the
+# page's clock (the demonstration lasts its duration however many frames are rendered).
 _SCRIPT_JS = """
 (spec) => {
   const legs = [];
@@ -32,8 +34,9 @@ _SCRIPT_JS = """
     t0 += spec.durs[k];
   }
   const end = t0;
+  const start = performance.now();
   window.rec.script = (i) => {
-    const t = i / spec.hz;
+    const t = spec.realtime ? (performance.now() - start) / 1000 : i / spec.hz;
     const leg = legs.find((l) => t < l.t1) || legs[legs.length - 1];
     const s = Math.min(1, Math.max(0, (t - leg.t0) / (leg.t1 - leg.t0)));
     const e = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5;
@@ -121,11 +124,11 @@ def pick_and_place_vias(scene: Mapping[str, Any], lift_m: float = 0.15, arc_m: f
 
 
 def run_script(page: Any, spec: Mapping[str, Any], hz: int, save: bool = True,
-               timeout_ms: int = 240000) -> dict[str, Any] | None:
+               timeout_ms: int = 240000, realtime: bool = False) -> dict[str, Any] | None:
     """Run a scripted demonstration (:func:`pick_and_place_vias`) and, with ``save``, wait
     for the server's result (also left in ``window.rec.lastResult``)."""
     page.evaluate("() => { window.rec.lastResult = null; window.rec.shownAt = 0; }")
-    page.evaluate(_SCRIPT_JS, {**spec, "hz": hz, "save": save})
+    page.evaluate(_SCRIPT_JS, {**spec, "hz": hz, "save": save, "realtime": realtime})
     if not save:
         page.wait_for_function("window.rec.script === null", timeout=timeout_ms)
         return None

@@ -62,8 +62,9 @@ const sceneSpec = await (await fetch(`./api/scene?token=${encodeURIComponent(tok
 const kind = sceneSpec.kind;
 const size = sceneSpec.object_size_m;
 
-const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
-renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
+// emulation renders in software on most desktops without a GPU: no multisampling there
+const renderer = new THREE.WebGLRenderer({ antialias: !emulate, preserveDrawingBuffer: !!emulate });
+renderer.setPixelRatio(emulate ? 1 : Math.min(window.devicePixelRatio, 2));
 renderer.setSize(window.innerWidth, window.innerHeight);
 renderer.xr.enabled = true;
 renderer.xr.setReferenceSpaceType('local-floor');
