@@ -207,8 +207,9 @@ panel3.lookAt(new THREE.Vector3(0, 1.55, 0));
 // desktop camera (before entering VR, and for screenshots)
 const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight, 0.02, 20);
 {
-  const eye = new THREE.Vector3(c.x, c.y, 0).addScaledVector(d, 0.95).setZ(1.05).applyMatrix4(xrFromWorld);
-  const at = c.clone().setZ(0.2).applyMatrix4(xrFromWorld);
+  const tile = kind === 'tile';   // a ceiling is seen from below, a wall from above
+  const eye = new THREE.Vector3(c.x, c.y, 0).addScaledVector(d, tile ? 1.4 : 0.95).setZ(tile ? 0.35 : 1.05).applyMatrix4(xrFromWorld);
+  const at = c.clone().setZ(tile ? 0.7 : 0.2).applyMatrix4(xrFromWorld);
   camera.position.copy(eye);
   camera.lookAt(at);
 }
