@@ -103,3 +103,17 @@ def test_lan_serves_https_with_a_fresh_certificate(cfg: dict, scene: dict, tmp_p
         assert status(f"https://127.0.0.1:{srv.port}/", ctx) == 403
     finally:
         srv.stop()
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--layout", "nope"], "unknown layout 'nope'"),
+    (["--layout", "wall_l1_straight_x", "--task", "tile"], "not 'tile'"),
+    (["--name", "brick_demo_1", "--port", "0"], "exists already"),
+])
+def test_cli_bad_input_is_one_line_and_exit_2(args: list[str], msg: str) -> None:
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    r = CliRunner().invoke(cli, ["--root", str(ROOT), "record", *args])
+    assert r.exit_code == 2 and msg in r.output and r.output.count("\n") == 1, r.output
