@@ -132,7 +132,7 @@ def test_refused_take_is_kept_aside(cfg: dict, tmp_path: Path) -> None:
     rows = scripted_take(sc)
     rows[:, 1] += 0.2  # released 20 cm from the goal (and picked 20 cm from the pile)
     out = rtake.save_take(tmp_path, sc, rtake.as_frames(rows), cfg, "test", 72.0, name="off")
-    assert not out["ok"] and "O1" in out["error"] or "O2" in out["error"], out
+    assert not out["ok"] and ("O1" in out["error"] or "O2" in out["error"]), out
     assert "\n" not in out["error"]
     assert not (tmp_path / "off").exists()
     assert (tmp_path / rtake.REFUSED_DIR / "off" / "recording.toml").is_file()
