@@ -42,13 +42,16 @@ function installDisplayClock(rate, virtual) {
     const cbs = queue;
     queue = [];
     const t = performance.now();
+    if (window.beforeXRFrame) window.beforeXRFrame(t);   // scripted input, before IWER samples it
     for (const [, cb] of cbs) {
       try { cb(t); } catch (e) { console.error(e); }
     }
     if (virtual) { chan.port2.postMessage(0); return; }
     next += period;
     const now = realNow();
-    if (next < now - period) next = now;          // fell behind: drop, do not burst
+    // fell behind: skip to the next vsync slot (a dropped frame, as a compositor does), never
+    // a burst of frames a millisecond apart
+    if (next < now) next += period * Math.ceil((now - next) / period);
     setTimeout(tick, Math.max(0, next - now));
   }
   chan.port1.onmessage = () => setTimeout(tick, 0);
@@ -407,7 +410,6 @@ function angleBetween(A, B) {
 function step(time, frame) {
   const refSpace = renderer.xr.getReferenceSpace();
   const session = frame.session;
-  if (rec.script) runScript();
   for (const src of session.inputSources) {
     const g = gripWorld(frame, refSpace, src);
     if (src.gamepad) {
@@ -463,6 +465,7 @@ function step(time, frame) {
 // A scripted controller (tests, benchmark): rec.script(i) -> {p: world [x,y,z], q: world
 // quaternion [x,y,z,w] of the grip, squeeze: bool, done: bool} moves IWER's right controller.
 const qXR = new THREE.Quaternion().setFromRotationMatrix(xrFromWorld);
+if (xrDevice) window.beforeXRFrame = () => { if (rec.script && rec.session) runScript(); };
 function runScript() {
   const s = rec.script(rec.scriptFrame++);
   if (!s || !xrDevice) return;
