@@ -1,7 +1,7 @@
 """Benchmark: ``pipeline record`` in headless Chromium with IWER's emulated Quest 3.
 
 1. Stream completeness, at 72 Hz and at 90 Hz: a 60 s scripted demonstration (pick, carry
-   along an arc, place, long holds) on the emulated headset's display clock (every frame of
+   along an arc, place; slowed down to 60 s) on the emulated headset's display clock (every frame of
    the 60 s is rendered, however slowly: the page's clock advances 1/hz a frame), then "save";
    and a real-time run (``--realtime-seconds``, the frame loop paced by the wall clock at hz).
    Prints frames received by the server / frames rendered by the page (target >= 99 %),
@@ -34,13 +34,10 @@ from stages.record.scene import build_scene  # noqa: E402
 
 
 def scaled(spec: dict, total_s: float) -> dict:
-    """The scripted demonstration stretched to ``total_s`` (the holds take the extra time)."""
-    durs = list(spec["durs"])
-    extra = total_s - sum(durs)
-    if extra > 0:
-        durs[0] += extra / 2
-        durs[-1] += extra / 2
-    return {**spec, "durs": durs}
+    """The scripted demonstration slowed down to last ``total_s`` (every leg in proportion:
+    the object moves in most frames, the samples survive the ingest's cleaning)."""
+    k = total_s / sum(spec["durs"])
+    return {**spec, "durs": [d * k for d in spec["durs"]]}
 
 
 def screenshot(cfg: dict, scene: dict, spec: dict, path: Path) -> None:
@@ -64,6 +61,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--realtime-seconds", type=float, default=10.0)
     ap.add_argument("--takes", type=int, default=2)
+    ap.add_argument("--skip-stream", action="store_true", help="Only the save -> shown part.")
     ap.add_argument("--viewport", default="320x180")
     ap.add_argument("--screenshot", type=Path, default=None,
                     help="Only take the README's screenshot (a saved take, emulated headset).")
@@ -83,7 +81,7 @@ def main() -> None:
         try:
             print(f"stream completeness, {args.seconds:.0f} s emulated demonstration "
                   f"(viewport {vp[0]}x{vp[1]}, software WebGL)")
-            for hz in (72, 90):
+            for hz in () if args.skip_stream else (72, 90):
                 for virtual, secs in ((True, args.seconds), (False, args.realtime_seconds)):
                     with emulate.chromium(vp) as page:  # type: ignore[arg-type]
                         emulate.open_session(page, srv.url, hz=hz, virtual_clock=virtual)
