@@ -272,6 +272,10 @@ def run_cli(root: Path, activity: str | None, layout: str | None, task: str | No
     scene = build_scene(cfg, activity, layout, task)
     srv = start(scene, cfg, root / "recordings", port=port, lan=lan, name=name,
                 background=False)
+    from stages.record.take import warm_up
+
+    threading.Thread(target=warm_up, args=(scene, cfg), name="record-warm-up",
+                     daemon=True).start()
     print(f"{scene['kind']} scene of {scene['activity']} (layout {scene['layout']})",
           file=sys.stderr)
     print(srv.url, flush=True)

@@ -263,3 +263,25 @@ def save_take(recordings: Path, scene: Mapping[str, Any], frames: Array, cfg: Ma
     finally:
         if stage.exists():
             shutil.rmtree(stage, ignore_errors=True)
+
+
+def warm_up(scene: Mapping[str, Any], cfg: Mapping[str, Any]) -> None:
+    """Check a 1 s straight take O1 -> O2 in a temporary folder and throw it away: imports the
+    ingest and segment code and loads numba's kernels, so the first real save is quick."""
+    from stages.common import se3
+
+    T1 = se3.make_T(se3.R_from_quat_wxyz(np.asarray(scene["O1"]["quat_wxyz"], dtype=float)),
+                    np.asarray(scene["O1"]["position_m"], dtype=float))
+    T2 = se3.make_T(se3.R_from_quat_wxyz(np.asarray(scene["O2"]["quat_wxyz"], dtype=float)),
+                    np.asarray(scene["O2"]["position_m"], dtype=float))
+    T = se3.sclerp(T1, T2, np.linspace(0.0, 1.0, 72))
+    rows = np.zeros((len(T), len(COLUMNS)))
+    rows[:, 0] = np.arange(len(T)) * 1000.0 / 72.0
+    rows[:, 1:4] = T[:, :3, 3]
+    q = np.array([se3.quat_wxyz_from_R(R) for R in T[:, :3, :3]])
+    rows[:, 4:7], rows[:, 7] = q[:, 1:], q[:, 0]
+    with tempfile.TemporaryDirectory(prefix="record-warm-") as tmp:
+        try:
+            save_take(Path(tmp), scene, rows, cfg, "warm-up", 72.0, name="warm")
+        except Exception:  # noqa: BLE001 - a warm-up failure only costs time later
+            pass
