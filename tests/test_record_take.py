@@ -100,7 +100,8 @@ def test_saved_take_ingests_and_segments(cfg: dict, tmp_path: Path, kind: str) -
     assert out["ok"], out.get("error")
     folder = tmp_path / f"vr_{kind}"
     assert sorted(p.name for p in folder.iterdir()) == ["object_pose.csv", "recording.toml"]
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+    staging = tmp_path / rtake.REFUSED_DIR
+    assert not [p for p in staging.iterdir() if p.name.startswith(".")]  # no staging left
     side = tomllib.loads((folder / "recording.toml").read_text())
     assert side["synthetic"] is False and side["generator"]["rate_hz"] == 72
     assert side["generator"]["samples"] == len(rows)

@@ -8,7 +8,7 @@ format (``docs/recording_formats.md``; the extra column is ignored by the reader
 ``recording.toml`` whose ``[task]`` comes from the scene. The folder is assembled and checked
 in a hidden staging folder and only renamed into ``recordings/`` when the ingest and segment
 checks pass, so a refused take never breaks ``pipeline run all``; refused takes are kept in
-``recordings/.refused/`` for inspection.
+``recordings/.refused/`` for inspection (also where the staging folder lives).
 """
 
 from __future__ import annotations
@@ -243,7 +243,10 @@ def save_take(recordings: Path, scene: Mapping[str, Any], frames: Array, cfg: Ma
     recordings.mkdir(parents=True, exist_ok=True)
     now = time.gmtime()
     name = pick_name(recordings, name, str(scene["kind"]), now)
-    stage = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=recordings))
+    # staged one level down (the ingest stage only looks at direct sub-folders), same file
+    # system (the publishing rename is atomic)
+    (recordings / REFUSED_DIR).mkdir(exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".staging-{name}.", dir=recordings / REFUSED_DIR))
     try:
         (stage / STREAM_FILE).write_text(stream_csv(frames))
         (stage / SIDECAR_FILE).write_text(sidecar_toml(
@@ -253,7 +256,8 @@ def save_take(recordings: Path, scene: Mapping[str, Any], frames: Array, cfg: Ma
             rep, demo, seg = check_folder(stage, cfg)
         except InputError as exc:
             refused = recordings / REFUSED_DIR / name
-            refused.parent.mkdir(exist_ok=True)
+            if refused.exists():
+                shutil.rmtree(refused)
             os.replace(stage, refused)
             return {"ok": False, "name": name, "folder": str(refused), "penetration": pen,
                     "error": str(exc).replace(str(stage), str(refused))}
