@@ -19,7 +19,7 @@ CONFIG_NAME = "pipeline.toml"
 TOP_LEVEL_KEYS = ("project", "stages", "layouts", "suites")
 PROJECT_KEYS = ("default_suite",)
 SUITE_KEYS = ("description", "activities", "matrix")
-ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners", "table")
+ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners", "table", "failure_policy")
 MATRIX_KEYS = ("recordings", "layouts", "base", "planners", "name_format", "table_rows",
                "table_columns")
 DEFAULT_NAME_FORMAT = "{layout}-{recording}"

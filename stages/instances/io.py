@@ -49,6 +49,9 @@ INSTANCE_SCHEMA: dict[str, Any] = {
         "T_world_base": _MAT44,
         "object_size_m": {"type": "array", "items": {"type": "number"}},
         "source": {"type": "string"}, "unreachable": {"type": ["string", "null"]},
+        "feasible": {"type": ["boolean", "null"]},
+        "infeasible_reason": {"type": ["string", "null"]},
+        "verdict": {"type": ["object", "null"]},
     },
 }
 
@@ -64,10 +67,14 @@ def _xyz_yaw(T: np.ndarray) -> list[float]:
             float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))]
 
 
-def instance_record(inst: TaskInstance, unreachable: str | None) -> dict[str, Any]:
+def instance_record(inst: TaskInstance, unreachable: str | None, verdict: Any = None
+                    ) -> dict[str, Any]:
     """The ``/instances`` record of one instance (poses as arrays: the MCAP writer's JSON
     conversion turns a whole array into lists in one call)."""
     return {
+        "feasible": None if verdict is None else bool(verdict.feasible),
+        "infeasible_reason": None if verdict is None or verdict.feasible else verdict.reason,
+        "verdict": None if verdict is None else verdict.to_dict(),
         "index": inst.index, "i": inst.i, "j": inst.j, "k": inst.k,
         "T_world_O1": np.asarray(inst.T_world_O1, dtype=float),
         "T_world_O2": np.asarray(inst.T_world_O2, dtype=float),
@@ -82,9 +89,12 @@ def to_dict(acts: ActivityInstances) -> dict[str, Any]:
     """Everything in :class:`ActivityInstances` as a dict of JSON-able values and arrays
     (``pipeline.artifacts.to_jsonable`` makes it plain JSON)."""
     reasons = dict(acts.unreachable)
+    verdicts = {v.index: v for v in acts.verdicts}
     return {
         "kind": acts.kind, "layout": acts.layout, "frame": acts.frame,
-        "instances": [instance_record(i, reasons.get(i.index)) for i in acts.instances],
+        "instances": [instance_record(i, reasons.get(i.index), verdicts.get(i.index))
+                      for i in acts.instances],
+        "site": list(acts.site),
         "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box, dtype=float),
                           "size_m": list(b.size_m), "role": b.role} for b in acts.static_boxes],
         "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
@@ -99,7 +109,11 @@ def _size3(v: Any) -> tuple[float, float, float]:
 
 def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInstances:
     """Inverse of :func:`to_dict` (raises ``InputError`` naming the missing field)."""
+    from stages.instances.feasibility import Verdict
+
     try:
+        verdicts = [Verdict.from_dict(r["verdict"]) for r in d["instances"]
+                    if r.get("verdict") is not None]
         instances = [TaskInstance(
             index=int(r["index"]), i=int(r["i"]), j=int(r["j"]), k=int(r["k"]),
             T_world_O1=se3.check_pose(np.asarray(r["T_world_O1"], dtype=float), "T_world_O1"),
@@ -115,7 +129,8 @@ def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInst
             kind=str(d["kind"]), instances=instances, static_boxes=boxes,
             unreachable=[(int(i), str(r)) for i, r in d["unreachable"]],
             layout=str(d.get("layout", "")), frame=d.get("frame"),
-            base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4))
+            base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4),
+            verdicts=verdicts, site=list(d.get("site", [])))
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, TOPIC_ALL, f"bad activity instances record: {exc!r}") from None
 
@@ -133,10 +148,12 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
     from pipeline.artifacts import McapWriter
 
     reasons = dict(acts.unreachable)
+    verdicts = {v.index: v for v in acts.verdicts}
     with McapWriter(path, meta=meta) as w:
         w.metadata("instances", {"kind": acts.kind, "layout": acts.layout,
                                  "count": str(len(acts.instances)),
                                  "unreachable": str(len(acts.unreachable)),
+                                 "infeasible": str(len(acts.infeasible())),
                                  "base_stops": str(len(acts.base_poses))})
         w.json(TOPIC_ALL, {**to_dict(acts), "extra": dict(extra)}, 0, SCHEMA_ALL)
         w.boxes(TOPIC_STATIC, 0, "world", [
@@ -148,7 +165,8 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         seen: set[bytes] = set()
         for inst in acts.instances:
             t = inst.index * NS_PER_INSTANCE
-            w.json(TOPIC_INSTANCES, instance_record(inst, reasons.get(inst.index)), t,
+            w.json(TOPIC_INSTANCES, instance_record(inst, reasons.get(inst.index),
+                                                    verdicts.get(inst.index)), t,
                    SCHEMA_INSTANCE, INSTANCE_SCHEMA)
             key = np.round(np.asarray(inst.T_world_base), 9).tobytes()
             if key not in seen:
@@ -200,6 +218,8 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         T_O2 = np.stack([i.T_world_O2 for i in acts.instances])
         size = np.asarray([i.object_size_m for i in acts.instances])
         reasons = dict(acts.unreachable)
+        for idx, v in acts.infeasible().items():
+            reasons.setdefault(idx, v.reason)
         rec.log("world/instances/base_stops", rr.Points3D(
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
             labels=[f"stop {s}" for s in range(len(acts.base_poses))]), static=True)
@@ -223,5 +243,6 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
                     vectors=np.eye(3) * 0.15, colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)]))
             rec.log("world/instances/log", rr.TextLog(
                 f"instance {inst.index} (i={inst.i}, j={inst.j}, k={inst.k}) from "
-                f"{inst.source}" + (f": UNREACHABLE {reasons[inst.index]}"
-                                    if inst.index in reasons else "")))
+                f"{inst.source}" + (f": INFEASIBLE {reasons[inst.index]}"
+                                    if inst.index in reasons else ""),
+                level=rr.TextLogLevel.ERROR if inst.index in reasons else rr.TextLogLevel.INFO))

@@ -83,6 +83,10 @@ class ActivityInstances:
         frame: for ceilings, the frame description (``CeilingFrameSpec`` fields plus ``n``,
             ``m`` and ``T_world_frame`` as nested lists); ``None`` for walls.
         base_poses: (B, 4, 4) the distinct base poses in the order the base visits them.
+        verdicts: per instance, the feasibility verdict decided before planning
+            (:class:`stages.instances.feasibility.Verdict`); empty when not checked.
+        site: what was placed automatically (piles / stacks, base stops), as JSON-able
+            records (empty when everything was fixed by hand).
     """
 
     kind: str
@@ -92,3 +96,9 @@ class ActivityInstances:
     layout: str = ""
     frame: dict[str, Any] | None = None
     base_poses: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    verdicts: list[Any] = field(default_factory=list)
+    site: list[dict[str, Any]] = field(default_factory=list)
+
+    def infeasible(self) -> dict[int, Any]:
+        """Instance index -> verdict of the instances declared infeasible."""
+        return {v.index: v for v in self.verdicts if not v.feasible}

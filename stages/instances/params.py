@@ -58,6 +58,14 @@ class Params:
         joint_margin_rad: the paper's inner joint-limit margin eps_in for reachability [rad].
         ik_restarts: random IK restarts per reachability query (after the seeded starts).
         plinth_min_height_m: course-1 bricks / piles higher than this stand on boxes [m].
+        feasibility: check every instance before planning with the plan stage's own
+            planner (:mod:`stages.instances.feasibility`; needs the recording's
+            segmentation); false: geometry only, every instance declared feasible.
+        symmetry: choose the symmetric equivalent of each pick and place (brick 180
+            degrees, square tile 90 degrees about its z) for the smallest carry rotation
+            and the largest joint margin.
+        symmetry_margin_gain_rad: keep the pose as drawn unless a symmetric equivalent with
+            the same carry rotation has this much more joint margin [rad].
     """
 
     brick_size_m: tuple[float, float, float] = (0.1016, 0.0508, 0.0508)
@@ -69,6 +77,9 @@ class Params:
     joint_margin_rad: float = 0.2
     ik_restarts: int = 24
     plinth_min_height_m: float = 1e-3
+    feasibility: bool = True
+    symmetry: bool = True
+    symmetry_margin_gain_rad: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("brick_size_m", "tile_size_m"):

@@ -34,29 +34,55 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
     return build_instances(spec, base_spec, params, reach)
 
 
+def _assess(acts: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
+    """Run the feasibility analysis (:mod:`stages.instances.feasibility`) on ``acts``."""
+    from pipeline.config import build_params
+    from stages.common.robot import load_panda
+    from stages.instances.feasibility import FeasibilityOptions, assess_instances
+    from stages.plan.params import Params as PlanParams
+    from stages.segment.io import read_segmentation
+
+    seg = read_segmentation(io.dep(io.unit.deps[0]))
+    plan_params = build_params(PlanParams, spec.get("plan_params") or {}, "[stages.plan]")
+    options = FeasibilityOptions(symmetry=params.symmetry,
+                                 prefer_margin_gain_rad=params.symmetry_margin_gain_rad)
+    gap_h = float(spec["layout"].get("gap_h_m", 0.0))
+    with io.progress(len(acts.instances), f"feasibility {spec['activity']}") as prog:
+        return assess_instances(load_panda(), acts, seg, plan_params, options, gap_h,
+                                params.support_min_overlap_m, params.support_tol_m, prog)
+
+
 class InstancesStage(Stage):
     """Construction layouts -> task instances (O1', O2', base pose) per activity."""
 
     name = "instances"
     params_cls = Params
-    code = ("stages.instances", "stages.common")
-    upstream = ()
+    # the feasibility analysis runs the plan stage's planner (stages.plan) on the
+    # transferred guiding poses (stages.segment.transfer): their code is part of the key
+    code = ("stages.instances", "stages.common", "stages.plan", "stages.segment.transfer")
+    upstream = ("segment",)
 
     def units(self, project: Project, params: Params) -> list[Unit]:
         layouts = project.config.get("layouts", {})
+        plan_table = dict(project.config.get("stages", {}).get("plan", {}))
         units = []
         for act in project.activities:
             name = str(act["name"])
+            spec: dict[str, Any] = {"activity": name, "layout_name": act["layout"],
+                                    "layout": dict(layouts.get(act["layout"], {})),
+                                    "base": dict(act.get("base", {}))}
+            deps: tuple[str, ...] = ()
+            if params.feasibility:
+                deps = (f"outputs/segment/{act['recording']}.mcap",)
+                spec["plan_params"] = plan_table
             units.append(Unit(
-                unit_id=name, deps=(),
+                unit_id=name, deps=deps,
                 outs=(f"{OUT_DIR}/{name}.mcap", f"{OUT_DIR}/{name}.rrd"),
-                spec={"activity": name, "layout_name": act["layout"],
-                      "layout": dict(layouts.get(act["layout"], {})),
-                      "base": dict(act.get("base", {}))},
-                recording_id=name))
+                spec=spec, recording_id=name))
         return units
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
+        from stages.instances.feasibility import summary_lines
         from stages.instances.io import log_rerun, write_instances_mcap
 
         spec = unit.spec
@@ -64,12 +90,18 @@ class InstancesStage(Stage):
                                  spec["base"], params)
         for idx, reason in acts.unreachable:
             io.log.warning("instance %d unreachable: %s", idx, reason)
+        if params.feasibility:
+            acts = _assess(acts, spec, params, io)
+            for line in summary_lines(acts):
+                (io.log.warning if line.startswith("  ") else io.log.info)(
+                    "%s: %s", spec["activity"], line.strip())
         name = spec["activity"]
         write_instances_mcap(io.out(f"{OUT_DIR}/{name}.mcap"), acts,
                              {"layout": spec["layout"], "base": spec["base"]}, io.meta)
         log_rerun(io.out(f"{OUT_DIR}/{name}.rrd"), unit.recording_id, acts)
         return {"kind": acts.kind, "instances": len(acts.instances),
                 "unreachable": len(acts.unreachable), "base_stops": len(acts.base_poses),
+                **({"infeasible": len(acts.infeasible())} if params.feasibility else {}),
                 "static_boxes": len(acts.static_boxes)}
 
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
@@ -89,5 +121,7 @@ class InstancesStage(Stage):
                 "O1 x,y,z [m]": ", ".join(f"{v:.3f}" for v in o1[:3]),
                 "base x,y": f"{b[0][3]:.3f}, {b[1][3]:.3f}",
                 "source": r["source"], "unreachable": r["unreachable"] or "",
+                "feasible": "" if r.get("feasible") is None else
+                ("yes" if r["feasible"] else r.get("infeasible_reason") or "no"),
             })
         return {"instances": rows}

@@ -31,9 +31,10 @@ FAILURE_KINDS = (
     "unreachable",  # no IK solution for a free-motion goal (pre-grasp)
     "invalid_pose",  # NaN / non-rigid pose in the instance or guiding poses
     "time_scaling",  # toppra found no parameterisation
+    "infeasible",  # declared infeasible before planning by the instances stage: not attempted
 )
 #: Instance statuses.
-INSTANCE_STATUSES = ("success", "failed", "not_planned")
+INSTANCE_STATUSES = ("success", "failed", "not_planned", "infeasible")
 #: Gripper event names.
 GRIPPER_EVENTS = ("close", "open")
 
@@ -184,7 +185,9 @@ class InstancePlan:
 
     Attributes:
         index: task instance index.
-        status: ``"success"``, ``"failed"`` or ``"not_planned"`` (after a stop).
+        status: ``"success"``, ``"failed"``, ``"not_planned"`` (after a stop) or
+            ``"infeasible"`` (declared so by the instances stage; not attempted, the
+            failure record holds the reason).
         legs: the legs planned (up to and including a failed one).
         trajectory: the timed trajectory (None unless status is success).
         failure: the first failure (None on success).

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,8 +179,14 @@ def plan_instance(
     T_obj_tcp: Array,
     q_start: Array,
     params: Params,
+    timed: bool = True,
 ) -> InstancePlan:
-    """Plan one instance from ``q_start`` (see the module docstring). Never raises on data."""
+    """Plan one instance from ``q_start`` (see the module docstring). Never raises on data.
+
+    ``timed = False`` stops after the kinematic legs (a success without a trajectory: the
+    feasibility analysis of :mod:`stages.instances.feasibility`: time scaling is ~90 % of
+    the planning time, and a toppra failure is the one planner failure it does not foresee).
+    """
     q_start = np.asarray(q_start, dtype=float)
     T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
     legs: list[LegPlan] = []
@@ -245,6 +251,9 @@ def plan_instance(
             return failed(fail)
         q = r.q[-1]
 
+    if not timed:
+        return InstancePlan(task.index, "success", legs, None, None,
+                            np.asarray(task.T_world_base), q_start)
     # time scaling: rest-to-rest pieces (legs split where Mode 2 starts or ends), dwell holds
     try:
         traj = timed_trajectory(legs, panda, params)
@@ -305,8 +314,13 @@ def plan_activity(
     tasks: Sequence[PlanTask],
     params: Params,
     progress=None,
+    infeasible: Mapping[int, tuple[str, str]] | None = None,
 ) -> ActivityPlan:
     """Plan every instance in order, continuing from where the previous one ended.
+
+    Instances in ``infeasible`` (declared so before planning, index -> (leg, reason)) are
+    not attempted: they get status ``"infeasible"`` with the reason, the robot stays where
+    it is and the activity goes on (they do not count as a planner failure for ``stop``).
 
     Args:
         panda: :class:`stages.common.robot.PandaModel`.
@@ -318,6 +332,7 @@ def plan_activity(
         tasks: the instances, in build order.
         params: stage parameters (``failure_policy`` decides stop / skip).
         progress: optional object with ``advance()``, called once per instance.
+        infeasible: index -> (leg, reason) of the instances not to attempt.
 
     Returns:
         The :class:`ActivityPlan` (after a stop, the remaining instances are ``not_planned``).
@@ -326,8 +341,15 @@ def plan_activity(
     q = np.asarray(params.q_start if params.q_start is not None else ready_pose(kind), dtype=float)
     plans: list[InstancePlan] = []
     stopped = False
+    skip = dict(infeasible or {})
     for task in tasks:
-        if stopped:
+        if task.index in skip:
+            leg, reason = skip[task.index]
+            f = _failure(task.index, leg or "setup", "infeasible", q, np.full((4, 4), np.nan),
+                         f"not attempted: {reason}")
+            plans.append(InstancePlan(task.index, "infeasible", [], None, f,
+                                      np.asarray(task.T_world_base), q))
+        elif stopped:
             plans.append(InstancePlan(task.index, "not_planned", [], None, None,
                                       np.asarray(task.T_world_base), q))
         else:

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.stage import Project, Stage, Unit, UnitIO
-from stages.plan.params import PLANNERS, Params
+from stages.plan.params import FAILURE_POLICIES, PLANNERS, Params
 
 OUT_DIR = "outputs/plan"
 TIMELINE = "plan_step"
@@ -85,11 +85,18 @@ class PlanStage(Stage):
                     from pipeline.errors import ConfigError
 
                     raise ConfigError(f"activity {name}: planner {planner!r} not in {PLANNERS}")
+                if act.get("failure_policy", "stop") not in FAILURE_POLICIES:
+                    from pipeline.errors import ConfigError
+
+                    raise ConfigError(f"activity {name}: failure_policy "
+                                      f"{act['failure_policy']!r} not in {FAILURE_POLICIES}")
                 units.append(Unit(
                     unit_id=f"{name}/{planner}",
                     deps=(f"outputs/segment/{rec}.mcap", f"outputs/instances/{name}.mcap"),
                     outs=unit_outs(name, planner),
-                    spec={"activity": name, "planner": planner, "recording": rec},
+                    spec={"activity": name, "planner": planner, "recording": rec,
+                          **({"failure_policy": act["failure_policy"]}
+                             if "failure_policy" in act else {})},
                     recording_id=name))
         return units
 
@@ -102,6 +109,10 @@ class PlanStage(Stage):
         from stages.segment.io import read_segmentation
 
         spec = unit.spec
+        if spec.get("failure_policy"):
+            import dataclasses
+
+            params = dataclasses.replace(params, failure_policy=spec["failure_policy"])
         seg = read_segmentation(io.dep(unit.deps[0]))
         acts = read_instances(io.dep(unit.deps[1]))
         panda = load_panda()
@@ -109,8 +120,9 @@ class PlanStage(Stage):
         T_obj_tcp = grasp_for(acts.kind, size, seg, params)
         tasks = build_tasks(seg, acts)
         with io.progress(len(tasks), f"plan {unit.unit_id}") as prog:
+            skip = {i: (v.leg, v.reason) for i, v in acts.infeasible().items()}
             plan = plan_activity(panda, spec["activity"], spec["planner"], acts.kind, size,
-                                 T_obj_tcp, tasks, params, progress=prog)
+                                 T_obj_tcp, tasks, params, progress=prog, infeasible=skip)
         for f in plan.failures():
             io.log.warning("instance %d, leg %s: %s: %s", f.instance, f.leg, f.kind, f.message)
         mcap, csv, rrd, timing = unit_outs(spec["activity"], spec["planner"])

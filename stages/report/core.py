@@ -45,6 +45,7 @@ def activity_summary(placements: pd.DataFrame) -> pd.DataFrame:
             "placed_before_first_failure": placed,
             "all_succeeded": bool(all(ok)),
             "planned": int((g["plan_status"] == "ok").sum()),
+            "infeasible": int((g["plan_status"] == "infeasible").sum()),
             "first_failure_instance": None if ff is None else int(ff["instance"]),
             "first_failure_cause": None if ff is None else str(ff["cause"]),
         })

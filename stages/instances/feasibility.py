@@ -1,0 +1,373 @@
+"""Feasibility before planning: the plan stage's own planner, run ahead on every instance.
+
+"The verdict and the planner must agree", so this module does not re-implement a weaker
+check: it calls :func:`stages.plan.planner.plan_instance` (the same robot model, pre-grasp
+IK, ScLERP + RMRC + SEW legs with the same ``eps_in`` / ``eps_out``, time scaling and
+whatever else the planner checks) with the method's planner (``sclerp_sew``) on the whole
+transferred motion of each instance: transit to the pre-grasp, grasp, every transferred
+guiding pose, place, retreat. Instances are taken in build order from where the previous
+feasible one ended (an infeasible one is not attempted, the robot stays where it is), which
+is exactly what the plan stage then does, so a feasible-declared instance cannot fail in
+``sclerp_sew`` planning for a reason the analysis saw. The compiled leg planner runs about
+1 us per step, so checking is of the order of planning once (times the number of symmetric
+candidates tried, below).
+
+Object symmetry: a brick is the same after a 180-degree turn about its own z axis, a square
+tile after 90 degrees. For each instance the candidates are the symmetric equivalents of the
+pick pose O1' (bricks: 0 / 180 degrees; tiles: the station pose only, the pad must meet the
+station's free front) times those of the goal O2' (bricks 0 / 180, square tiles 0 / 90 /
+180 / 270 degrees). They are tried in order of carry rotation (the angle between the object
+at the pick and at the place); among the feasible candidates of the smallest rotation the
+one with the largest smallest joint margin along the whole motion wins, but the pose as
+drawn is kept unless another gains more than ``prefer_margin_gain_rad`` (so layouts whose
+poses were chosen by hand keep them). The choice is recorded per instance.
+
+A brick that rests on an infeasible brick is infeasible too (its support would be missing).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import se3
+
+Array = NDArray[np.float64]
+
+#: The planner whose kinematics decide feasibility (the method's own).
+ORACLE_PLANNER = "sclerp_sew"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Feasibility of one task instance, decided before planning.
+
+    Attributes:
+        index: task instance index.
+        feasible: the method's planner plans the whole transferred motion.
+        reason: why not (one line, names the object and the failing pose); empty if feasible.
+        leg: the planner leg that failed (``transit``, ``approach``, ``guide_k``, ``place``,
+            ``retreat``, ``time_scaling``, ``support``), empty if feasible.
+        pose: the failing pose in words (``"pre-grasp"``, ``"transferred guiding pose 3"``).
+        margin_rad: smallest joint margin along the motion (feasible) or at the stop [rad].
+        base_axis_m: distance of the tool from the base z axis at the failing pose [m] (NaN).
+        pick_turn_deg: symmetric turn applied to the pick pose O1' about its z [deg].
+        place_turn_deg: symmetric turn applied to the goal pose O2' about its z [deg].
+        carry_rotation_deg: rotation of the object between pick and place [deg].
+        candidates: symmetric candidates planned for this instance.
+    """
+
+    index: int
+    feasible: bool
+    reason: str = ""
+    leg: str = ""
+    pose: str = ""
+    margin_rad: float = float("nan")
+    base_axis_m: float = float("nan")
+    pick_turn_deg: float = 0.0
+    place_turn_deg: float = 0.0
+    carry_rotation_deg: float = 0.0
+    candidates: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Verdict:
+        def f(key: str, default: float = float("nan")) -> float:
+            v = d.get(key)
+            return default if v is None else float(v)
+
+        return cls(int(d["index"]), bool(d["feasible"]), str(d.get("reason", "")),
+                   str(d.get("leg", "")), str(d.get("pose", "")), f("margin_rad"),
+                   f("base_axis_m"), f("pick_turn_deg", 0.0), f("place_turn_deg", 0.0),
+                   f("carry_rotation_deg", 0.0), int(d.get("candidates", 0)))
+
+
+@dataclass(frozen=True, eq=False)
+class Checked:
+    """The chosen symmetric poses and the verdict of one instance."""
+
+    T_world_O1: Array
+    T_world_O2: Array
+    verdict: Verdict
+
+
+@dataclass(frozen=True)
+class FeasibilityOptions:
+    """Knobs of the analysis (``[stages.instances]`` keys of the same names).
+
+    Attributes:
+        symmetry: use the object's symmetry (else the poses as drawn).
+        prefer_margin_gain_rad: keep the pose as drawn unless a symmetric candidate with the
+            same carry rotation has this much more joint margin [rad].
+        rotation_tie_rad: carry rotations closer than this count as equal [rad].
+    """
+
+    symmetry: bool = True
+    prefer_margin_gain_rad: float = 0.05
+    rotation_tie_rad: float = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class Candidate:
+    pick_turn: float
+    place_turn: float
+    T_O1: Array
+    T_O2: Array
+    rotation_rad: float = field(default=0.0)
+
+
+def symmetry_turns(kind: str, object_size_m: Sequence[float]) -> tuple[tuple[float, ...],
+                                                                     tuple[float, ...]]:
+    """Turns about the object's own z that leave it unchanged: (pick turns, place turns).
+
+    Example:
+        >>> [len(t) for t in symmetry_turns("brick", (0.1016, 0.0508, 0.0508))]
+        [2, 2]
+        >>> [len(t) for t in symmetry_turns("tile", (0.302, 0.302, 0.014))]
+        [1, 4]
+    """
+    if kind == "tile":
+        l, b = float(object_size_m[0]), float(object_size_m[1])
+        square = abs(l - b) <= 1e-6 * max(l, b)
+        place = (0.0, np.pi / 2, np.pi, 3 * np.pi / 2) if square else (0.0, np.pi)
+        return (0.0,), place
+    return (0.0, np.pi), (0.0, np.pi)
+
+
+def candidates(kind: str, object_size_m: Sequence[float], T_O1: Array, T_O2: Array,
+               symmetry: bool) -> list[Candidate]:
+    """Symmetric candidates ``(O1', O2')``, the pose as drawn first."""
+    picks, places = symmetry_turns(kind, object_size_m) if symmetry else ((0.0,), (0.0,))
+    out = []
+    for a in picks:
+        for b in places:
+            o1 = T_O1 @ se3.rot_z(a) if a else np.asarray(T_O1, dtype=float)
+            o2 = T_O2 @ se3.rot_z(b) if b else np.asarray(T_O2, dtype=float)
+            out.append(Candidate(a, b, o1, o2, float(se3.angle_distance(o1, o2))))
+    return out
+
+
+def leg_pose_name(leg: str) -> str:
+    """The pose a planner leg ends at, in words."""
+    if leg == "transit":
+        return "pre-grasp"
+    if leg == "approach":
+        return "grasp"
+    if leg.startswith("guide_"):
+        return f"transferred guiding pose {leg[6:]} (carry)"
+    return {"place": "place", "retreat": "retreat", "time_scaling": "time scaling",
+            "setup": "instance poses"}.get(leg, leg)
+
+
+def _min_margin(plan: Any, lower: Array, upper: Array) -> float:
+    qs = [g.q for g in plan.legs if len(g.q)]
+    if not qs:
+        return float("-inf")
+    q = np.concatenate(qs)
+    return float(np.min(np.minimum(q - lower, upper - q)))
+
+
+def _reason(kind: str, index: int, plan: Any, margin_rad: float, eps_in: float
+            ) -> tuple[str, str, str, float, float]:
+    f = plan.failure
+    pose = leg_pose_name(f.leg)
+    T = np.asarray(f.T_base_tcp, dtype=float)
+    axis = float(np.hypot(T[0, 3], T[1, 3])) if np.all(np.isfinite(T)) else float("nan")
+    where = f"; tool {axis:.2f} m from the base axis" if np.isfinite(axis) else ""
+    joints = f" (joint(s) {list(f.joints)})" if f.joints else ""
+    text = (f"{kind} {index}: {pose} not reachable with {eps_in:g} rad joint margin: "
+            f"{f.kind}{joints}: {f.message}{where}")
+    return text, f.leg, pose, margin_rad, axis
+
+
+def check_activity(
+    panda: Any,
+    kind: str,
+    object_size_m: tuple[float, float, float],
+    T_obj_tcp: Array,
+    T_world_base: Sequence[Array],
+    T_world_O1: Sequence[Array],
+    T_world_O2: Sequence[Array],
+    guides: Callable[[Array, Array], Array],
+    plan_params: Any,
+    supports: Mapping[int, Sequence[int]] | None = None,
+    options: FeasibilityOptions = FeasibilityOptions(),
+    progress: Any = None,
+) -> list[Checked]:
+    """Verdict and symmetric choice for every instance, in build order.
+
+    Args:
+        panda: :class:`stages.common.robot.PandaModel`.
+        kind: ``"brick"`` or ``"tile"``.
+        object_size_m: (l, b, h) [m].
+        T_obj_tcp: (4, 4) the grasp the plan stage uses.
+        T_world_base, T_world_O1, T_world_O2: per instance, the base, pick and goal poses.
+        guides: ``(T_world_O1', T_world_O2') -> (M, 4, 4)`` transferred guiding poses of the
+            object (``stages.segment.transfer``; NaN poses make the instance infeasible).
+        plan_params: ``stages.plan.params.Params`` (the plan stage's parameters).
+        supports: instance -> instances it rests on (infeasible support: infeasible).
+        options: see :class:`FeasibilityOptions`.
+        progress: optional object with ``advance()``.
+
+    Returns:
+        One :class:`Checked` per instance.
+    """
+    from stages.plan.planner import PlanTask, make_leg_planner, plan_instance, ready_pose
+
+    leg_planner = make_leg_planner(panda, ORACLE_PLANNER, plan_params)
+    lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
+    eps_in = float(plan_params.rmrc.eps_in_rad)
+    q = np.asarray(plan_params.q_start if plan_params.q_start is not None
+                   else ready_pose(kind), dtype=float)
+    out: list[Checked] = []
+    feasible: dict[int, bool] = {}
+    for idx in range(len(T_world_O2)):
+        cands = candidates(kind, object_size_m, T_world_O1[idx], T_world_O2[idx],
+                           options.symmetry)
+        blocked = [s for s in (supports or {}).get(idx, ()) if not feasible.get(s, True)]
+        if blocked:
+            c = cands[0]
+            v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {blocked}, declared "
+                        "infeasible", "support", "support", candidates=0,
+                        carry_rotation_deg=float(np.degrees(c.rotation_rad)))
+            out.append(Checked(c.T_O1, c.T_O2, v))
+            feasible[idx] = False
+            if progress is not None:
+                progress.advance()
+            continue
+        rotations = sorted({round(c.rotation_rad / max(options.rotation_tie_rad, 1e-12))
+                            for c in cands})
+        tried = 0
+        first_fail: tuple[Candidate, Any, float] | None = None
+        chosen: tuple[Candidate, Any, float] | None = None
+        for r in rotations:
+            group = [c for c in cands
+                     if round(c.rotation_rad / max(options.rotation_tie_rad, 1e-12)) == r]
+            ok: list[tuple[Candidate, Any, float]] = []
+            for c in group:
+                G = guides(c.T_O1, c.T_O2)
+                task = PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2, G)
+                p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, plan_params,
+                                  timed=False)
+                tried += 1
+                m = _min_margin(p, lower, upper)
+                if p.status == "success":
+                    ok.append((c, p, m))
+                elif first_fail is None:
+                    first_fail = (c, p, m)
+            if ok:
+                best = ok[0]
+                for cand in ok[1:]:
+                    gain = options.prefer_margin_gain_rad if best[0] is cands[0] else 0.0
+                    if cand[2] > best[2] + gain:
+                        best = cand
+                chosen = best
+                break
+        if chosen is not None:
+            c, p, m = chosen
+            v = Verdict(idx, True, margin_rad=m, pick_turn_deg=float(np.degrees(c.pick_turn)),
+                        place_turn_deg=float(np.degrees(c.place_turn)),
+                        carry_rotation_deg=float(np.degrees(c.rotation_rad)), candidates=tried)
+            q = p.q_end
+        else:
+            assert first_fail is not None
+            c, p, m = first_fail
+            text, leg, pose, margin, axis = _reason(kind, idx, p, m, eps_in)
+            v = Verdict(idx, False, text, leg, pose, margin, axis,
+                        float(np.degrees(c.pick_turn)), float(np.degrees(c.place_turn)),
+                        float(np.degrees(c.rotation_rad)), tried)
+        feasible[idx] = v.feasible
+        out.append(Checked(c.T_O1, c.T_O2, v))
+        if progress is not None:
+            progress.advance()
+    return out
+
+
+def supports_of(T_world_O2: Array, size_m: Sequence[float], ijk: Array, gap_h_m: float,
+                min_overlap_m: float, tol_m: float) -> dict[int, list[int]]:
+    """Instance -> the instances (of the course below) it rests on (walls only)."""
+    from stages.instances.checks import footprint_penetration
+
+    T = np.asarray(T_world_O2, dtype=float)
+    h = float(size_m[2])
+    size = np.asarray(size_m, dtype=float)
+    out: dict[int, list[int]] = {}
+    k = np.asarray(ijk)[:, 2]
+    for a in np.flatnonzero(k > 1).tolist():
+        below = np.flatnonzero(k == k[a] - 1)
+        if not len(below):
+            continue
+        dz = (T[a, 2, 3] - h / 2) - (T[below, 2, 3] + h / 2)
+        near = below[(dz >= -tol_m) & (dz <= gap_h_m + tol_m)]
+        if not len(near):
+            continue
+        pen = footprint_penetration(np.repeat(T[[a]], len(near), axis=0),
+                                    np.tile(size, (len(near), 1)), T[near],
+                                    np.tile(size, (len(near), 1)))
+        out[a] = near[pen >= min_overlap_m].astype(int).tolist()
+    return out
+
+
+def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
+                     options: FeasibilityOptions, gap_h_m: float, support_min_overlap_m: float,
+                     support_tol_m: float, progress: Any = None) -> Any:
+    """``acts`` with the chosen symmetric poses and a verdict per instance.
+
+    Args:
+        panda: the robot model.
+        acts: :class:`stages.instances.model.ActivityInstances` (geometry checked).
+        segmentation: the recording's :class:`stages.segment.model.Segmentation`.
+        plan_params: the plan stage's ``Params``.
+        options: symmetry options.
+        gap_h_m, support_min_overlap_m, support_tol_m: "rests on" for the support rule.
+        progress: optional object with ``advance()``.
+
+    Returns:
+        A new ``ActivityInstances`` (instances re-posed, ``verdicts`` filled).
+    """
+    import dataclasses
+
+    from stages.plan.stage import grasp_for
+    from stages.segment.transfer import transfer
+
+    if not acts.instances:
+        return acts
+    size = acts.instances[0].object_size_m
+    T_obj_tcp = grasp_for(acts.kind, size, segmentation, plan_params)
+
+    def guides(T_O1: Array, T_O2: Array) -> Array:
+        try:
+            return transfer(segmentation.groups, {"O1": T_O1, "O2": T_O2}).T_world_G
+        except (KeyError, ValueError):
+            return np.full((1, 4, 4), np.nan)
+
+    insts = acts.instances
+    T_O2 = np.stack([i.T_world_O2 for i in insts])
+    supports = None
+    if acts.kind == "brick":
+        supports = supports_of(T_O2, size, np.array([[i.i, i.j, i.k] for i in insts]),
+                               gap_h_m, support_min_overlap_m, support_tol_m)
+    checked = check_activity(panda, acts.kind, size, T_obj_tcp,
+                             [i.T_world_base for i in insts], [i.T_world_O1 for i in insts],
+                             list(T_O2), guides, plan_params, supports, options, progress)
+    new = [dataclasses.replace(i, T_world_O1=c.T_world_O1, T_world_O2=c.T_world_O2)
+           for i, c in zip(insts, checked, strict=True)]
+    return dataclasses.replace(acts, instances=new, verdicts=[c.verdict for c in checked])
+
+
+def summary_lines(acts: Any) -> list[str]:
+    """The human summary printed when the stage runs: counts, then one line per refusal."""
+    n = len(acts.instances)
+    bad = acts.infeasible()
+    turned = sum(1 for v in acts.verdicts if v.pick_turn_deg or v.place_turn_deg)
+    lines = [f"{n - len(bad)} of {n} {acts.kind}s feasible before planning"
+             + (f", {turned} turned by symmetry" if turned else "")]
+    lines += [f"  infeasible: {v.reason}" for v in bad.values()]
+    return lines

@@ -1,0 +1,122 @@
+"""Feasibility before planning: verdicts from the plan stage's own planner, symmetry, skipping.
+
+A small synthetic demonstration (lift 0.12 m off the pile, come down 0.08 m onto the goal)
+keeps these tests at a few seconds; the real recordings go through the same code in
+tests/test_bench_generalization.py and the default suite.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.common import grasp, se3
+from stages.instances.feasibility import (
+    FeasibilityOptions,
+    assess_instances,
+    check_activity,
+    supports_of,
+)
+from stages.instances.model import ActivityInstances, TaskInstance
+from stages.plan.params import Params as PlanParams
+
+BRICK = (0.1016, 0.0508, 0.0508)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    from stages.common.robot import load_panda
+
+    return load_panda()
+
+
+@pytest.fixture(scope="module")
+def seg():
+    from stages.segment.model import GuidingGroup, Segmentation
+
+    groups = [GuidingGroup("O1", np.stack([np.eye(4), se3.trans(0, 0, 0.12)]), np.array([0, 5])),
+              GuidingGroup("O2", np.stack([se3.trans(0, 0, 0.08), np.eye(4)]),
+                           np.array([9, 12]))]
+    return Segmentation("rec", [], groups, [], {"O1": np.eye(4), "O2": np.eye(4)},
+                        np.zeros(0, dtype=np.int64))
+
+
+def _acts(O2s, O1=None, ks=None):
+    O1 = se3.trans(0.45, -0.30, 0.0254) if O1 is None else O1
+    ks = ks or [1] * len(O2s)
+    insts = [TaskInstance(n, n + 1, 1, ks[n], O1, T, np.eye(4), BRICK, f"pile:slot={n}")
+             for n, T in enumerate(O2s)]
+    return ActivityInstances("brick", insts, [], layout="test")
+
+
+def _assess(panda, seg, acts, symmetry=True):
+    return assess_instances(panda, acts, seg, PlanParams(), FeasibilityOptions(symmetry=symmetry),
+                            0.0, 0.01, 1e-6)
+
+
+def test_unreachable_brick_is_declared_infeasible_with_its_reason(panda, seg):
+    h = BRICK[2]
+    ok = se3.trans(0.50, 0.20, h / 2)
+    far = se3.trans(1.20, 0.20, h / 2)  # beyond the arm's reach
+    above_far = se3.trans(1.20, 0.20, 1.5 * h)
+    out = _assess(panda, seg, _acts([ok, far, above_far], ks=[1, 1, 2]))
+    v = out.verdicts
+    assert [x.feasible for x in v] == [True, False, False]
+    assert v[1].reason.startswith("brick 1: ") and "joint margin" in v[1].reason
+    assert v[1].leg and v[1].pose and v[1].candidates >= 1
+    assert v[2].leg == "support" and "[1]" in v[2].reason  # rests on the infeasible brick
+    assert set(out.infeasible()) == {1, 2}
+
+
+def test_a_180_degree_carry_is_turned_into_a_small_one(panda, seg):
+    O2 = se3.trans(0.50, 0.20, BRICK[2] / 2) @ se3.rot_z(np.pi)  # drawn turned 180 degrees
+    plain = _assess(panda, seg, _acts([O2]), symmetry=False)
+    assert plain.verdicts[0].carry_rotation_deg == pytest.approx(180.0, abs=1e-6)
+    out = _assess(panda, seg, _acts([O2]))
+    v = out.verdicts[0]
+    assert v.feasible and v.carry_rotation_deg == pytest.approx(0.0, abs=1e-6)
+    assert (v.pick_turn_deg + v.place_turn_deg) % 360 == pytest.approx(180.0)
+    # the chosen goal is the same brick: same centre, same faces up to the symmetry
+    T = out.instances[0].T_world_O2
+    assert np.allclose(T[:3, 3], O2[:3, 3]) and np.allclose(np.abs(T[:3, :3]),
+                                                            np.abs(O2[:3, :3]), atol=1e-12)
+
+
+def test_the_planner_skips_infeasible_instances_and_agrees_on_the_rest(panda, seg):
+    from stages.plan.planner import plan_activity
+    from stages.plan.stage import build_tasks
+
+    h = BRICK[2]
+    goals = [se3.trans(0.50, 0.20, h / 2), se3.trans(1.20, 0.0, h / 2),
+             se3.trans(0.50, 0.30, h / 2) @ se3.rot_z(np.pi / 2)]
+    out = _assess(panda, seg, _acts(goals))
+    assert [v.feasible for v in out.verdicts] == [True, False, True]
+    skip = {i: (v.leg, v.reason) for i, v in out.infeasible().items()}
+    T_obj_tcp = grasp.T_obj_tcp("brick", BRICK)
+    plan = plan_activity(panda, "a", "sclerp_sew", "brick", BRICK, T_obj_tcp,
+                         build_tasks(seg, out), PlanParams(), infeasible=skip)
+    assert [p.status for p in plan.instances] == ["success", "infeasible", "success"]
+    assert plan.instances[1].legs == [] and plan.instances[1].failure.kind == "infeasible"
+    assert "not attempted" in plan.instances[1].failure.message
+
+
+def test_check_activity_without_symmetry_keeps_the_poses(panda, seg):
+    from stages.segment.transfer import transfer
+
+    O1 = se3.trans(0.45, -0.30, 0.0254)
+    O2 = se3.trans(0.50, 0.20, 0.0254)
+    res = check_activity(panda, "brick", BRICK, grasp.T_obj_tcp("brick", BRICK), [np.eye(4)],
+                         [O1], [O2], lambda a, b: transfer(seg.groups, {"O1": a, "O2": b}
+                                                           ).T_world_G,
+                         PlanParams(), options=FeasibilityOptions(symmetry=False))
+    assert res[0].verdict.feasible and res[0].verdict.candidates == 1
+    assert np.array_equal(res[0].T_world_O1, O1) and np.array_equal(res[0].T_world_O2, O2)
+    assert res[0].verdict.margin_rad >= 0.0
+
+
+def test_supports_of_finds_the_bricks_below():
+    h = BRICK[2]
+    T = np.stack([se3.trans(0.0, 0, h / 2), se3.trans(0.104, 0, h / 2),
+                  se3.trans(0.052, 0, 1.5 * h), se3.trans(0.5, 0, 1.5 * h)])
+    ijk = np.array([[1, 1, 1], [2, 1, 1], [1, 1, 2], [2, 1, 2]])
+    assert supports_of(T, BRICK, ijk, 0.0, 0.01, 1e-6) == {2: [0, 1], 3: []}
