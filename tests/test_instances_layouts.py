@@ -177,10 +177,39 @@ def test_open_polyline_runs_and_corner_ownership():
     np.testing.assert_array_equal(c1[:, 0], np.arange(1, len(c1) + 1))
 
 
-def test_polyline_rejects_a_non_right_angle_corner():
-    V = np.array([[0.0, 0.0], [0.5, 0.0], [0.9, 0.4]])
+def test_polyline_rejects_a_corner_sharper_than_135_degrees():
+    V = np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.1]])
     with pytest.raises(ValueError, match="vertex 1"):
         layouts.polyline_wall(V, 0.0254, False, 1, BRICK, 0.0, 0.0, 0.0)
+
+
+def test_a_45_degree_polyline_with_3_decimal_vertices_is_accepted():
+    """A wall along +y that turns 45 degrees left, vertices typed to 3 decimals and sized so
+    course 1 holds whole bricks (4 on the first leg up to the corner clearance, 3 on the
+    second from the corner): every brick is placed, nothing overlaps, every course-2 brick
+    rests on one below, and only course 2 (where the corner changes hands) warns."""
+    from stages.instances.core import check_goals
+
+    table = {"kind": "brick", "shape": "polyline", "courses": 2, "gap_l_m": 0.002,
+             "vertices_m": [[0.3, -0.3], [0.3, 0.14], [0.089, 0.351]], "z_m": 0.0254,
+             "stretcher_offset_m": 0.0259}
+    spec = parse_layout("poly45", table, Params())
+    warnings: list[str] = []
+    g = goals_of(spec, warnings)
+    check_goals(spec, g, Params())  # level, no overlap, supported
+    assert all("course 2" in w for w in warnings)
+    yaw = np.degrees(np.arctan2(g.T_world_obj[:, 1, 0], g.T_world_obj[:, 0, 0]))
+    np.testing.assert_allclose(sorted(set(np.round(yaw, 6))), [90.0, 135.0], atol=1e-6)
+    per_run = [int(np.sum((g.ijk[:, 1] == r) & (g.ijk[:, 2] == 1))) for r in (1, 2)]
+    assert per_run == [4, 3]
+
+
+def test_a_leg_that_is_not_a_whole_number_of_bricks_warns():
+    V = np.array([[0.0, 0.0], [0.36, 0.0]])  # 3 bricks and 2 joints = 0.3088 m: 51 mm left
+    warnings: list[str] = []
+    g = layouts.polyline_wall(V, 0.0254, False, 1, BRICK, 0.002, 0.0, 0.0, warnings)
+    assert len(g.T_world_obj) == 3
+    assert len(warnings) == 1 and "run 1" in warnings[0] and "51 mm gap" in warnings[0]
 
 
 def test_ceiling_1x2_and_2x2_hand_values(cfg):

@@ -24,8 +24,8 @@ from stages.instances.params import CONFIG_FILE, BaseSpec, LayoutSpec, Params
 Array = NDArray[np.float64]
 
 
-def goals_of(spec: LayoutSpec) -> layouts.Goals:
-    """Goal poses of a parsed layout, in build order.
+def goals_of(spec: LayoutSpec, warnings: list[str] | None = None) -> layouts.Goals:
+    """Goal poses of a parsed layout, in build order (layout warnings go to ``warnings``).
 
     Raises:
         InputError: the layout's geometry is degenerate (e.g. a polyline corner that is not
@@ -49,7 +49,7 @@ def goals_of(spec: LayoutSpec) -> layouts.Goals:
         if spec.shape == "polyline":
             return layouts.polyline_wall(np.asarray(spec.vertices_m), spec.z_m, spec.closed,
                                          spec.courses, spec.object_size_m, spec.gap_l_m,
-                                         spec.gap_h_m, spec.stretcher_offset_m)
+                                         spec.gap_h_m, spec.stretcher_offset_m, warnings)
         return layouts.ceiling_grid(spec.frame, spec.n, spec.m, spec.frame_pose.T,
                                     spec.object_size_m)
     except ValueError as exc:
@@ -198,7 +198,8 @@ def build_instances(
     Raises:
         InputError: a layout problem (named layout and index) or ``auto`` without ``reach``.
     """
-    goals = goals_of(spec)
+    warnings: list[str] = []
+    goals = goals_of(spec, warnings)
     check_goals(spec, goals, params)
     T_O2 = goals.T_world_obj
     n = len(T_O2)
@@ -248,4 +249,5 @@ def build_instances(
     ]
     return ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
                              unreachable=unreachable, layout=spec.name, frame=frame,
-                             base_poses=assignment.base_poses)
+                             base_poses=assignment.base_poses,
+                             warnings=[f"{spec.where}: {w}" for w in warnings])

@@ -94,7 +94,7 @@ def to_dict(acts: ActivityInstances) -> dict[str, Any]:
         "kind": acts.kind, "layout": acts.layout, "frame": acts.frame,
         "instances": [instance_record(i, reasons.get(i.index), verdicts.get(i.index))
                       for i in acts.instances],
-        "site": list(acts.site),
+        "site": list(acts.site), "warnings": list(acts.warnings),
         "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box, dtype=float),
                           "size_m": list(b.size_m), "role": b.role} for b in acts.static_boxes],
         "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
@@ -130,7 +130,8 @@ def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInst
             unreachable=[(int(i), str(r)) for i, r in d["unreachable"]],
             layout=str(d.get("layout", "")), frame=d.get("frame"),
             base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4),
-            verdicts=verdicts, site=list(d.get("site", [])))
+            verdicts=verdicts, site=list(d.get("site", [])),
+            warnings=[str(x) for x in d.get("warnings", [])])
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, TOPIC_ALL, f"bad activity instances record: {exc!r}") from None
 

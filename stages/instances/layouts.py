@@ -251,6 +251,52 @@ def corner_wall(
     return Goals(np.stack(poses), np.asarray(ijk, dtype=np.int64))
 
 
+#: Sharpest polyline corner accepted [rad] (a turn beyond this leaves no room for bricks).
+MAX_CORNER_TURN_RAD = np.radians(135.0)
+#: A brick may overhang a run's nominal end by this much [m]: vertices typed to 3 decimals
+#: are up to 0.5 mm off, which must not drop a whole brick.
+RUN_FIT_TOL_M = 1.5e-3
+#: A run whose whole bricks leave more than this unfilled at its end gets a warning [m].
+RUN_GAP_WARN_M = 2e-3
+
+
+def _corner_geometry(turn: float, b: float, gap_l_m: float, l: float) -> tuple[float, float]:
+    """(owner extension, other run's clearance) at a corner turning by ``turn`` [rad].
+
+    The run that owns the corner (alternating by course) runs past the vertex by ``ext =
+    b/2 tan(|turn|/2)`` (its outer face reaches the corner of the two outer faces); the other
+    run starts (or ends) ``clear`` from the vertex so its first brick keeps ``gap_l_m`` from
+    the owner's corner brick (found by bisection on the footprints; a right angle gives the
+    exact ``b/2`` and ``b/2 + gap_l_m``).
+    """
+    from stages.instances.checks import footprint_penetration
+
+    a = abs(turn)
+    if abs(a - np.pi / 2) <= 1e-9:
+        return b / 2.0, b / 2.0 + gap_l_m
+    ext = b / 2.0 * np.tan(a / 2.0)
+    # the vertex at the origin, the owner (outgoing run) along +x; the incoming run arrives
+    # along d_in = (cos(-turn), sin(-turn)): its centre line is -s d_in, s > 0
+    owner = se3.trans(l / 2.0 - ext, 0.0, 0.0)
+    d_in = np.array([np.cos(-turn), np.sin(-turn)])
+    yaw_in = np.arctan2(d_in[1], d_in[0])
+    size = np.array([[l, b, 1.0]])
+
+    def pen(c: float) -> float:
+        p = -(c + l / 2.0) * d_in
+        T = se3.trans(p[0], p[1], 0.0) @ se3.rot_z(yaw_in)
+        return float(footprint_penetration(owner[None], size, T[None], size)[0])
+
+    lo, hi = 0.0, 2.0 * (l + b) + ext
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if pen(mid) > -gap_l_m:
+            lo = mid
+        else:
+            hi = mid
+    return float(ext), float(hi)
+
+
 def polyline_wall(
     vertices_m: Array,
     z0_m: float,
@@ -260,14 +306,18 @@ def polyline_wall(
     gap_l_m: float,
     gap_h_m: float,
     offset_m: float,
+    warnings: list[str] | None = None,
 ) -> Goals:
-    """A floor plan: straight runs along a 2D centre line joined by right-angle corners.
+    """A floor plan: straight runs along a 2D centre line joined by corners of any angle.
 
     Run ``r`` goes from vertex ``r`` to ``r + 1`` (closed: back to vertex 0). In course ``k``
-    the corner square (side ``b``, centred on the vertex) belongs to the outgoing run when
-    ``k`` is odd, to the incoming run when even. A run's bricks start at ``-b/2`` (it owns the
-    start corner), ``b/2 + eps_l`` (the other run does) or ``Delta(k, delta)`` (an open start),
-    and fill whole bricks up to ``L + b/2``, ``L - b/2 - eps_l`` or ``L`` (an open end).
+    the corner belongs to the outgoing run when ``k`` is odd, to the incoming run when even.
+    The owner runs ``ext`` past the vertex, the other run stops ``clear`` short of it
+    (:func:`_corner_geometry`; a right angle: ``ext = b/2``, ``clear = b/2 + eps_l``, so the
+    corner square of side ``b`` belongs to the owner); an open start begins at
+    ``Delta(k, delta)``, an open end at ``L``. Runs fill whole bricks from their start; a
+    brick may overhang the nominal end by :data:`RUN_FIT_TOL_M` (typed decimals), and a run
+    that leaves more than :data:`RUN_GAP_WARN_M` unfilled adds a warning to ``warnings``.
 
     Args:
         vertices_m: (V, 2) centre-line vertices in the world xy plane [m]; for a closed plan
@@ -279,10 +329,11 @@ def polyline_wall(
         gap_l_m: joint gap eps_l [m].
         gap_h_m: joint gap between courses eps_h [m].
         offset_m: stretcher offset at an open start on even courses [m].
+        warnings: list the "not a whole number of bricks" warnings are appended to.
 
     Returns:
         Goals; ``ijk[:, 1]`` is the 1-based run. Raises ``ValueError`` naming the vertex or run
-        for a corner that is not 90 degrees or a run too short for one brick.
+        for a corner sharper than 135 degrees or a run too short for one brick.
 
     Example:
         >>> v = np.array([[0.0, 0.0], [0.3556, 0.0], [0.3556, 0.3]])
@@ -304,32 +355,50 @@ def polyline_wall(
     yaw = np.arctan2(u[:, 1], u[:, 0])
     corner_at_start = np.array([closed or r > 0 for r in range(n_runs)])
     corner_at_end = np.array([closed or r < n_runs - 1 for r in range(n_runs)])
+    # corner r sits at the end of run r (between run r and run r + 1)
+    geom: dict[int, tuple[float, float]] = {}
     for r in range(n_runs):
         if corner_at_end[r]:
             r2 = (r + 1) % n_runs
-            turn = np.arctan2(np.sin(yaw[r2] - yaw[r]), np.cos(yaw[r2] - yaw[r]))
-            if abs(abs(turn) - np.pi / 2) > CORNER_ANGLE_TOL_RAD:
+            turn = float(np.arctan2(np.sin(yaw[r2] - yaw[r]), np.cos(yaw[r2] - yaw[r])))
+            if abs(turn) > MAX_CORNER_TURN_RAD:
                 raise ValueError(
-                    f"vertex {(r + 1) % len(V)}: corner turns {np.degrees(turn):.3f} deg; "
-                    "only right-angle corners (+-90 deg) are supported")
+                    f"vertex {(r + 1) % len(V)}: corner turns {np.degrees(turn):.1f} deg; "
+                    f"corners up to +-{np.degrees(MAX_CORNER_TURN_RAD):.0f} deg are supported")
+            if abs(turn) < 1e-9:
+                geom[r] = (0.0, gap_l_m / 2.0)  # collinear: a plain joint
+            else:
+                geom[r] = _corner_geometry(turn, b, gap_l_m, l)
     pitch = l + gap_l_m
     p_all, yaw_all, ijk = [], [], []
+    warned: set[int] = set()
     for k in range(1, courses + 1):
         odd = k % 2 == 1
         i0 = 0
         for r in range(n_runs):
             if corner_at_start[r]:
-                a = -b / 2.0 if odd else b / 2.0 + gap_l_m
+                ext, clear = geom[(r - 1) % n_runs]
+                a = -ext if odd else clear
             else:
                 a = float(delta(k, offset_m))
             if corner_at_end[r]:
-                e = L[r] - b / 2.0 - gap_l_m if odd else L[r] + b / 2.0
+                ext, clear = geom[r]
+                e = L[r] - clear if odd else L[r] + ext
             else:
                 e = L[r]
-            n = int(np.floor((e - a + gap_l_m) / pitch + FIT_EPS_M))
+            span = e - a + gap_l_m
+            n = int(np.floor((span + RUN_FIT_TOL_M) / pitch + FIT_EPS_M))
             if n < 1:
                 raise ValueError(
                     f"run {r + 1} (length {L[r]:.4f} m) holds no whole brick in course {k}")
+            left = span - n * pitch
+            if left > RUN_GAP_WARN_M and warnings is not None and r not in warned:
+                warned.add(r)
+                warnings.append(
+                    f"run {r + 1} (vertex {r} to {(r + 1) % len(V)}, {L[r]:.3f} m) is not a "
+                    f"whole number of bricks: {n} bricks leave a {left * 1000:.0f} mm gap at "
+                    f"its end in course {k} (make it {left:.3f} m shorter or "
+                    f"{pitch - left:.3f} m longer)")
             c = a + l / 2.0 + pitch * np.arange(n)
             p = starts[r][None, :] + c[:, None] * u[r][None, :]
             p_all.append(np.column_stack([p, np.full(n, z0_m + (k - 1) * (h + gap_h_m))]))

@@ -87,6 +87,7 @@ class ActivityInstances:
             (:class:`stages.instances.feasibility.Verdict`); empty when not checked.
         site: what was placed automatically (piles / stacks, base stops), as JSON-able
             records (empty when everything was fixed by hand).
+        warnings: layout warnings (e.g. a run that is not a whole number of bricks).
     """
 
     kind: str
@@ -98,6 +99,7 @@ class ActivityInstances:
     base_poses: Array = field(default_factory=lambda: np.zeros((0, 4, 4)))
     verdicts: list[Any] = field(default_factory=list)
     site: list[dict[str, Any]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     def infeasible(self) -> dict[int, Any]:
         """Instance index -> verdict of the instances declared infeasible."""

@@ -88,6 +88,8 @@ class InstancesStage(Stage):
         spec = unit.spec
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params)
+        for w in acts.warnings:
+            io.log.warning("%s: %s", spec["activity"], w)
         for idx, reason in acts.unreachable:
             io.log.warning("instance %d unreachable: %s", idx, reason)
         if params.feasibility:
