@@ -198,6 +198,9 @@ def build_instances(
     Raises:
         InputError: a layout problem (named layout and index) or ``auto`` without ``reach``.
     """
+    from stages.instances.params import layout_in_world
+
+    spec = layout_in_world(spec, base.T_world_base0)
     warnings: list[str] = []
     goals = goals_of(spec, warnings)
     check_goals(spec, goals, params)

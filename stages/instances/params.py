@@ -8,16 +8,22 @@ the offending key. pipeline.toml holds the project's layouts.
 Layout keys (lengths in metres, angles in degrees):
 
 * every layout: ``kind`` ("brick" | "tile"), ``shape``, optional ``object_size_m`` (default:
-  ``Params.brick_size_m`` / ``tile_size_m``).
+  ``Params.brick_size_m`` / ``tile_size_m``), optional ``coordinates`` ("world", the
+  default, or "base": every coordinate of the table is relative to the activity's base
+  start pose, :func:`layout_in_world`).
 * walls (``shape`` = "straight" | "arc" | "corner" | "polyline"): ``courses`` (alpha),
   ``gap_l_m``, ``gap_h_m`` (eps_l, eps_h), ``pile`` (a table, :class:`PileSpec`).
   straight / arc / corner: ``start`` = {x, y, z, yaw_deg} (B: the centre of brick (1,1,1)),
   ``bricks_per_course`` (beta). straight / arc: ``stretcher_offset_m`` (delta),
   ``rack_back_ends`` (default false, the paper's equations; true: offset courses one brick
   shorter, so no end brick overhangs the course below by delta and tips over). arc:
-  ``radius_m``, ``arc_deg`` (signed: positive turns left). corner: ``before_corner`` (c),
-  ``turn`` ("left" | "right"). polyline: ``vertices_m`` (list of [x, y]), ``closed``,
-  ``z_m`` (course-1 brick centre height), ``stretcher_offset_m`` (at open starts).
+  ``radius_m``, ``arc_deg`` (signed: positive turns left); or, as a person draws it,
+  ``centre`` = {x, y, z}, ``radius_m``, ``start_deg``, ``span_deg`` (signed) and optional
+  ``bricks_per_course`` (default: as many as fit), instead of ``start`` / ``arc_deg``. corner: ``before_corner`` (c),
+  ``turn`` ("left" | "right"). polyline: ``vertices_m`` (list of [x, y]; corners of any angle
+  up to 135 degrees, typed decimals tolerated; a run that is not a whole number of bricks
+  warns), ``closed``, ``z_m`` (course-1 brick centre height), ``stretcher_offset_m`` (at
+  open starts).
 * ceilings (``shape`` = "ceiling"): ``n``, ``m`` (cells along the frame's x and y),
   ``frame_pose`` = {x, y, z, yaw_deg} (frame origin: grid centre, flanges' bottom plane),
   optional ``frame`` = CeilingFrameSpec fields, ``stack`` (a table, :class:`TileStackSpec`).
@@ -189,6 +195,7 @@ class LayoutSpec:
     frame: ceiling.CeilingFrameSpec = field(default_factory=ceiling.CeilingFrameSpec)
     pile: PileSpec = field(default_factory=PileSpec)
     stack: TileStackSpec = field(default_factory=TileStackSpec)
+    coordinates: str = "world"
 
     @property
     def where(self) -> str:
@@ -242,13 +249,13 @@ class BaseSpec:
 
 
 # ----------------------------------------------------------------------------- parsing
-_COMMON = ("kind", "shape", "object_size_m")
+_COMMON = ("kind", "shape", "object_size_m", "coordinates")
 _WALL = ("courses", "gap_l_m", "gap_h_m", "pile")
 _KEYS = {
     "straight": _COMMON + _WALL + ("start", "bricks_per_course", "stretcher_offset_m",
                                    "rack_back_ends"),
     "arc": _COMMON + _WALL + ("start", "bricks_per_course", "stretcher_offset_m", "radius_m",
-                              "arc_deg", "rack_back_ends"),
+                              "arc_deg", "rack_back_ends", "centre", "start_deg", "span_deg"),
     "corner": _COMMON + _WALL + ("start", "bricks_per_course", "before_corner", "turn"),
     "polyline": _COMMON + _WALL + ("vertices_m", "closed", "z_m", "stretcher_offset_m"),
     "ceiling": _COMMON + ("n", "m", "frame_pose", "frame", "stack"),
@@ -332,7 +339,9 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
         raise _err(where, f"kind {kind!r} does not go with shape {shape!r}")
     default_size = params.tile_size_m if kind == "tile" else params.brick_size_m
     size = _size(table.get("object_size_m", list(default_size)), where)
-    kw: dict[str, Any] = {"name": name, "kind": kind, "shape": shape, "object_size_m": size}
+    kw: dict[str, Any] = {"name": name, "kind": kind, "shape": shape, "object_size_m": size,
+                          "coordinates": _choice(table, "coordinates", "world", ("world", "base"),
+                                              where)}
     if shape == "ceiling":
         kw["n"] = _int(table, "n", 1, where, 1)
         kw["m"] = _int(table, "m", 1, where, 1)
@@ -350,7 +359,9 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
     kw["gap_l_m"] = _num(table, "gap_l_m", 0.0, where, minimum=0.0)
     kw["gap_h_m"] = _num(table, "gap_h_m", 0.0, where, minimum=0.0)
     kw["pile"] = _pile(table.get("pile", {}), where + ".pile")
-    if shape != "polyline":
+    if shape == "arc" and "centre" in table:
+        _arc_by_centre(table, kw, size, where)
+    elif shape != "polyline":
         kw["start"] = _pose(table.get("start", {}), where + ".start")
         kw["bricks_per_course"] = _int(table, "bricks_per_course", 1, where,
                                        2 if shape in ("arc", "corner") else 1)
@@ -361,9 +372,10 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
         if not isinstance(rb, bool):
             raise _err(where, f"rack_back_ends must be true or false, got {rb!r}")
         kw["rack_back_ends"] = rb
-    if shape == "arc":
+    if shape == "arc" and "centre" not in table:
         kw["radius_m"] = _num(table, "radius_m", 0.0, where, minimum=0.0, strict=True)
         kw["arc_deg"] = _num(table, "arc_deg", 0.0, where)
+    if shape == "arc":
         if kw["arc_deg"] == 0.0 or abs(kw["arc_deg"]) >= 360.0:
             raise _err(where, f"arc_deg must be non-zero and within +-360, got {kw['arc_deg']}")
     if shape == "corner":
@@ -389,6 +401,75 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
         kw["vertices_m"] = tuple((float(p[0]), float(p[1])) for p in v)
         kw["z_m"] = _num(table, "z_m", size[2] / 2.0, where)
     return LayoutSpec(**kw)
+
+
+def _arc_by_centre(table: Mapping[str, Any], kw: dict[str, Any],
+                   size: tuple[float, float, float], where: str) -> None:
+    """An arc given as a person draws it: ``centre`` = {x, y, z}, ``radius_m``, ``start_deg``
+    (where course 1 begins, measured at the centre from the x axis), ``span_deg`` (signed:
+    positive counter-clockwise) and optionally ``bricks_per_course`` (default: as many as fit
+    with ``gap_l_m`` between the bricks' inner corners). Turned into the start pose B and
+    ``arc_deg`` of the paper's recursion."""
+    for key in ("start", "arc_deg"):
+        if key in table:
+            raise _err(where, f"give either centre / start_deg / span_deg or start / arc_deg, "
+                              f"not {key!r} with centre")
+    c = table["centre"]
+    _check_keys(c, ("x", "y", "z"), where + ".centre")
+    cx, cy = _num(c, "x", 0.0, where + ".centre"), _num(c, "y", 0.0, where + ".centre")
+    cz = _num(c, "z", size[2] / 2.0, where + ".centre")
+    r = _num(table, "radius_m", 0.0, where, minimum=0.0, strict=True)
+    if r <= size[1] / 2.0:
+        raise _err(where, f"radius_m ({r:g}) must exceed half the brick's breadth")
+    s = np.radians(_num(table, "start_deg", 0.0, where))
+    span = _num(table, "span_deg", 0.0, where)
+    if span == 0.0 or abs(span) >= 360.0:
+        raise _err(where, f"span_deg must be non-zero and within +-360, got {span:g}")
+    sign = 1.0 if span > 0 else -1.0
+    gap = _num(table, "gap_l_m", 0.0, where, minimum=0.0)
+    theta_min = 2.0 * np.arctan((size[0] / 2.0 + gap / 2.0) / (r - size[1] / 2.0))
+    fit = int(np.floor(np.radians(abs(span)) / theta_min + 1e-9)) + 1
+    if "bricks_per_course" in table:
+        n = _int(table, "bricks_per_course", 2, where, 2)
+    else:
+        n = fit
+        if n < 2:
+            raise _err(where, f"the arc ({span:g} deg at {r:g} m) holds fewer than 2 bricks")
+    kw["bricks_per_course"] = n
+    kw["radius_m"] = r
+    kw["arc_deg"] = span
+    kw["start"] = PlanarPose(float(cx + r * np.cos(s)), float(cy + r * np.sin(s)), cz,
+                             float(np.degrees(s) + sign * 90.0))
+
+
+def _compose(T: Array, p: PlanarPose) -> PlanarPose:
+    M = T @ p.T
+    return PlanarPose(float(M[0, 3]), float(M[1, 3]), float(M[2, 3]),
+                      float(np.degrees(np.arctan2(M[1, 0], M[0, 0]))))
+
+
+def layout_in_world(spec: LayoutSpec, T_world_base: Array) -> LayoutSpec:
+    """A layout drawn in the base frame (``coordinates = "base"``) expressed in the world.
+
+    Every coordinate of the table (start, centre, vertices, ceiling frame pose, and the pile
+    / stack pose when its own ``frame`` is "world") is relative to the activity's base
+    (start) pose; piles with ``frame = "base"`` are per stop anyway.
+    """
+    import dataclasses
+
+    if spec.coordinates != "base":
+        return spec
+    T = np.asarray(T_world_base, dtype=float)
+    V = tuple((float(q[0]), float(q[1])) for q in
+              (T[:2, :2] @ np.asarray(v) + T[:2, 3] for v in spec.vertices_m))
+    pile, stack = spec.pile, spec.stack
+    if pile.frame == "world":
+        pile = dataclasses.replace(pile, pose=_compose(T, pile.pose))
+    if stack.frame == "world":
+        stack = dataclasses.replace(stack, pose=_compose(T, stack.pose))
+    return dataclasses.replace(spec, start=_compose(T, spec.start), vertices_m=V,
+                               frame_pose=_compose(T, spec.frame_pose), pile=pile,
+                               stack=stack, coordinates="world")
 
 
 def _pile(table: Any, where: str) -> PileSpec:
