@@ -100,17 +100,44 @@ def _tool_targets(spec: LayoutSpec, T_world_O: Array) -> Array:
     return np.einsum("nij,jk->nik", T_world_O, grasp.T_obj_tcp(spec.kind, spec.object_size_m))
 
 
-def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, params: Params
-             ) -> tuple[Array, list[str], list[Box], Array]:
+def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, params: Params,
+             T_goal: Array | None = None, carry_dir_obj: Array | None = None,
+             site: list[dict] | None = None) -> tuple[Array, list[str], list[Box], Array]:
     """O1' per instance, source labels, the source's static boxes, and the distinct source
-    objects (for the overlap check: a magazine's coinciding tiles count once)."""
+    objects (for the overlap check: a magazine's coinciding tiles count once). Automatic
+    piles (:mod:`stages.instances.site`) are recorded in ``site``."""
     n = len(stops)
     T_O1 = np.zeros((n, 4, 4))
     labels = [""] * n
     boxes: list[Box] = []
     objects: list[Array] = []
     src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
-    if src_frame == "world":
+    pile_specs: list = []
+    if spec.kind == "brick" and spec.pile.auto and T_goal is not None:
+        import dataclasses
+
+        from stages.instances.site import place_piles
+
+        pl = spec.pile
+        try:
+            placed = place_piles(T_goal, stops, T_world_stop, spec.object_size_m, pl.rows,
+                                 pl.cols, pl.gap_l_m, pl.gap_b_m, pl.max_layers,
+                                 np.array([0.0, 1.0]) if carry_dir_obj is None
+                                 else carry_dir_obj)
+        except ValueError as exc:
+            raise InputError(CONFIG_FILE, spec.where + ".pile", str(exc)) from None
+        groups = [(p.members, p.T_world_pile) for p in placed]
+        pile_specs = [dataclasses.replace(pl, rows=p.rows, cols=p.cols) for p in placed]
+        if site is not None:
+            for g, p in enumerate(placed):
+                T = p.T_world_pile
+                site.append({"what": "pile", "id": f"pile{g}", "stop": int(p.stop),
+                             "x": round(float(T[0, 3]), 4), "y": round(float(T[1, 3]), 4),
+                             "yaw_deg": round(float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))), 2),
+                             "bricks": len(p.members), "rows": p.rows, "cols": p.cols,
+                             "layers": int(-(-len(p.members) // (p.rows * p.cols))),
+                             "carry_axis_clear_m": round(p.axis_clear_m, 4), "rule": p.rule})
+    elif src_frame == "world":
         groups = [(np.arange(n), spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T)]
     else:
         local = spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T
@@ -119,9 +146,10 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
     for g, (idx, T_world_src) in enumerate(groups):
         name = f"pile{g}" if spec.kind == "brick" else f"stack{g}"
         if spec.kind == "brick":
-            T_src_obj, lab = sources.pile_poses(spec.pile, len(idx), spec.object_size_m)
+            pile = pile_specs[g] if pile_specs else spec.pile
+            T_src_obj, lab = sources.pile_poses(pile, len(idx), spec.object_size_m)
             T = np.einsum("ij,njk->nik", T_world_src, T_src_obj)
-            boxes += sources.pile_pallet(spec.pile, T_world_src, spec.object_size_m,
+            boxes += sources.pile_pallet(pile, T_world_src, spec.object_size_m,
                                          f"{name}_pallet", params.plinth_min_height_m)
             objects += list(T)
         else:
@@ -182,6 +210,7 @@ def build_instances(
     base: BaseSpec,
     params: Params,
     reach: base_policies.ReachFn | None = None,
+    carry_dir_obj: Array | None = None,
 ) -> ActivityInstances:
     """All task instances of an activity, checked.
 
@@ -191,6 +220,8 @@ def build_instances(
         params: stage parameters.
         reach: reachability function (required for ``base.policy == "auto"``, see
             :func:`stages.instances.base.panda_reach`).
+        carry_dir_obj: (2,) the demonstration's carry direction in the pile object's frame
+            (automatic piles face it at the wall; default +y, the bundled demonstrations').
 
     Returns:
         The instances in build order with their base poses, sources and the static scene.
@@ -207,6 +238,8 @@ def build_instances(
     T_O2 = goals.T_world_obj
     n = len(T_O2)
     src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
+    if spec.kind == "brick" and spec.pile.auto:
+        src_frame = "auto"
     if base.policy == "fixed":
         assignment = base_policies.fixed_bases(base, n)
     elif base.policy == "every_k":
@@ -223,10 +256,12 @@ def build_instances(
         else:
             per = [[targets[i]] for i in range(n)]
         assignment = base_policies.auto_bases(base, per, reach)
+    site: list[dict] = []
     T_O1, labels, src_boxes, src_objects = _sources(spec, assignment.stop,
-                                                    assignment.base_poses, params)
+                                                    assignment.base_poses, params, T_O2,
+                                                    carry_dir_obj, site)
     unreachable = list(assignment.unreachable)
-    if reach is not None and base.policy == "auto" and src_frame == "base":
+    if reach is not None and base.policy == "auto" and src_frame != "world":
         local = _tool_targets(spec, se3.inv(assignment.T_world_base) @ T_O1)
         for i in range(n):
             r = reach(local[i])
@@ -253,4 +288,4 @@ def build_instances(
     return ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
                              unreachable=unreachable, layout=spec.name, frame=frame,
                              base_poses=assignment.base_poses,
-                             warnings=[f"{spec.where}: {w}" for w in warnings])
+                             warnings=[f"{spec.where}: {w}" for w in warnings], site=site)

@@ -20,9 +20,9 @@ Layout keys (lengths in metres, angles in degrees):
   ``radius_m``, ``arc_deg`` (signed: positive turns left); or, as a person draws it,
   ``centre`` = {x, y, z}, ``radius_m``, ``start_deg``, ``span_deg`` (signed) and optional
   ``bricks_per_course`` (default: as many as fit), instead of ``start`` / ``arc_deg``. corner: ``before_corner`` (c),
-  ``turn`` ("left" | "right"). polyline: ``vertices_m`` (list of [x, y]; corners of any angle
-  up to 135 degrees, typed decimals tolerated; a run that is not a whole number of bricks
-  warns), ``closed``, ``z_m`` (course-1 brick centre height), ``stretcher_offset_m`` (at
+  ``turn`` ("left" | "right"). polyline: ``vertices_m`` (list of [x, y]; corners of
+  any angle up to 135 degrees, typed decimals tolerated; a run that is not a whole number
+  of bricks warns), ``closed``, ``z_m`` (course-1 brick centre height), ``stretcher_offset_m`` (at
   open starts).
 * ceilings (``shape`` = "ceiling"): ``n``, ``m`` (cells along the frame's x and y),
   ``frame_pose`` = {x, y, z, yaw_deg} (frame origin: grid centre, flanges' bottom plane),
@@ -129,6 +129,10 @@ class PileSpec:
         rows, cols: bricks per layer along the pile's x and y.
         gap_l_m, gap_b_m: gaps between bricks in the pile [m].
         frame: "world" or "base".
+        auto: place the piles automatically (:mod:`stages.instances.site`: one per base
+            stop, more when a stop needs more than ``max_layers`` layers); ``pile = "auto"``
+            is short for ``{ auto = true }``. ``pose`` and ``frame`` are then ignored.
+        max_layers: most layers an automatic pile may have.
     """
 
     pose: PlanarPose = field(default_factory=lambda: PlanarPose(0.35, -0.40, 0.0254, 0.0))
@@ -137,6 +141,8 @@ class PileSpec:
     gap_l_m: float = 0.02
     gap_b_m: float = 0.04
     frame: str = "world"
+    auto: bool = False
+    max_layers: int = 4
 
 
 @dataclass(frozen=True)
@@ -473,10 +479,16 @@ def layout_in_world(spec: LayoutSpec, T_world_base: Array) -> LayoutSpec:
 
 
 def _pile(table: Any, where: str) -> PileSpec:
+    if table == "auto":
+        table = {"auto": True}
     allowed = tuple(f.name for f in fields(PileSpec))
     _check_keys(table, allowed, where)
     d = PileSpec()
+    auto = table.get("auto", False)
+    if not isinstance(auto, bool):
+        raise _err(where, f"auto must be true or false, got {auto!r}")
     return PileSpec(
+        auto=auto, max_layers=_int(table, "max_layers", d.max_layers, where, 1),
         pose=_pose(table["pose"], where + ".pose") if "pose" in table else d.pose,
         rows=_int(table, "rows", d.rows, where, 1),
         cols=_int(table, "cols", d.cols, where, 1),

@@ -18,8 +18,19 @@ from stages.instances.params import Params, parse_base, parse_layout
 OUT_DIR = "outputs/instances"
 
 
+def carry_direction(segmentation: Any) -> Any:
+    """The demonstrated carry direction in the pick object's frame: O2 seen from O1 (xy)."""
+    import numpy as np
+
+    from stages.common import se3
+
+    T = segmentation.T_world_objects
+    return (se3.inv(np.asarray(T["O1"])) @ np.asarray(T["O2"]))[:2, 3]
+
+
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
-                      base: Mapping[str, Any] | None, params: Params) -> Any:
+                      base: Mapping[str, Any] | None, params: Params,
+                      carry_dir_obj: Any = None) -> Any:
     """Parse the tables and build the activity's instances (the robot is loaded for ``auto``)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
@@ -31,18 +42,16 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
         from stages.common.robot import load_panda
 
         reach = panda_reach(load_panda(), params.joint_margin_rad, params.ik_restarts)
-    return build_instances(spec, base_spec, params, reach)
+    return build_instances(spec, base_spec, params, reach, carry_dir_obj)
 
 
-def _assess(acts: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
+def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
     """Run the feasibility analysis (:mod:`stages.instances.feasibility`) on ``acts``."""
     from pipeline.config import build_params
     from stages.common.robot import load_panda
     from stages.instances.feasibility import FeasibilityOptions, assess_instances
     from stages.plan.params import Params as PlanParams
-    from stages.segment.io import read_segmentation
 
-    seg = read_segmentation(io.dep(io.unit.deps[0]))
     plan_params = build_params(PlanParams, spec.get("plan_params") or {}, "[stages.plan]")
     options = FeasibilityOptions(symmetry=params.symmetry,
                                  prefer_margin_gain_rad=params.symmetry_margin_gain_rad)
@@ -86,14 +95,22 @@ class InstancesStage(Stage):
         from stages.instances.io import log_rerun, write_instances_mcap
 
         spec = unit.spec
+        seg = None
+        if params.feasibility:
+            from stages.segment.io import read_segmentation
+
+            seg = read_segmentation(io.dep(unit.deps[0]))
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
-                                 spec["base"], params)
+                                 spec["base"], params,
+                                 None if seg is None else carry_direction(seg))
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
+        for rec in acts.site:
+            io.log.info("%s: placed automatically: %s", spec["activity"], rec)
         for idx, reason in acts.unreachable:
             io.log.warning("instance %d unreachable: %s", idx, reason)
         if params.feasibility:
-            acts = _assess(acts, spec, params, io)
+            acts = _assess(acts, seg, spec, params, io)
             for line in summary_lines(acts):
                 (io.log.warning if line.startswith("  ") else io.log.info)(
                     "%s: %s", spec["activity"], line.strip())

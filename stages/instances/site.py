@@ -1,0 +1,211 @@
+"""Automatic site layout: where the piles go when the user does not fix them (pure core).
+
+A layout with ``pile = "auto"`` (or ``pile = { auto = true, ... }``) gets one pile per base
+stop, more when a stop serves more bricks than ``rows x cols x max_layers`` (piles never grow
+past ``max_layers``). Each pile's pose is chosen among candidates on rings around its stop
+(radii :data:`RING_RADII_M`, every :data:`RING_STEP_DEG` degrees) by the rules the
+hand-placed layouts follow (pipeline.toml, "Workspace"), all checked, none assumed:
+
+* the pile is turned so the demonstration's carry direction (the demonstrated O2 seen from
+  O1, in O1's frame) points from the pile at the centroid of the goals it serves;
+* its footprint keeps ``clear_m`` from every goal brick (the wall's footprint), from every
+  other pile and from the robot's own footprint (:data:`BASE_CLEAR_M` around the base axis);
+* every carry line (pile centre to goal centre, in the plane) keeps at least
+  ``axis_clear_m`` from the base axis (closer, the elbow folds to its limit: measured with
+  the former layout 1) and passes no other pile closer than ``clear_m``;
+* among the candidates that pass, the one that keeps farthest from the rays base -> goal
+  the arm reaches along (up to :data:`ARM_CLEAR_M` beyond its own radius; the hand-placed
+  piles stand beside the robot, not between it and the wall), then with the largest
+  smallest carry-line distance to the base axis (capped at :data:`AXIS_ENOUGH_M`, beyond
+  which it does not help), then the smaller carry rotation, then the ring nearest
+  :data:`PREFERRED_RADIUS_M` wins.
+
+Whether the robot can then carry each brick is decided, like for hand-placed piles, by the
+feasibility analysis (:mod:`stages.instances.feasibility`). The choice is recorded
+(``ActivityInstances.site``), drawn in Rerun and listed in the report.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import se3
+
+Array = NDArray[np.float64]
+
+RING_RADII_M = (0.33, 0.40, 0.47, 0.54, 0.61, 0.68)
+RING_STEP_DEG = 10.0
+PREFERRED_RADIUS_M = 0.47
+BASE_CLEAR_M = 0.22
+AXIS_ENOUGH_M = 0.32
+#: Wanted clearance of the pile's edge from the rays base -> goal the arm reaches along [m].
+ARM_CLEAR_M = 0.10
+
+
+@dataclass(frozen=True, eq=False)
+class PilePlacement:
+    """One automatically placed pile.
+
+    Attributes:
+        stop: base stop it serves.
+        members: instance indices it holds, in pick order.
+        T_world_pile: (4, 4) pile origin (bottom layer centre height).
+        axis_clear_m: smallest distance of its carry lines from the base axis [m].
+        rule: which rules held ("all" or the relaxed one).
+        rows, cols: its layer pattern (narrower than asked where the asked one found no
+            place).
+    """
+
+    stop: int
+    members: NDArray[np.int64]
+    T_world_pile: Array
+    axis_clear_m: float
+    rule: str
+    rows: int = 2
+    cols: int = 3
+
+
+def _seg_dist(p: Array, a: Array, b: Array) -> Array:
+    """Distance of point ``p`` (2,) from segments ``a[i] -> b[i]`` (n, 2)."""
+    d = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", p - a, d) / L2, 0.0, 1.0)
+    return np.linalg.norm(a + t[:, None] * d - p, axis=1)
+
+
+def _rect_clearance(c: Array, yaw: float, half: Array, pts: Array) -> Array:
+    """Distance of points (n, 2) from a rectangle (centre, yaw, half extents); 0 inside."""
+    R = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+    q = np.abs((pts - c) @ R.T) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1)
+
+
+def place_piles(
+    T_world_goal: Array,
+    stop: NDArray[np.int64],
+    base_poses: Array,
+    size_m: tuple[float, float, float],
+    rows: int,
+    cols: int,
+    gap_l_m: float,
+    gap_b_m: float,
+    max_layers: int,
+    carry_dir_obj: Array,
+    clear_m: float = 0.08,
+    axis_clear_m: float = 0.22,
+) -> list[PilePlacement]:
+    """Piles for every base stop (see the module docstring).
+
+    Args:
+        T_world_goal: (N, 4, 4) goal poses, in build order.
+        stop: (N,) base stop of each instance.
+        base_poses: (S, 4, 4) the stops.
+        size_m: brick (l, b, h) [m].
+        rows, cols, gap_l_m, gap_b_m: the pile's layer pattern.
+        max_layers: most layers a pile may have.
+        carry_dir_obj: (2,) the demonstrated carry direction in the pile object's frame.
+        clear_m: footprint clearance to goals, other piles and carry lines [m].
+        axis_clear_m: carry lines keep this from the base axis [m].
+
+    Returns:
+        The piles in the order of their first instance. Where no candidate fits the asked
+        ``rows x cols`` pattern, narrower patterns (1 x cols, 1 x 2, 1 x 1: more piles of
+        fewer bricks) are tried for the whole site.
+
+    Raises:
+        ValueError: no pattern finds a place for every pile.
+    """
+    patterns = [(rows, cols)] + [p for p in ((1, cols), (1, 2), (1, 1)) if p != (rows, cols)
+                                 and p[0] * p[1] < rows * cols]
+    last: ValueError | None = None
+    for pr, pc in patterns:
+        try:
+            return _place(T_world_goal, stop, base_poses, size_m, pr, pc, gap_l_m, gap_b_m,
+                          max_layers, carry_dir_obj, clear_m, axis_clear_m)
+        except ValueError as exc:
+            last = exc
+    assert last is not None
+    raise last
+
+
+def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
+           size_m: tuple[float, float, float], rows: int, cols: int, gap_l_m: float,
+           gap_b_m: float, max_layers: int, carry_dir_obj: Array, clear_m: float,
+           axis_clear_m: float) -> list[PilePlacement]:
+    l, b, h = size_m
+    goals = np.asarray(T_world_goal, dtype=float)
+    g_xy = goals[:, :2, 3]
+    # goal footprints as sample points (corners and centre) for the clearance test
+    corners = np.array([[sx * l / 2, sy * b / 2, 0.0, 1.0] for sx in (-1, 0, 1)
+                        for sy in (-1, 0, 1)])
+    g_pts = np.einsum("nij,kj->nki", goals, corners)[:, :, :2].reshape(-1, 2)
+    half = np.array([(rows * (l + gap_l_m) - gap_l_m) / 2, (cols * (b + gap_b_m) - gap_b_m) / 2])
+    radius = float(np.linalg.norm(half))
+    cap = rows * cols * max_layers
+    d = np.asarray(carry_dir_obj, dtype=float)[:2]
+    d_yaw = float(np.arctan2(d[1], d[0])) if np.linalg.norm(d) > 1e-9 else np.pi / 2
+    placed: list[PilePlacement] = []
+    chunks: list[tuple[int, NDArray[np.int64]]] = []
+    for s in range(len(base_poses)):
+        idx = np.flatnonzero(stop == s)
+        for c in range(0, len(idx), cap):
+            chunks.append((s, idx[c:c + cap]))
+    chunks.sort(key=lambda sc: int(sc[1][0]))
+    for s, idx in chunks:
+        B = np.asarray(base_poses[s], dtype=float)
+        base_xy = B[:2, 3]
+        base_yaw = float(np.arctan2(B[1, 0], B[0, 0]))
+        centroid = g_xy[idx].mean(axis=0)
+        best: tuple[tuple[float, ...], Array, float, str] | None = None
+        for r in RING_RADII_M:
+            for a in np.radians(np.arange(-180.0, 180.0, RING_STEP_DEG)):
+                p = base_xy + r * np.array([np.cos(base_yaw + a), np.sin(base_yaw + a)])
+                to_c = centroid - p
+                yaw = float(np.arctan2(to_c[1], to_c[0])) - d_yaw
+                ok = True
+                # footprint clear of the wall, the other piles and the robot
+                if np.min(_rect_clearance(p, yaw, half, g_pts)) < clear_m:
+                    ok = False
+                if ok and np.min(_rect_clearance(p, yaw, half, base_xy[None])) < BASE_CLEAR_M:
+                    ok = False
+                if ok and any(np.linalg.norm(p - q.T_world_pile[:2, 3]) < 2 * radius + clear_m
+                              for q in placed):
+                    ok = False
+                if not ok:
+                    continue
+                axis = float(np.min(_seg_dist(base_xy, np.repeat(p[None], len(idx), 0),
+                                              g_xy[idx])))
+                rule = "all"
+                # carry lines of this pile and of the piles placed before keep off the piles
+                crosses = any(np.min(_seg_dist(q.T_world_pile[:2, 3],
+                                               np.repeat(p[None], len(idx), 0), g_xy[idx]))
+                              < radius + clear_m for q in placed)
+                crosses |= any(np.min(_seg_dist(p, np.repeat(q.T_world_pile[:2, 3][None],
+                                                             len(q.members), 0),
+                                                g_xy[q.members])) < radius + clear_m
+                               for q in placed)
+                if crosses:
+                    rule = "carry line near another pile"
+                if axis < axis_clear_m:
+                    rule = f"carry line {axis:.2f} m from the base axis"
+                # the arm reaches its goals over the rays base -> goal: keep the pile from
+                # under them (soft: an arc around the robot leaves no such place)
+                arm = float(np.min(_seg_dist(p, np.repeat(base_xy[None], len(idx), 0),
+                                             g_xy[idx])))
+                gy = np.arctan2(goals[idx, 1, 0], goals[idx, 0, 0])
+                turn = np.abs(np.angle(np.exp(2j * (gy - yaw)))) / 2  # modulo the 180 symmetry
+                key = (float(rule == "all"), min(arm, radius + ARM_CLEAR_M),
+                       min(axis, AXIS_ENOUGH_M), -float(turn.mean()),
+                       -abs(r - PREFERRED_RADIUS_M))
+                if best is None or key > best[0]:
+                    T = se3.trans(p[0], p[1], h / 2.0) @ se3.rot_z(yaw)
+                    best = (key, T, axis, rule)
+        if best is None:
+            raise ValueError(f"no place for a pile at base stop {s}: every candidate "
+                             f"within {RING_RADII_M[-1]:g} m overlaps the wall or the robot")
+        placed.append(PilePlacement(s, idx.astype(np.int64), best[1], best[2], best[3], rows,
+                                    cols))
+    return placed
