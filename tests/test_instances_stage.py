@@ -26,6 +26,9 @@ from stages.instances.params import Params
 from stages.instances.stage import InstancesStage
 
 CONFIG = Path(__file__).resolve().parent / "data" / "instances_reference_layouts.toml"
+#: These tests check the geometry shell; the feasibility analysis (which reads the
+#: recording's segmentation) is tested in tests/test_instances_feasibility.py.
+GEOMETRY = Params(feasibility=False)
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +47,7 @@ def _run(tmp_path, project, unit):
     tmp_outs = {rel: tmp_path / "tmp" / Path(rel).name for rel in unit.outs}
     io = UnitIO(project, unit, {"stage": "instances", "unit": unit.unit_id}, tmp_outs,
                 logging.getLogger("test"))
-    return stage.run(unit, Params(), io), tmp_outs
+    return stage.run(unit, GEOMETRY, io), tmp_outs
 
 
 def test_units_one_per_activity(tmp_path, cfg):
@@ -52,7 +55,7 @@ def test_units_one_per_activity(tmp_path, cfg):
              "planners": ["sclerp"]},
             {"name": "ceil_p1_d1", "recording": "tile_demo_1", "layout": "ceiling_1x2_p1",
              "base": {"policy": "fixed", "x": 0.0}, "planners": ["sclerp"]}]
-    units = InstancesStage().units(_project(tmp_path, cfg, acts), Params())
+    units = InstancesStage().units(_project(tmp_path, cfg, acts), GEOMETRY)
     assert [u.unit_id for u in units] == ["wall_l1_d1", "ceil_p1_d1"]
     assert units[0].outs == ("outputs/instances/wall_l1_d1.mcap",
                              "outputs/instances/wall_l1_d1.rrd")
@@ -68,7 +71,7 @@ def test_long_wall_mcap_round_trip_and_rrd(tmp_path, cfg):
            "base": {"policy": "every_k", "k": 3, "x": 0.0, "y": -0.4662,
                     "line_yaw_deg": 90.0, "step_m": 0.3108}, "planners": ["sclerp"]}
     project = _project(tmp_path, cfg, [act])
-    unit = InstancesStage().units(project, Params())[0]
+    unit = InstancesStage().units(project, GEOMETRY)[0]
     summary, outs = _run(tmp_path, project, unit)
     assert summary == {"kind": "brick", "instances": 36, "unreachable": 0, "base_stops": 4,
                        "static_boxes": 0}
@@ -116,7 +119,7 @@ def test_ceiling_frame_is_in_the_artifact(tmp_path, cfg):
     act = {"name": "ceil", "recording": "tile_demo_1", "layout": "ceiling_1x2_p1",
            "planners": ["sclerp"]}
     project = _project(tmp_path, cfg, [act])
-    unit = InstancesStage().units(project, Params())[0]
+    unit = InstancesStage().units(project, GEOMETRY)[0]
     summary, outs = _run(tmp_path, project, unit)
     got = read_instances(outs["outputs/instances/ceil.mcap"])
     assert got.kind == "tile" and len(got.instances) == 2
@@ -133,7 +136,7 @@ def test_bad_layout_raises_before_writing(tmp_path, cfg):
     project = Project(root=tmp_path, config={"layouts": {"broken": table}}, suite="default",
                       activities=({"name": "b", "recording": "r", "layout": "broken",
                                    "planners": ["x"]},))
-    unit = InstancesStage().units(project, Params())[0]
+    unit = InstancesStage().units(project, GEOMETRY)[0]
     with pytest.raises(InputError, match=r"\[layouts.broken\] brick \d+ \(i=\d, j=1, k=2\)"):
         _run(tmp_path, project, unit)
     assert not any((tmp_path / "tmp").iterdir())
@@ -156,8 +159,10 @@ def _instances_tables(text: str) -> str:
 def test_the_runner_runs_the_stage_and_then_finds_it_fresh(tmp_path, monkeypatch):
     from pipeline import runner
 
-    monkeypatch.setenv("PIPELINE_STAGES", "stages.instances.stage:InstancesStage")
-    toml = _instances_tables(CONFIG.read_text()) + """
+    monkeypatch.setenv("PIPELINE_STAGES", "stages.ingest.stage:IngestStage,"
+                       "stages.segment.stage:SegmentStage,stages.instances.stage:InstancesStage")
+    toml = _instances_tables(CONFIG.read_text()).replace(
+        "[stages.instances]\n", "[stages.instances]\nfeasibility = false\n") + """
 [[suites.default.activities]]
 name = "wall_l3_d1"
 recording = "brick_demo_1"
