@@ -221,6 +221,21 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         reasons = dict(acts.unreachable)
         for idx, v in acts.infeasible().items():
             reasons.setdefault(idx, v.reason)
+        bad = acts.infeasible()
+        if bad:  # every goal declared infeasible, in red, with its reason as the label
+            idx = sorted(bad)
+            rec.log("world/instances/infeasible", rr.Boxes3D(
+                centers=T_O2[idx, :3, 3], half_sizes=size[idx] / 2.0 + 0.002,
+                quaternions=[rr.Quaternion(xyzw=v)
+                             for v in se3.quat_xyzw_from_R(T_O2[idx, :3, :3])],
+                colors=[(255, 0, 0)], labels=[bad[i].reason for i in idx]), static=True)
+        if acts.site:  # what was placed automatically (piles / stacks)
+            rec.log("world/instances/site", rr.Points3D(
+                [[r.get("x", 0.0), r.get("y", 0.0), 0.0] for r in acts.site], radii=0.03,
+                colors=[(255, 200, 0)],
+                labels=[f"{r.get('id')} (auto): {r.get('bricks')} bricks, {r.get('layers')} "
+                        f"layers, carry {r.get('carry_axis_clear_m')} m off the base axis"
+                        for r in acts.site]), static=True)
         rec.log("world/instances/base_stops", rr.Points3D(
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
             labels=[f"stop {s}" for s in range(len(acts.base_poses))]), static=True)

@@ -19,11 +19,12 @@ Layout keys (lengths in metres, angles in degrees):
   shorter, so no end brick overhangs the course below by delta and tips over). arc:
   ``radius_m``, ``arc_deg`` (signed: positive turns left); or, as a person draws it,
   ``centre`` = {x, y, z}, ``radius_m``, ``start_deg``, ``span_deg`` (signed) and optional
-  ``bricks_per_course`` (default: as many as fit), instead of ``start`` / ``arc_deg``. corner: ``before_corner`` (c),
-  ``turn`` ("left" | "right"). polyline: ``vertices_m`` (list of [x, y]; corners of
-  any angle up to 135 degrees, typed decimals tolerated; a run that is not a whole number
-  of bricks warns), ``closed``, ``z_m`` (course-1 brick centre height), ``stretcher_offset_m`` (at
-  open starts).
+  ``bricks_per_course`` (default: as many as fit), instead of ``start`` / ``arc_deg``.
+  corner: ``before_corner`` (c), ``turn`` ("left" | "right"). polyline: ``vertices_m``
+  (list of [x, y]; corners of any angle up to 135 degrees, typed decimals tolerated; a run
+  that is not a whole number of bricks warns), ``closed``, ``z_m`` (course-1 brick centre
+  height), ``stretcher_offset_m`` (at open starts). ``pile = "auto"`` places the piles
+  (:mod:`stages.instances.site`).
 * ceilings (``shape`` = "ceiling"): ``n``, ``m`` (cells along the frame's x and y),
   ``frame_pose`` = {x, y, z, yaw_deg} (frame origin: grid centre, flanges' bottom plane),
   optional ``frame`` = CeilingFrameSpec fields, ``stack`` (a table, :class:`TileStackSpec`).
