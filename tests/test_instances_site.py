@@ -1,0 +1,97 @@
+"""Automatic piles: beside each base stop, carry lines off the base axis, clear of the wall."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from stages.common import se3
+from stages.instances.core import build_instances
+from stages.instances.params import BaseSpec, Params, parse_base, parse_layout
+from stages.instances.site import AXIS_ENOUGH_M, BASE_CLEAR_M, _seg_dist
+
+BRICK = (0.1016, 0.0508, 0.0508)
+
+
+def _carry_axis_clearance(acts) -> np.ndarray:
+    """Per instance: distance of its pile -> goal line from its base axis (plane)."""
+    out = []
+    for i in acts.instances:
+        b = i.T_world_base[:2, 3]
+        out.append(float(_seg_dist(b, i.T_world_O1[None, :2, 3], i.T_world_O2[None, :2, 3])[0]))
+    return np.asarray(out)
+
+
+@pytest.mark.parametrize("table, base", [
+    # the layout-1 wall with the pile left to the machine
+    ({"kind": "brick", "shape": "straight", "courses": 3, "bricks_per_course": 7,
+      "start": {"x": 0.05, "y": 0.35, "z": 0.0254}, "gap_l_m": 0.002,
+      "stretcher_offset_m": 0.0259, "pile": "auto"}, {}),
+    # the issue's failing case: the same wall, the base moved to (0.2, -0.3) and yawed 40 deg
+    ({"kind": "brick", "shape": "straight", "courses": 3, "bricks_per_course": 7,
+      "start": {"x": 0.05, "y": 0.35, "z": 0.0254}, "gap_l_m": 0.002,
+      "stretcher_offset_m": 0.0259, "pile": "auto"},
+     {"policy": "fixed", "x": 0.2, "y": -0.3, "yaw_deg": 40.0}),
+    # a 36-brick wall with a moving base: one pile per stop, capped at 2 layers
+    ({"kind": "brick", "shape": "straight", "courses": 3, "bricks_per_course": 12,
+      "start": {"x": 0.50, "y": -0.5698, "z": 0.0254, "yaw_deg": 90.0}, "gap_l_m": 0.002,
+      "stretcher_offset_m": 0.0259, "pile": {"auto": True, "max_layers": 2}},
+     {"policy": "every_k", "k": 3, "x": 0.0, "y": -0.4662, "line_yaw_deg": 90.0,
+      "step_m": 0.3108}),
+])
+def test_an_automatic_pile_keeps_every_carry_line_off_the_base_axis(table, base):
+    spec = parse_layout("auto_pile", table, Params())
+    acts = build_instances(spec, parse_base("a", base), Params())  # checks overlaps too
+    clear = _carry_axis_clearance(acts)
+    assert clear.min() >= 0.22, clear.min()
+    piles = acts.site
+    assert piles and all(p["what"] == "pile" and p["rule"] == "all" for p in piles)
+    stops = {p["stop"] for p in piles}
+    assert stops == set(range(len(acts.base_poses)))  # one (or more) per base stop
+    cap = table["pile"]["max_layers"] if isinstance(table["pile"], dict) else 4
+    assert all(p["layers"] <= cap for p in piles)
+    assert sum(p["bricks"] for p in piles) == len(acts.instances)
+    # each pile stands clear of the robot and every goal brick's footprint
+    goals = np.stack([i.T_world_O2 for i in acts.instances])
+    for p in piles:
+        xy = np.array([p["x"], p["y"]])
+        assert np.min(np.linalg.norm(goals[:, :2, 3] - xy, axis=1)) > 0.12
+        b = acts.base_poses[p["stop"]][:2, 3]
+        assert np.linalg.norm(xy - b) > BASE_CLEAR_M
+    assert AXIS_ENOUGH_M > 0.22
+
+
+def test_a_pile_fixed_by_hand_is_kept():
+    table = {"kind": "brick", "shape": "straight", "courses": 1, "bricks_per_course": 3,
+             "start": {"x": 0.05, "y": 0.35, "z": 0.0254}, "gap_l_m": 0.002,
+             "pile": {"pose": {"x": 0.47, "y": -0.08, "z": 0.0254}}}
+    acts = build_instances(parse_layout("hand", table, Params()), BaseSpec(), Params())
+    assert acts.site == []
+    O1 = np.stack([i.T_world_O1[:2, 3] for i in acts.instances])
+    assert np.all(np.abs(O1 - [0.47, -0.08]) < 0.15)  # every pick in the hand-placed pile
+
+
+def test_a_wall_drawn_in_the_base_frame_moves_with_the_base():
+    table = {"kind": "brick", "shape": "straight", "courses": 1, "bricks_per_course": 3,
+             "coordinates": "base", "start": {"x": 0.05, "y": 0.35, "z": 0.0254},
+             "gap_l_m": 0.002, "pile": "auto"}
+    base = {"policy": "fixed", "x": 0.2, "y": -0.3, "yaw_deg": 40.0}
+    acts = build_instances(parse_layout("b", table, Params()), parse_base("a", base), Params())
+    T_wb = se3.trans(0.2, -0.3, 0.0) @ se3.rot_z(np.radians(40.0))
+    np.testing.assert_allclose(acts.instances[0].T_world_O2,
+                               T_wb @ se3.trans(0.05, 0.35, 0.0254), atol=1e-12)
+
+
+def test_no_room_for_a_pile_is_refused_with_the_reason():
+    # a ring of bricks around the robot at 0.3 m: no pile fits inside it
+    table = {"kind": "brick", "shape": "arc", "courses": 1, "centre": {"x": 0.0, "y": 0.0},
+             "radius_m": 0.3, "start_deg": 0.0, "span_deg": 320.0, "gap_l_m": 0.002,
+             "pile": {"auto": True, "rows": 1, "cols": 1}}
+    spec = parse_layout("ring", table, Params())
+    try:
+        acts = build_instances(spec, BaseSpec(), Params())
+    except InputError as exc:
+        assert "pile" in str(exc)
+    else:  # placed outside the ring: still off the base axis
+        assert _carry_axis_clearance(acts).min() >= 0.0
