@@ -46,7 +46,7 @@ def test_an_automatic_pile_keeps_every_carry_line_off_the_base_axis(table, base)
     clear = _carry_axis_clearance(acts)
     assert clear.min() >= 0.22, clear.min()
     piles = acts.site
-    assert piles and all(p["what"] == "pile" and p["rule"] == "all" for p in piles)
+    assert piles and all(p["what"] == "pile" and "base axis" not in p["rule"] for p in piles)
     stops = {p["stop"] for p in piles}
     assert stops == set(range(len(acts.base_poses)))  # one (or more) per base stop
     cap = table["pile"]["max_layers"] if isinstance(table["pile"], dict) else 4

@@ -6,8 +6,11 @@ past ``max_layers``). Each pile's pose is chosen among candidates on rings aroun
 (radii :data:`RING_RADII_M`, every :data:`RING_STEP_DEG` degrees) by the rules the
 hand-placed layouts follow (pipeline.toml, "Workspace"), all checked, none assumed:
 
-* the pile is turned so the demonstration's carry direction (the demonstrated O2 seen from
-  O1, in O1's frame) points from the pile at the centroid of the goals it serves;
+* the pile is turned either so the demonstration's carry direction (the demonstrated O2
+  seen from O1, in O1's frame) points from the pile at the centroid of the goals it serves,
+  or as the goals are (either way round); preferred are poses where the carry leaves
+  forward (within 60 degrees of the goals) and the brick turns little (mean <= 30 degrees,
+  modulo its symmetry: larger turns slipped bricks in the fingers, development seed 0);
 * its footprint keeps ``clear_m`` from every goal brick (the wall's footprint), from every
   other pile and from the robot's own footprint (:data:`BASE_CLEAR_M` around the base axis);
 * every carry line (pile centre to goal centre, in the plane) keeps at least
@@ -43,6 +46,10 @@ BASE_CLEAR_M = 0.22
 AXIS_ENOUGH_M = 0.32
 #: Wanted clearance of the pile's edge from the rays base -> goal the arm reaches along [m].
 ARM_CLEAR_M = 0.10
+#: The demonstrated carry direction must point within 60 degrees of the goals.
+FORWARD_MIN_COS = 0.5
+#: A mean carry turn up to this is "small" [rad] (modulo the brick's symmetry).
+SMALL_TURN_RAD = np.radians(30.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +73,15 @@ class PilePlacement:
     rule: str
     rows: int = 2
     cols: int = 3
+
+
+def _yaw_options(base_xy: Array, base_yaw: float, r: float, a: float, centroid: Array,
+                 d_yaw: float, aligned_yaw: float) -> tuple[float, ...]:
+    """Pile yaws tried at a ring position: carry direction at the goals' centroid, and the
+    goals' own yaw (both ways: the brick is symmetric, the carry direction is not)."""
+    p = base_xy + r * np.array([np.cos(base_yaw + a), np.sin(base_yaw + a)])
+    to_c = centroid - p
+    return (float(np.arctan2(to_c[1], to_c[0])) - d_yaw, aligned_yaw, aligned_yaw + np.pi)
 
 
 def _seg_dist(p: Array, a: Array, b: Array) -> Array:
@@ -161,10 +177,16 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
         centroid = g_xy[idx].mean(axis=0)
         best: tuple[tuple[float, ...], Array, float, str] | None = None
         for r in RING_RADII_M:
-            for a in np.radians(np.arange(-180.0, 180.0, RING_STEP_DEG)):
+            gy_all = np.arctan2(goals[idx, 1, 0], goals[idx, 0, 0])
+            aligned_yaw = float(np.angle(np.mean(np.exp(2j * gy_all)))) / 2  # mod 180
+            angles = np.radians(np.arange(-180.0, 180.0, RING_STEP_DEG))
+            for a, yaw in ((a0, y0) for a0 in angles
+                           for y0 in _yaw_options(base_xy, base_yaw, r, a0, centroid, d_yaw,
+                                                  aligned_yaw)):
                 p = base_xy + r * np.array([np.cos(base_yaw + a), np.sin(base_yaw + a)])
                 to_c = centroid - p
-                yaw = float(np.arctan2(to_c[1], to_c[0])) - d_yaw
+                c_dir = np.array([np.cos(yaw + d_yaw), np.sin(yaw + d_yaw)])
+                forward = float(c_dir @ to_c / max(np.linalg.norm(to_c), 1e-9))
                 ok = True
                 # footprint clear of the wall, the other piles and the robot
                 if np.min(_rect_clearance(p, yaw, half, g_pts)) < clear_m:
@@ -195,9 +217,11 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
                 # under them (soft: an arc around the robot leaves no such place)
                 arm = float(np.min(_seg_dist(p, np.repeat(base_xy[None], len(idx), 0),
                                              g_xy[idx])))
-                gy = np.arctan2(goals[idx, 1, 0], goals[idx, 0, 0])
-                turn = np.abs(np.angle(np.exp(2j * (gy - yaw)))) / 2  # modulo the 180 symmetry
-                key = (float(rule == "all"), min(arm, radius + ARM_CLEAR_M),
+                turn = np.abs(np.angle(np.exp(2j * (gy_all - yaw)))) / 2  # modulo the symmetry
+                # the demonstrated carry leaves the pile forward (towards the goals) and the
+                # brick turns little on the way (a large turn slips it in the fingers)
+                key = (float(rule == "all"), float(forward >= FORWARD_MIN_COS),
+                       float(turn.mean() <= SMALL_TURN_RAD), min(arm, radius + ARM_CLEAR_M),
                        min(axis, AXIS_ENOUGH_M), -float(turn.mean()),
                        -abs(r - PREFERRED_RADIUS_M))
                 if best is None or key > best[0]:
