@@ -1,0 +1,83 @@
+"""The random-layout generator of bench/bench_generalization.py, and generated layouts end to end
+through instances (geometry, automatic piles, feasibility) and the plan stage's planner.
+
+The planner part uses a small synthetic demonstration (lift off the pile, come down onto the
+goal) so it runs in seconds; the bench itself runs the bundled recordings through simulate.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stages.common import se3
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def gen():
+    spec = importlib.util.spec_from_file_location("bench_generalization",
+                                                  ROOT / "bench" / "bench_generalization.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, seed):
+    a, refused_a = gen.generate(3, seed)
+    b, _ = gen.generate(3, seed)
+    assert a == b  # same seed, same layouts
+    assert [x["layout"]["shape"] for x in a] == ["polyline", "arc", "ceiling"]
+    for act in a:
+        assert act["layout"]["coordinates"] == "base"
+        assert gen.geometry_ok(act) == ""
+        if act["layout"]["shape"] == "polyline":
+            assert 2 <= len(act["layout"]["vertices_m"]) - 1 <= 5
+            assert all(round(v, 3) == v for p in act["layout"]["vertices_m"] for v in p)
+        if act["layout"]["shape"] == "arc":
+            assert 0.35 <= act["layout"]["radius_m"] <= 0.8
+            assert abs(act["layout"]["span_deg"]) <= 300
+        if act["layout"]["shape"] == "ceiling":
+            assert 1 <= act["layout"]["n"] <= 4 and 1 <= act["layout"]["m"] <= 4
+    assert all(isinstance(r, str) and r for r in refused_a)
+
+
+@pytest.mark.slow
+def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
+    """Seed 1's first polyline (random base pose, automatic pile): every instance declared
+    feasible is planned by sclerp_sew, the rest are not attempted."""
+    from stages.common import grasp
+    from stages.common.robot import load_panda
+    from stages.instances.feasibility import FeasibilityOptions, assess_instances
+    from stages.instances.params import Params
+    from stages.instances.stage import build_from_tables
+    from stages.plan.params import Params as PlanParams
+    from stages.plan.planner import plan_activity
+    from stages.plan.stage import build_tasks
+    from stages.segment.model import GuidingGroup, Segmentation
+
+    acts_cfg, _ = gen.generate(1, 1)
+    act = acts_cfg[0]
+    acts = build_from_tables("g", "g", act["layout"], act["base"], Params(feasibility=False))
+    assert acts.site and acts.site[0]["what"] == "pile"
+    groups = [GuidingGroup("O1", np.stack([np.eye(4), se3.trans(0, 0, 0.12)]), np.array([0, 5])),
+              GuidingGroup("O2", np.stack([se3.trans(0, 0, 0.08), np.eye(4)]),
+                           np.array([9, 12]))]
+    seg = Segmentation("rec", [], groups, [], {"O1": np.eye(4), "O2": np.eye(4)},
+                       np.zeros(0, dtype=np.int64))
+    panda = load_panda()
+    out = assess_instances(panda, acts, seg, PlanParams(), FeasibilityOptions(), 0.0, 0.01,
+                           1e-6)
+    assert len(out.verdicts) == len(acts.instances)
+    skip = {i: (v.leg, v.reason) for i, v in out.infeasible().items()}
+    size = acts.instances[0].object_size_m
+    plan = plan_activity(panda, "g", "sclerp_sew", "brick", size,
+                         grasp.T_obj_tcp("brick", size), build_tasks(seg, out),
+                         PlanParams(failure_policy="skip"), infeasible=skip)
+    for p, v in zip(plan.instances, out.verdicts, strict=True):
+        assert p.status == ("success" if v.feasible else "infeasible"), (p.index, p.failure)
