@@ -14,9 +14,11 @@ candidates tried, below).
 
 Object symmetry: a brick is the same after a 180-degree turn about its own z axis, a square
 tile after 90 degrees. For each instance the candidates are the symmetric equivalents of the
-pick pose O1' (bricks: 0 / 180 degrees; tiles: the station pose only, the pad must meet the
-station's free front) times those of the goal O2' (bricks 0 / 180, square tiles 0 / 90 /
-180 / 270 degrees). They are tried in order of carry rotation (the angle between the object
+goal O2' (bricks 0 / 180, square tiles 0 / 90 / 180 / 270 degrees); the pick pose O1' is
+kept as it lies in the pile / station (turning it turns the demonstrated lift-off, which is
+relative to the object, towards the pile's other bricks: on development seed 0, 3 of the 6
+bricks picked turned 180 degrees from a pile's lower layer slipped out of the fingers;
+turning the goal gives the same carry rotations, as only O1'^-1 O2' matters for them). They are tried in order of carry rotation (the angle between the object
 at the pick and at the place); among the feasible candidates of the smallest rotation the
 one with the largest smallest joint margin along the whole motion wins, but the pose as
 drawn is kept unless another gains more than ``prefer_margin_gain_rad`` (so layouts whose
@@ -129,7 +131,7 @@ def symmetry_turns(kind: str, object_size_m: Sequence[float]) -> tuple[tuple[flo
 
     Example:
         >>> [len(t) for t in symmetry_turns("brick", (0.1016, 0.0508, 0.0508))]
-        [2, 2]
+        [1, 2]
         >>> [len(t) for t in symmetry_turns("tile", (0.302, 0.302, 0.014))]
         [1, 4]
     """
@@ -138,7 +140,7 @@ def symmetry_turns(kind: str, object_size_m: Sequence[float]) -> tuple[tuple[flo
         square = abs(l - b) <= 1e-6 * max(l, b)
         place = (0.0, np.pi / 2, np.pi, 3 * np.pi / 2) if square else (0.0, np.pi)
         return (0.0,), place
-    return (0.0, np.pi), (0.0, np.pi)
+    return (0.0,), (0.0, np.pi)
 
 
 def candidates(kind: str, object_size_m: Sequence[float], T_O1: Array, T_O2: Array,
