@@ -18,8 +18,9 @@ goal O2' (bricks 0 / 180, square tiles 0 / 90 / 180 / 270 degrees); the pick pos
 kept as it lies in the pile / station (turning it turns the demonstrated lift-off, which is
 relative to the object, towards the pile's other bricks: on development seed 0, 3 of the 6
 bricks picked turned 180 degrees from a pile's lower layer slipped out of the fingers;
-turning the goal gives the same carry rotations, as only O1'^-1 O2' matters for them). They are tried in order of carry rotation (the angle between the object
-at the pick and at the place); among the feasible candidates of the smallest rotation the
+turning the goal gives the same carry rotations, as only O1'^-1 O2' matters for them).
+They are tried in order of carry rotation (the angle between the object at the pick and at
+the place); among the feasible candidates of the smallest rotation the
 one with the largest smallest joint margin along the whole motion wins, but the pose as
 drawn is kept unless another gains more than ``prefer_margin_gain_rad`` (so layouts whose
 poses were chosen by hand keep them). The choice is recorded per instance.
