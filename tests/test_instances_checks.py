@@ -229,8 +229,8 @@ def test_tile_that_does_not_fit_its_opening():
 
 def test_polyline_errors_name_the_layout():
     spec = parse_layout("plan", {"kind": "brick", "shape": "polyline",
-                                 "vertices_m": [[0, 0], [1, 0], [1.5, 0.5]]}, Params())
-    with pytest.raises(InputError, match=r"\[layouts.plan\]: vertex 1"):
+                                 "vertices_m": [[0, 0], [1, 0], [0.2, 0.3]]}, Params())
+    with pytest.raises(InputError, match=r"\[layouts.plan\]: vertex 1"):  # a 160-deg turn
         goals_of(spec)
     spec = parse_layout("plan", {"kind": "brick", "shape": "polyline",
                                  "vertices_m": [[0, 0], [0.05, 0]]}, Params())
