@@ -52,6 +52,9 @@ def test_configured_layouts_are_reachable_with_margin():
     reach = panda_reach(load_panda(), params.joint_margin_rad, params.ik_restarts)
     bad = []
     for name, table in cfg["layouts"].items():
+        if name.startswith("example_"):
+            continue  # layouts as a person writes them: the feasibility analysis refuses what
+            # cannot be reached (tests/test_instances_feasibility.py), they need not all be
         spec = parse_layout(name, table, params)
         acts = build_instances(spec, parse_base(name, BASES.get(name)), params)
         T_obj_tcp = grasp.T_obj_tcp(spec.kind, spec.object_size_m)
