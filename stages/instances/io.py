@@ -49,6 +49,9 @@ INSTANCE_SCHEMA: dict[str, Any] = {
         "T_world_base": _MAT44,
         "object_size_m": {"type": "array", "items": {"type": "number"}},
         "source": {"type": "string"}, "unreachable": {"type": ["string", "null"]},
+        "feasible": {"type": ["boolean", "null"]},
+        "infeasible_reason": {"type": ["string", "null"]},
+        "verdict": {"type": ["object", "null"]},
     },
 }
 
@@ -64,10 +67,14 @@ def _xyz_yaw(T: np.ndarray) -> list[float]:
             float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))]
 
 
-def instance_record(inst: TaskInstance, unreachable: str | None) -> dict[str, Any]:
+def instance_record(inst: TaskInstance, unreachable: str | None, verdict: Any = None
+                    ) -> dict[str, Any]:
     """The ``/instances`` record of one instance (poses as arrays: the MCAP writer's JSON
     conversion turns a whole array into lists in one call)."""
     return {
+        "feasible": None if verdict is None else bool(verdict.feasible),
+        "infeasible_reason": None if verdict is None or verdict.feasible else verdict.reason,
+        "verdict": None if verdict is None else verdict.to_dict(),
         "index": inst.index, "i": inst.i, "j": inst.j, "k": inst.k,
         "T_world_O1": np.asarray(inst.T_world_O1, dtype=float),
         "T_world_O2": np.asarray(inst.T_world_O2, dtype=float),
@@ -82,9 +89,12 @@ def to_dict(acts: ActivityInstances) -> dict[str, Any]:
     """Everything in :class:`ActivityInstances` as a dict of JSON-able values and arrays
     (``pipeline.artifacts.to_jsonable`` makes it plain JSON)."""
     reasons = dict(acts.unreachable)
+    verdicts = {v.index: v for v in acts.verdicts}
     return {
         "kind": acts.kind, "layout": acts.layout, "frame": acts.frame,
-        "instances": [instance_record(i, reasons.get(i.index)) for i in acts.instances],
+        "instances": [instance_record(i, reasons.get(i.index), verdicts.get(i.index))
+                      for i in acts.instances],
+        "site": list(acts.site), "warnings": list(acts.warnings),
         "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box, dtype=float),
                           "size_m": list(b.size_m), "role": b.role} for b in acts.static_boxes],
         "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
@@ -99,7 +109,11 @@ def _size3(v: Any) -> tuple[float, float, float]:
 
 def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInstances:
     """Inverse of :func:`to_dict` (raises ``InputError`` naming the missing field)."""
+    from stages.instances.feasibility import Verdict
+
     try:
+        verdicts = [Verdict.from_dict(r["verdict"]) for r in d["instances"]
+                    if r.get("verdict") is not None]
         instances = [TaskInstance(
             index=int(r["index"]), i=int(r["i"]), j=int(r["j"]), k=int(r["k"]),
             T_world_O1=se3.check_pose(np.asarray(r["T_world_O1"], dtype=float), "T_world_O1"),
@@ -115,7 +129,9 @@ def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInst
             kind=str(d["kind"]), instances=instances, static_boxes=boxes,
             unreachable=[(int(i), str(r)) for i, r in d["unreachable"]],
             layout=str(d.get("layout", "")), frame=d.get("frame"),
-            base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4))
+            base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4),
+            verdicts=verdicts, site=list(d.get("site", [])),
+            warnings=[str(x) for x in d.get("warnings", [])])
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, TOPIC_ALL, f"bad activity instances record: {exc!r}") from None
 
@@ -133,10 +149,12 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
     from pipeline.artifacts import McapWriter
 
     reasons = dict(acts.unreachable)
+    verdicts = {v.index: v for v in acts.verdicts}
     with McapWriter(path, meta=meta) as w:
         w.metadata("instances", {"kind": acts.kind, "layout": acts.layout,
                                  "count": str(len(acts.instances)),
                                  "unreachable": str(len(acts.unreachable)),
+                                 "infeasible": str(len(acts.infeasible())),
                                  "base_stops": str(len(acts.base_poses))})
         w.json(TOPIC_ALL, {**to_dict(acts), "extra": dict(extra)}, 0, SCHEMA_ALL)
         w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(acts.static_boxes, STATIC_RGBA))
@@ -146,7 +164,8 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         seen: set[bytes] = set()
         for inst in acts.instances:
             t = inst.index * NS_PER_INSTANCE
-            w.json(TOPIC_INSTANCES, instance_record(inst, reasons.get(inst.index)), t,
+            w.json(TOPIC_INSTANCES, instance_record(inst, reasons.get(inst.index),
+                                                    verdicts.get(inst.index)), t,
                    SCHEMA_INSTANCE, INSTANCE_SCHEMA)
             key = np.round(np.asarray(inst.T_world_base), 9).tobytes()
             if key not in seen:
@@ -207,6 +226,23 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         T_O2 = np.stack([i.T_world_O2 for i in acts.instances])
         size = np.asarray([i.object_size_m for i in acts.instances])
         reasons = dict(acts.unreachable)
+        for idx, v in acts.infeasible().items():
+            reasons.setdefault(idx, v.reason)
+        bad = acts.infeasible()
+        if bad:  # every goal declared infeasible, in red, with its reason as the label
+            idx = sorted(bad)
+            rec.log("world/instances/infeasible", rr.Boxes3D(
+                centers=T_O2[idx, :3, 3], half_sizes=size[idx] / 2.0 + 0.002,
+                quaternions=[rr.Quaternion(xyzw=v)
+                             for v in se3.quat_xyzw_from_R(T_O2[idx, :3, :3])],
+                colors=[(255, 0, 0)], labels=[bad[i].reason for i in idx]), static=True)
+        if acts.site:  # what was placed automatically (piles / stacks)
+            rec.log("world/instances/site", rr.Points3D(
+                [[r.get("x", 0.0), r.get("y", 0.0), 0.0] for r in acts.site], radii=0.03,
+                colors=[(255, 200, 0)],
+                labels=[f"{r.get('id')} (auto): {r.get('bricks')} bricks, {r.get('layers')} "
+                        f"layers, carry {r.get('carry_axis_clear_m')} m off the base axis"
+                        for r in acts.site]), static=True)
         rec.log("world/instances/base_stops", rr.Points3D(
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
             labels=[f"stop {s}" for s in range(len(acts.base_poses))], show_labels=False),
@@ -231,5 +267,6 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
                     vectors=np.eye(3) * 0.15, colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)]))
             rec.log("world/instances/log", rr.TextLog(
                 f"instance {inst.index} (i={inst.i}, j={inst.j}, k={inst.k}) from "
-                f"{inst.source}" + (f": UNREACHABLE {reasons[inst.index]}"
-                                    if inst.index in reasons else "")))
+                f"{inst.source}" + (f": INFEASIBLE {reasons[inst.index]}"
+                                    if inst.index in reasons else ""),
+                level=rr.TextLogLevel.ERROR if inst.index in reasons else rr.TextLogLevel.INFO))

@@ -18,8 +18,19 @@ from stages.instances.params import Params, parse_base, parse_layout
 OUT_DIR = "outputs/instances"
 
 
+def carry_direction(segmentation: Any) -> Any:
+    """The demonstrated carry direction in the pick object's frame: O2 seen from O1 (xy)."""
+    import numpy as np
+
+    from stages.common import se3
+
+    T = segmentation.T_world_objects
+    return (se3.inv(np.asarray(T["O1"])) @ np.asarray(T["O2"]))[:2, 3]
+
+
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
-                      base: Mapping[str, Any] | None, params: Params) -> Any:
+                      base: Mapping[str, Any] | None, params: Params,
+                      carry_dir_obj: Any = None) -> Any:
     """Parse the tables and build the activity's instances (the robot is loaded for ``auto``)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
@@ -31,7 +42,23 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
         from stages.common.robot import load_panda
 
         reach = panda_reach(load_panda(), params.joint_margin_rad, params.ik_restarts)
-    return build_instances(spec, base_spec, params, reach)
+    return build_instances(spec, base_spec, params, reach, carry_dir_obj)
+
+
+def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
+    """Run the feasibility analysis (:mod:`stages.instances.feasibility`) on ``acts``."""
+    from pipeline.config import build_params
+    from stages.common.robot import load_panda
+    from stages.instances.feasibility import FeasibilityOptions, assess_instances
+    from stages.plan.params import Params as PlanParams
+
+    plan_params = build_params(PlanParams, spec.get("plan_params") or {}, "[stages.plan]")
+    options = FeasibilityOptions(symmetry=params.symmetry,
+                                 prefer_margin_gain_rad=params.symmetry_margin_gain_rad)
+    gap_h = float(spec["layout"].get("gap_h_m", 0.0))
+    with io.progress(len(acts.instances), f"feasibility {spec['activity']}") as prog:
+        return assess_instances(load_panda(), acts, seg, plan_params, options, gap_h,
+                                params.support_min_overlap_m, params.support_tol_m, prog)
 
 
 class InstancesStage(Stage):
@@ -39,7 +66,9 @@ class InstancesStage(Stage):
 
     name = "instances"
     params_cls = Params
-    upstream = ()
+    # the feasibility analysis runs the plan stage's planner (stages.plan) on the transferred
+    # guiding poses (stages.segment): the code hash follows those imports by itself
+    upstream = ("segment",)
 
     def validate(self, project: Project, params: Params) -> None:
         """Parse every ``[layouts.*]`` table and the selected suite's base tables (unknown or
@@ -51,32 +80,54 @@ class InstancesStage(Stage):
 
     def units(self, project: Project, params: Params) -> list[Unit]:
         layouts = project.config.get("layouts", {})
+        plan_table = dict(project.config.get("stages", {}).get("plan", {}))
         units = []
         for act in project.activities:
             name = str(act["name"])
+            spec: dict[str, Any] = {"activity": name, "layout_name": act["layout"],
+                                    "layout": dict(layouts.get(act["layout"], {})),
+                                    "base": dict(act.get("base", {}))}
+            deps: tuple[str, ...] = ()
+            if params.feasibility:
+                deps = (f"outputs/segment/{act['recording']}.mcap",)
+                spec["plan_params"] = plan_table
             units.append(Unit(
-                unit_id=name, deps=(),
+                unit_id=name, deps=deps,
                 outs=(f"{OUT_DIR}/{name}.mcap", f"{OUT_DIR}/{name}.rrd"),
-                spec={"activity": name, "layout_name": act["layout"],
-                      "layout": dict(layouts.get(act["layout"], {})),
-                      "base": dict(act.get("base", {}))},
-                recording_id=name))
+                spec=spec, recording_id=name))
         return units
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
+        from stages.instances.feasibility import summary_lines
         from stages.instances.io import log_rerun, write_instances_mcap
 
         spec = unit.spec
+        seg = None
+        if params.feasibility:
+            from stages.segment.io import read_segmentation
+
+            seg = read_segmentation(io.dep(unit.deps[0]))
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
-                                 spec["base"], params)
+                                 spec["base"], params,
+                                 None if seg is None else carry_direction(seg))
+        for w in acts.warnings:
+            io.log.warning("%s: %s", spec["activity"], w)
+        for rec in acts.site:
+            io.log.info("%s: placed automatically: %s", spec["activity"], rec)
         for idx, reason in acts.unreachable:
             io.log.warning("instance %d unreachable: %s", idx, reason)
+        if params.feasibility:
+            acts = _assess(acts, seg, spec, params, io)
+            for line in summary_lines(acts):
+                (io.log.warning if line.startswith("  ") else io.log.info)(
+                    "%s: %s", spec["activity"], line.strip())
         name = spec["activity"]
         write_instances_mcap(io.out(f"{OUT_DIR}/{name}.mcap"), acts,
                              {"layout": spec["layout"], "base": spec["base"]}, io.meta)
         log_rerun(io.out(f"{OUT_DIR}/{name}.rrd"), unit.recording_id, acts)
         return {"kind": acts.kind, "instances": len(acts.instances),
                 "unreachable": len(acts.unreachable), "base_stops": len(acts.base_poses),
+                **({"infeasible": len(acts.infeasible())} if params.feasibility else {}),
                 "static_boxes": len(acts.static_boxes)}
 
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
@@ -96,5 +147,7 @@ class InstancesStage(Stage):
                 "O1 x,y,z [m]": ", ".join(f"{v:.3f}" for v in o1[:3]),
                 "base x,y": f"{b[0][3]:.3f}, {b[1][3]:.3f}",
                 "source": r["source"], "unreachable": r["unreachable"] or "",
+                "feasible": "" if r.get("feasible") is None else
+                ("yes" if r["feasible"] else r.get("infeasible_reason") or "no"),
             })
         return {"instances": rows}

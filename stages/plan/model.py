@@ -32,9 +32,10 @@ FAILURE_KINDS = (
     "invalid_pose",  # NaN / non-rigid pose in the instance or guiding poses
     "time_scaling",  # toppra found no parameterisation
     "collision",  # a leg touches the scene (both bodies named), or no free transit found
+    "infeasible",  # declared infeasible before planning by the instances stage: not attempted
 )
 #: Instance statuses.
-INSTANCE_STATUSES = ("success", "failed", "not_planned")
+INSTANCE_STATUSES = ("success", "failed", "not_planned", "infeasible")
 #: Gripper event names.
 GRIPPER_EVENTS = ("close", "open")
 
@@ -196,7 +197,9 @@ class InstancePlan:
 
     Attributes:
         index: task instance index.
-        status: ``"success"``, ``"failed"`` or ``"not_planned"`` (after a stop).
+        status: ``"success"``, ``"failed"``, ``"not_planned"`` (after a stop) or
+            ``"infeasible"`` (declared so by the instances stage; not attempted, the
+            failure record holds the reason).
         legs: the legs planned (up to and including a failed one).
         trajectory: the timed trajectory (None unless status is success).
         failure: the first failure (None on success).

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -287,12 +287,18 @@ def plan_instance(
     q_start: Array,
     params: Params,
     checks: LegChecks | None = None,
+    timed: bool = True,
 ) -> InstancePlan:
     """Plan one instance from ``q_start`` (see the module docstring). Never raises on data.
 
     With ``checks`` every leg is checked against the scene along its path (a contact fails
     the instance with kind ``collision``, both bodies and the time named) and the transit
-    goes around the scene (:func:`stages.plan.transit.plan_transit`)."""
+    goes around the scene (:func:`stages.plan.transit.plan_transit`).
+
+    ``timed = False`` stops after the kinematic legs (a success without a trajectory: the
+    feasibility analysis of :mod:`stages.instances.feasibility`: time scaling is ~90 % of
+    the planning time, and a toppra failure is the one planner failure it does not foresee).
+    """
     q_start = np.asarray(q_start, dtype=float)
     T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
     legs: list[LegPlan] = []
@@ -390,6 +396,9 @@ def plan_instance(
             return failed(fail)
         q = r.q[-1]
 
+    if not timed:
+        return InstancePlan(task.index, "success", legs, None, None,
+                            np.asarray(task.T_world_base), q_start)
     # time scaling: rest-to-rest pieces (legs split where Mode 2 starts or ends), dwell holds
     try:
         traj = timed_trajectory(legs, panda, params)
@@ -490,8 +499,13 @@ def plan_activity(
     params: Params,
     progress=None,
     scene: Scene | None = None,
+    infeasible: Mapping[int, tuple[str, str]] | None = None,
 ) -> ActivityPlan:
     """Plan every instance in order, continuing from where the previous one ended.
+
+    Instances in ``infeasible`` (declared so before planning, index -> (leg, reason)) are
+    not attempted: they get status ``"infeasible"`` with the reason, the robot stays where
+    it is and the activity goes on (they do not count as a planner failure for ``stop``).
 
     Args:
         panda: :class:`stages.common.robot.PandaModel`.
@@ -507,6 +521,7 @@ def plan_activity(
             is checked against them and the other objects (:class:`LegChecks`), and the
             build order may be repaired (:func:`stages.plan.repair.reorder_for_clearance`).
             None: no collision checks (the kinematic planner alone).
+        infeasible: index -> (leg, reason) of the instances not to attempt.
 
     Returns:
         The :class:`ActivityPlan`, its instances in the order they are built (after a stop,
@@ -525,8 +540,15 @@ def plan_activity(
     if check and params.reorder_corners:
         tasks, repairs = reorder_for_clearance(tasks, kind, size, T_obj_tcp, scene, params)
     done: list[bool] = []
+    skip = dict(infeasible or {})
     for k, task in enumerate(tasks):
-        if stopped:
+        if task.index in skip:
+            leg, reason = skip[task.index]
+            f = _failure(task.index, leg or "setup", "infeasible", q, np.full((4, 4), np.nan),
+                         f"not attempted: {reason}")
+            plans.append(InstancePlan(task.index, "infeasible", [], None, f,
+                                      np.asarray(task.T_world_base), q))
+        elif stopped:
             plans.append(InstancePlan(task.index, "not_planned", [], None, None,
                                       np.asarray(task.T_world_base), q))
         else:
