@@ -16,6 +16,8 @@ later processes load it in well under a second.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -28,6 +30,7 @@ STATUS_JOINT_LIMIT = 2
 STATUS_MODE2_BLOCKED = 3  # two or more joints at limits: no self-motion helps
 STATUS_SINGULAR = 4
 STATUS_BAD_INPUT = 5
+STATUS_OFF_SCREW = 6  # the tool left the leg's screw (near a singularity)
 
 _sew_from_frames = _sew.sew_from_frames  # register_jitable: inlined into the kernels
 
@@ -301,88 +304,148 @@ def adjoint_apply(T, xi, out, scale):
 
 # ----------------------------------------------------------------------------- linear algebra
 @njit(cache=True)
-def pinv_apply(J, V, dq, pivot_tol):
-    """``dq = J^T (J J^T)^-1 V`` by Cholesky of the 6x6 ``J J^T``; False if (near) singular.
-
-    ``pivot_tol`` is the smallest allowed Cholesky pivot squared, relative to the largest
-    diagonal entry (a conditioning test on ``J J^T``).
-    """
-    m, n = J.shape
-    A = np.empty((m, m))
+def _normal_matrix(A, M):
+    """``M = A A^T`` (m, m) for ``A`` (m, n)."""
+    m, n = A.shape
     for r in range(m):
         for c in range(r, m):
             s = 0.0
             for k in range(n):
-                s += J[r, k] * J[c, k]
-            A[r, c] = s
-            A[c, r] = s
+                s += A[r, k] * A[c, k]
+            M[r, c] = s
+            M[c, r] = s
+
+
+@njit(cache=True)
+def _cholesky(M, L, pivot_tol):
+    """Lower Cholesky factor ``L`` of the symmetric ``M``; False if a pivot is at most
+    ``pivot_tol`` times the largest diagonal entry (``M`` (near) singular)."""
+    m = M.shape[0]
     dmax = 0.0
     for r in range(m):
-        dmax = max(dmax, A[r, r])
-    L = np.zeros((m, m))
+        dmax = max(dmax, M[r, r])
     for j in range(m):
-        s = A[j, j]
+        s = M[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
         if s <= pivot_tol * dmax:
             return False
         L[j, j] = np.sqrt(s)
         for i in range(j + 1, m):
-            t = A[i, j]
+            t = M[i, j]
             for k in range(j):
                 t -= L[i, k] * L[j, k]
             L[i, j] = t / L[j, j]
-    y = np.empty(m)
-    for i in range(m):
-        t = V[i]
-        for k in range(i):
-            t -= L[i, k] * y[k]
-        y[i] = t / L[i, i]
-    for i in range(m - 1, -1, -1):
-        t = y[i]
-        for k in range(i + 1, m):
-            t -= L[k, i] * y[k]
-        y[i] = t / L[i, i]
-    for k in range(n):
-        s = 0.0
-        for r in range(m):
-            s += J[r, k] * y[r]
-        dq[k] = s
     return True
 
 
 @njit(cache=True)
-def solve_square(A_in, b, x, pivot_tol):
-    """Solve ``A x = b`` (n x n) by elimination with partial pivoting; False if singular."""
-    n = A_in.shape[0]
-    A = A_in.copy()
-    y = b.copy()
-    amax = 0.0
-    for r in range(n):
-        for c in range(n):
-            amax = max(amax, abs(A[r, c]))
-    for col in range(n):
-        piv = col
-        for r in range(col + 1, n):
-            if abs(A[r, col]) > abs(A[piv, col]):
-                piv = r
-        if abs(A[piv, col]) <= pivot_tol * amax:
-            return False
-        if piv != col:
-            for c in range(n):
-                A[col, c], A[piv, c] = A[piv, c], A[col, c]
-            y[col], y[piv] = y[piv], y[col]
-        for r in range(col + 1, n):
-            f = A[r, col] / A[col, col]
-            for c in range(col, n):
-                A[r, c] -= f * A[col, c]
-            y[r] -= f * y[col]
-    for r in range(n - 1, -1, -1):
-        t = y[r]
-        for c in range(r + 1, n):
-            t -= A[r, c] * x[c]
-        x[r] = t / A[r, r]
+def _cholesky_solve(L, b, x):
+    """``x = (L L^T)^-1 b`` by forward and back substitution (``x`` may alias ``b``)."""
+    m = L.shape[0]
+    for i in range(m):
+        t = b[i]
+        for k in range(i):
+            t -= L[i, k] * x[k]
+        x[i] = t / L[i, i]
+    for i in range(m - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, m):
+            t -= L[k, i] * x[k]
+        x[i] = t / L[i, i]
+
+
+@njit(cache=True)
+def _transpose_apply(A, y, x):
+    """``x = A^T y``."""
+    m, n = A.shape
+    for k in range(n):
+        s = 0.0
+        for r in range(m):
+            s += A[r, k] * y[r]
+        x[k] = s
+
+
+@njit(cache=True)
+def pinv_apply(J, V, dq, pivot_tol):
+    """``dq = J^T (J J^T)^-1 V`` by Cholesky of the 6x6 ``J J^T``; False if (near) singular.
+
+    ``pivot_tol`` is the smallest allowed Cholesky pivot squared, relative to the largest
+    diagonal entry (a conditioning test on ``J J^T``).
+    """
+    m = J.shape[0]
+    M = np.empty((m, m))
+    L = np.empty((m, m))
+    y = np.empty(m)
+    _normal_matrix(J, M)
+    if not _cholesky(M, L, pivot_tol):
+        return False
+    _cholesky_solve(L, V, y)
+    _transpose_apply(J, y, dq)
     return True
+
+
+@njit(cache=True)
+def damped_solve(A, b, x, onset_sigma, max_damping, pivot_tol, M, L, y, u):
+    """Damped least squares ``x = A^T (A A^T + lam^2 I)^-1 b``, damping from the smallest
+    singular value ``sigma`` of ``A`` (m, n), m <= n.
+
+    ``lam^2 = max_damping^2 (1 - (sigma / onset_sigma)^2)`` when ``sigma < onset_sigma``, else
+    0 (then ``x`` is the exact minimum-norm solution; for a square ``A`` it is ``A^-1 b``). So
+    the damping grows smoothly from 0 at ``onset_sigma`` to ``max_damping`` at a singularity
+    (Nakamura & Hanafusa 1986; Maciejewski & Klein 1988), and a step never exceeds about
+    ``|b| / (2 max_damping)``. ``sigma^2`` is the Rayleigh quotient ``u^T (A A^T) u`` after two
+    inverse iterations with the Cholesky factor of ``A A^T``, warm-started from ``u`` (m,),
+    the previous call's estimate of the weakest direction (updated in place): an upper bound
+    of the true ``sigma^2`` that converges within a step or two along a path. ``M``, ``L``
+    (m, m) and ``y`` (m,) are scratch. With ``onset_sigma = 0`` this is the plain
+    pseudo-inverse (no damping, no estimate).
+
+    Returns:
+        ``(ok, sigma)``: ok is False only when ``A A^T`` is singular and ``max_damping`` is 0;
+        ``sigma`` is the estimate (0 when the factorisation failed).
+    """
+    m = A.shape[0]
+    _normal_matrix(A, M)
+    sig2 = 0.0
+    if _cholesky(M, L, pivot_tol):
+        if onset_sigma <= 0.0:
+            _cholesky_solve(L, b, y)
+            _transpose_apply(A, y, x)
+            return True, np.inf
+        for _ in range(2):
+            _cholesky_solve(L, u, y)
+            nrm = 0.0
+            for i in range(m):
+                nrm += y[i] * y[i]
+            nrm = np.sqrt(nrm)
+            if not nrm > 0.0 or not np.isfinite(nrm):
+                nrm = np.sqrt(m)
+                for i in range(m):
+                    y[i] = 1.0
+            for i in range(m):
+                u[i] = y[i] / nrm
+        for r in range(m):
+            t = 0.0
+            for c in range(m):
+                t += M[r, c] * u[c]
+            sig2 += u[r] * t
+        if sig2 >= onset_sigma * onset_sigma:
+            _cholesky_solve(L, b, y)
+            _transpose_apply(A, y, x)
+            return True, np.sqrt(sig2)
+    lam2 = max_damping * max_damping
+    if onset_sigma > 0.0:
+        lam2 *= max(0.0, 1.0 - sig2 / (onset_sigma * onset_sigma))
+    if not lam2 > 0.0:
+        return False, np.sqrt(sig2)
+    for i in range(m):
+        M[i, i] += lam2
+    if not _cholesky(M, L, 0.0):
+        return False, np.sqrt(sig2)
+    _cholesky_solve(L, b, y)
+    _transpose_apply(A, y, x)
+    return True, np.sqrt(sig2)
 
 
 # ----------------------------------------------------------------------------- SEW
@@ -572,6 +635,156 @@ def screw_deviation_kernel(T_path, T_a, xi, grid_points, refine_iterations):
     return out
 
 
+# ----------------------------------------------------------------------------- named structures
+class Chain(NamedTuple):
+    """The robot as the kernels see it (:meth:`stages.common.robot.PandaModel.chain`).
+
+    Attributes:
+        placements: (n, 4, 4) joint placements in the parent joint's frame.
+        axes: (n, 3) joint axes in the joint frames.
+        T_last_tcp: (4, 4) tool pose in the last joint's frame.
+        lower: (n,) joint lower limits [rad].
+        upper: (n,) joint upper limits [rad].
+    """
+
+    placements: np.ndarray
+    axes: np.ndarray
+    T_last_tcp: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+class Mode1Options(NamedTuple):
+    """ScLERP + RMRC (Mode 1) settings; see :class:`stages.plan.params.RmrcParams`.
+
+    Attributes:
+        beta, tau: RMRC gain and ScLERP fraction.
+        pos_tol_m, rot_tol_chordal: goal tolerances.
+        max_iterations: iteration cap (Mode 1 and Mode 2 steps together).
+        step_divisor: a step that would cross a limit is divided by this.
+        min_step_rad: joint-limit failure when the largest joint step is at most this.
+        pivot_tol: relative Cholesky pivot below which ``J J^T`` counts as singular.
+        max_step_m, max_step_rad: tool-step caps (inf: kinlib).
+        track_screw: aim each step at the leg's own screw (else kinlib's ScLERP step).
+        damping_onset_sigma: damped least squares below this smallest singular value.
+        max_damping: damping at a singularity.
+        max_joint_step_rad: largest joint change of one step (the step is scaled down).
+        max_screw_dev_m, max_screw_dev_rad: the tool stays this close to the leg's screw
+            (``track_screw`` only; inf: not checked), else the leg fails (off the screw).
+    """
+
+    beta: float
+    tau: float
+    pos_tol_m: float
+    rot_tol_chordal: float
+    max_iterations: int
+    step_divisor: float
+    min_step_rad: float
+    pivot_tol: float
+    max_step_m: float
+    max_step_rad: float
+    track_screw: bool
+    damping_onset_sigma: float
+    max_damping: float
+    max_joint_step_rad: float
+    max_screw_dev_m: float
+    max_screw_dev_rad: float
+
+
+class Mode2Options(NamedTuple):
+    """SEW self-motion (Mode 2) settings; see :class:`stages.plan.params.RmrcParams`.
+
+    Attributes:
+        use_sew: Mode 2 on (``sclerp_sew``) or off (``sclerp``, the baseline).
+        eps_in, eps_out: inner and outer bound margins [rad].
+        gain: fraction of the remaining SEW change commanded per step.
+        max_step_rad: largest SEW change per step [rad].
+        psi_tol_rad: an episode ends this close to its SEW target [rad].
+        max_dpsi_rad: largest SEW change one episode may ask for [rad].
+        min_margin_gain_rad: Mode 2 is impossible when it cannot raise the smallest joint
+            margin by this much [rad].
+        max_iterations: steps per episode at most.
+        e_t, e_r: (3,) the SEW angle's reference directions.
+        use_cross: arm-plane normal ``(W - S) x (E - S)`` instead of the joint-4 axis.
+    """
+
+    use_sew: bool
+    eps_in: float
+    eps_out: float
+    gain: float
+    max_step_rad: float
+    psi_tol_rad: float
+    max_dpsi_rad: float
+    min_margin_gain_rad: float
+    max_iterations: int
+    e_t: np.ndarray
+    e_r: np.ndarray
+    use_cross: bool
+
+
+class LegBuffers(NamedTuple):
+    """Output rows of one leg (allocated once per planner, reused).
+
+    Attributes:
+        q: (max_iterations + 1, n) every configuration, the start included [rad].
+        mode: (max_iterations + 1,) int8, 1 or 2 for each row.
+        episodes: (E, 2) int64, first and last row of each Mode 2 episode.
+    """
+
+    q: np.ndarray
+    mode: np.ndarray
+    episodes: np.ndarray
+
+
+class Work(NamedTuple):
+    """Per-leg state and scratch arrays (:func:`make_work`); the leg's screw is
+    ``T_start exp(s xi0)``, s in [0, 1]."""
+
+    q: np.ndarray  # (n,) current configuration
+    dq: np.ndarray  # (n,) the step
+    Tj: np.ndarray  # (n, 4, 4) joint frames at q
+    T_c: np.ndarray  # (4, 4) tool pose at q
+    J: np.ndarray  # (6, n) spatial Jacobian
+    J_a: np.ndarray  # (7, n) augmented Jacobian [J; J_psi]
+    xi: np.ndarray  # (6,) body twist of the step's target
+    e0: np.ndarray  # (6,) body twist from a screw pose to the tool
+    V: np.ndarray  # (6,) spatial twist
+    rhs: np.ndarray  # (7,) Mode 2 right-hand side [V_hold; dpsi]
+    ndir: np.ndarray  # (n,) self-motion direction dq/dpsi
+    e_last: np.ndarray  # (7,) [0_6; 1]
+    T_start: np.ndarray  # (4, 4) tool pose at the start of the leg
+    xi0: np.ndarray  # (6,) the leg's screw
+    T_carrot: np.ndarray  # (4, 4) the screw pose a Mode 1 step aims at
+    T_hold: np.ndarray  # (4, 4) the pose Mode 2 holds
+    T_ref: np.ndarray  # (4, 4) a screw pose (deviation checks)
+    T_s: np.ndarray  # (4, 4) scratch
+    E6: np.ndarray  # (4, 4) scratch
+    xi_s: np.ndarray  # (6,) scratch
+    M6: np.ndarray  # (6, 6) damped least squares scratch
+    L6: np.ndarray
+    y6: np.ndarray
+    u6: np.ndarray  # (6,) weakest direction of J J^T (warm start)
+    M7: np.ndarray  # (7, 7) the same for J_a
+    L7: np.ndarray
+    y7: np.ndarray
+    u7: np.ndarray
+
+
+@njit(cache=True)
+def make_work(n):
+    """Fresh :class:`Work` for an ``n``-joint chain."""
+    e_last = np.zeros(7)
+    e_last[6] = 1.0
+    return Work(
+        np.empty(n), np.empty(n), np.empty((n, 4, 4)), np.empty((4, 4)), np.empty((6, n)),
+        np.empty((7, n)), np.empty(6), np.empty(6), np.empty(6), np.empty(7), np.empty(n),
+        e_last, np.empty((4, 4)), np.empty(6), np.empty((4, 4)), np.empty((4, 4)),
+        np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), np.empty(6),
+        np.empty((6, 6)), np.empty((6, 6)), np.empty(6), np.full(6, 1.0 / np.sqrt(6.0)),
+        np.empty((7, 7)), np.empty((7, 7)), np.empty(7), np.full(7, 1.0 / np.sqrt(7.0)),
+    )
+
+
 # ----------------------------------------------------------------------------- the planner
 @njit(cache=True)
 def _cap_twist(V, Tc, max_m, max_rad):
@@ -603,278 +816,387 @@ def _outside(q, dq, lo, hi, margin):
 
 
 @njit(cache=True)
-def plan_leg(
-    q0,
-    T_goal,
-    placements,
-    axes,
-    T_last_tcp,
-    lower,
-    upper,
-    beta,
-    tau,
-    pos_tol_m,
-    rot_tol_chordal,
-    max_iterations,
-    step_divisor,
-    min_step_rad,
-    pivot_tol,
-    max_step_m,
-    max_step_rad,
-    track_screw,
-    use_sew,
-    eps_in,
-    eps_out,
-    sew_gain,
-    sew_max_step_rad,
-    psi_tol_rad,
-    max_dpsi_rad,
-    min_margin_gain_rad,
-    max_sew_iterations,
-    e_t,
-    e_r,
-    use_cross,
-    q_out,
-    mode_out,
-    episodes_out,
-):
+def _limit_mask(q, dq, lo, hi, margin):
+    """Bit j set for each joint with ``q + dq`` outside ``[l + margin, u - margin]``."""
+    mask = 0
+    for j in range(q.shape[0]):
+        v = q[j] + dq[j]
+        if v < lo[j] + margin or v > hi[j] - margin:
+            mask |= 1 << j
+    return mask
+
+
+@njit(cache=True)
+def cap_joint_step(dq, max_rad):
+    """Scale ``dq`` so its largest joint change is at most ``max_rad``; returns the factor."""
+    big = 0.0
+    for j in range(dq.shape[0]):
+        big = max(big, abs(dq[j]))
+    if big <= max_rad:
+        return 1.0
+    f = max_rad / big
+    for j in range(dq.shape[0]):
+        dq[j] *= f
+    return f
+
+
+@njit(cache=True)
+def fit_within_limits(q, dq, lower, upper, margin, min_step_rad, divisor):
+    """Limit handling: divide ``dq`` by ``divisor`` until ``q + dq`` is inside
+    ``[l + margin, u - margin]``.
+
+    Returns:
+        ``(shrink, blocked)``: the factor ``dq`` was scaled by, and True when the largest joint
+        change fell to ``min_step_rad`` first (the joint-limit stop).
+    """
+    shrink = 1.0
+    while _outside(q, dq, lower, upper, margin):
+        big = 0.0
+        for j in range(q.shape[0]):
+            big = max(big, abs(dq[j]))
+        if big <= min_step_rad:
+            return shrink, True
+        for j in range(q.shape[0]):
+            dq[j] /= divisor
+        shrink /= divisor
+    return shrink, False
+
+
+@njit(cache=True)
+def screw_pose(w, s, out):
+    """``out = T_start exp(s xi0)``: the leg's screw at ``s``."""
+    for i in range(6):
+        w.xi_s[i] = s * w.xi0[i]
+    exp6_into(w.xi_s, w.E6)
+    matmul4(w.T_start, w.E6, out)
+
+
+@njit(cache=True)
+def off_screw(w, T_ref, s_ref, m1):
+    """True when the tool pose ``w.T_c`` is farther than the tolerances from the leg's screw.
+
+    ``w.e0 = log(inv(T_ref) T_c)`` is the tool's body twist from the screw pose ``T_ref`` at
+    ``s_ref``. To first order ``log(inv(T(s)) T_c) = e0 - (s - s_ref) xi0``, so the nearest
+    screw pose (in the norm that weighs position by ``1 / max_screw_dev_m`` and angle by
+    ``1 / max_screw_dev_rad``) is at ``s* = s_ref + <e0, xi0> / <xi0, xi0>`` (clipped to
+    [0, 1]); the tool's exact position distance and angle to ``T(s*)`` are then compared with
+    the tolerances (both must hold: a pose on the screw path within 2 mm and 0.01 rad, say).
+    """
+    if not m1.track_screw or (m1.max_screw_dev_m == np.inf and m1.max_screw_dev_rad == np.inf):
+        return False
+    wp = 1.0 / (m1.max_screw_dev_m * m1.max_screw_dev_m)
+    wr = 1.0 / (m1.max_screw_dev_rad * m1.max_screw_dev_rad)
+    num = 0.0
+    den = 0.0
+    for i in range(3):
+        num += wp * w.e0[i] * w.xi0[i] + wr * w.e0[i + 3] * w.xi0[i + 3]
+        den += wp * w.xi0[i] * w.xi0[i] + wr * w.xi0[i + 3] * w.xi0[i + 3]
+    s = s_ref
+    if den > 0.0:
+        s = min(1.0, max(0.0, s_ref + num / den))
+    screw_pose(w, s, w.T_s)
+    T_s = w.T_s
+    T_c = w.T_c
+    d2 = 0.0
+    tr = 0.0
+    for r in range(3):
+        d2 += (T_c[r, 3] - T_s[r, 3]) ** 2
+        for c in range(3):
+            tr += T_s[r, c] * T_c[r, c]
+    return d2 > m1.max_screw_dev_m * m1.max_screw_dev_m or 0.5 * (tr - 1.0) < np.cos(
+        min(m1.max_screw_dev_rad, np.pi))
+
+
+@njit(cache=True)
+def aim_at_screw(s_cur, ds_cap, m1, w):
+    """The carrot of a ``track_screw`` step: the leg's screw advanced by the nominal ScLERP
+    progress, ``s_next = s_cur + min(beta tau (1 - s_cur), ds_cap)``.
+
+    Sets ``w.T_carrot = T(s_next)``, ``w.xi = log(inv(T_c) T_carrot)`` and ``w.e0 = -w.xi``
+    (``= log(inv(T_carrot) T_c)``, for :func:`off_screw`); returns ``s_next``.
+    """
+    if s_cur < 1.0:
+        s_next = s_cur + min(m1.beta * m1.tau * (1.0 - s_cur), ds_cap)
+        if 1.0 - s_next < 1e-9:
+            s_next = 1.0
+    else:
+        s_next = 1.0
+    screw_pose(w, s_next, w.T_carrot)
+    log6_rel(w.T_c, w.T_carrot, w.xi)
+    for i in range(6):
+        w.e0[i] = -w.xi[i]
+    return s_next
+
+
+@njit(cache=True)
+def mode1_step(chain, m1, w):
+    """Algorithm 1's Mode 1 step: ``w.dq`` from the twist to the next ScLERP pose.
+
+    ``track_screw``: the target is the carrot on the leg's own screw (``w.xi`` already holds
+    the body twist to it, :func:`aim_at_screw`); kinlib: ``tau`` of the way from ``T_c`` to
+    the goal (``w.xi = log(inv(T_c) T_goal)``), the twist capped and the step scaled by
+    ``beta``. The joint step is the damped least squares solution
+    (:func:`damped_solve`), then scaled to at most ``max_joint_step_rad``.
+
+    Returns:
+        ``(ok, shrink)``: ok False when ``J`` is singular and no damping is allowed;
+        ``shrink`` the factor the joint-step cap scaled the step by.
+    """
+    if m1.track_screw:
+        adjoint_apply(w.T_c, w.xi, w.V, 1.0)
+    else:
+        adjoint_apply(w.T_c, w.xi, w.V, m1.tau)
+        _cap_twist(w.V, w.T_c, m1.max_step_m / m1.beta, m1.max_step_rad / m1.beta)
+    jacobian_spatial(w.Tj, chain.axes, w.J)
+    ok, _ = damped_solve(w.J, w.V, w.dq, m1.damping_onset_sigma, m1.max_damping, m1.pivot_tol,
+                         w.M6, w.L6, w.y6, w.u6)
+    if not ok:
+        return False, 1.0
+    if not m1.track_screw:
+        for j in range(w.dq.shape[0]):
+            w.dq[j] *= m1.beta
+    return True, cap_joint_step(w.dq, m1.max_joint_step_rad)
+
+
+# what :func:`sew_change` asks the caller to do
+_SEW_SWING = 0  # run a Mode 2 episode to psi + d
+_SEW_SHORTEN = 1  # the joints are inside the inner bound: the step itself is too long
+_SEW_BLOCKED = 2  # no self-motion raises the smallest margin
+_SEW_SINGULAR = 3  # SEW angle undefined or J_a singular
+
+
+@njit(cache=True)
+def sew_change(chain, m1, m2, w):
+    """Algorithm 1's ``calculateSEWChange`` at ``w.q`` (frames and ``w.J`` current).
+
+    The self-motion direction ``dq/dpsi = J_a^-1 [0_6; 1]`` (damped like Mode 1) and
+    :func:`calculate_sew_change` give the SEW change ``d``.
+
+    Returns:
+        ``(action, psi_target)``: one of ``_SEW_SWING`` (to ``psi_target``), ``_SEW_SHORTEN``,
+        ``_SEW_BLOCKED``, ``_SEW_SINGULAR``.
+    """
+    n = w.q.shape[0]
+    psi_c, Jpsi, ok = sew_at(w.Tj, m2.e_t, m2.e_r, m2.use_cross)
+    if not ok:
+        return _SEW_SINGULAR, 0.0
+    for r in range(6):
+        for c in range(n):
+            w.J_a[r, c] = w.J[r, c]
+    for c in range(n):
+        w.J_a[6, c] = Jpsi[c]
+    ok, _ = damped_solve(w.J_a, w.e_last, w.ndir, m1.damping_onset_sigma, m1.max_damping,
+                         m1.pivot_tol, w.M7, w.L7, w.y7, w.u7)
+    if not ok:
+        return _SEW_SINGULAR, 0.0
+    d, ok = calculate_sew_change(w.q, w.ndir, chain.lower, chain.upper, m2.eps_in,
+                                 m2.max_dpsi_rad, m2.min_margin_gain_rad)
+    if not ok:
+        return _SEW_BLOCKED, 0.0
+    if abs(d) < m2.psi_tol_rad:
+        return _SEW_SHORTEN, 0.0
+    return _SEW_SWING, psi_c + d
+
+
+@njit(cache=True)
+def sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w, out):
+    """Algorithm 1's Mode 2: swing the elbow to the SEW angle ``psi_d``, the tool held.
+
+    Each step solves ``J_a dq = [V_hold; dpsi]`` (damped like Mode 1; ``V_hold`` the twist
+    back to the pose where Mode 2 began, ``dpsi`` = ``gain`` times the remaining change, at
+    most ``max_step_rad``), capped to ``max_joint_step_rad``; the episode ends at the target,
+    at a step that would leave the limits, or after ``max_iterations`` steps. Rows are
+    appended to ``out`` (mode 2).
+
+    Returns:
+        ``(status, rows, it)``: ``STATUS_SUCCESS`` (the episode ran), ``STATUS_SINGULAR``,
+        ``STATUS_OFF_SCREW`` or ``STATUS_MODE2_BLOCKED`` (no step was possible).
+    """
+    n = w.q.shape[0]
+    q = w.q
+    for r in range(4):
+        for c in range(4):
+            w.T_hold[r, c] = w.T_c[r, c]
+    screw_pose(w, s_cur, w.T_ref)
+    first = rows
+    for _k in range(m2.max_iterations):
+        if it >= m1.max_iterations:
+            break
+        if rows > first:
+            fk_frames(q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_c)
+            log6_rel(w.T_ref, w.T_c, w.e0)
+            if off_screw(w, w.T_ref, s_cur, m1):
+                return STATUS_OFF_SCREW, rows, it
+        psi_c, Jpsi, ok = sew_at(w.Tj, m2.e_t, m2.e_r, m2.use_cross)
+        if not ok:
+            return STATUS_SINGULAR, rows, it
+        err = _wrap(psi_d - psi_c)
+        if abs(err) < m2.psi_tol_rad:
+            break
+        step = min(max(m2.gain * err, -m2.max_step_rad), m2.max_step_rad)
+        jacobian_spatial(w.Tj, chain.axes, w.J)
+        log6_rel(w.T_c, w.T_hold, w.xi)
+        adjoint_apply(w.T_c, w.xi, w.V, 1.0)
+        for r in range(6):
+            w.rhs[r] = w.V[r]
+            for c in range(n):
+                w.J_a[r, c] = w.J[r, c]
+        w.rhs[6] = step
+        for c in range(n):
+            w.J_a[6, c] = Jpsi[c]
+        ok, _ = damped_solve(w.J_a, w.rhs, w.dq, m1.damping_onset_sigma, m1.max_damping,
+                             m1.pivot_tol, w.M7, w.L7, w.y7, w.u7)
+        if not ok:
+            return STATUS_SINGULAR, rows, it
+        cap_joint_step(w.dq, m1.max_joint_step_rad)
+        if _outside(q, w.dq, chain.lower, chain.upper, 0.0):
+            break
+        for j in range(n):
+            q[j] += w.dq[j]
+        out.q[rows] = q
+        out.mode[rows] = 2
+        rows += 1
+        it += 1
+    if rows == first:
+        return STATUS_MODE2_BLOCKED, rows, it
+    return STATUS_SUCCESS, rows, it
+
+
+@njit(cache=True)
+def _bad_input(q0, T_goal):
+    for j in range(q0.shape[0]):
+        if not np.isfinite(q0[j]):
+            return True
+    for r in range(4):
+        for c in range(4):
+            if not np.isfinite(T_goal[r, c]):
+                return True
+    return False
+
+
+@njit(cache=True)
+def plan_leg(q0, T_goal, chain, m1, m2, out):
     """ScLERP + RMRC from ``q0`` to the tool pose ``T_goal``, with optional SEW self-motion.
 
-    Mode 1 step: ``V = tau Ad(T_c) log(inv(T_c) T_goal)`` (the spatial twist from the current
-    pose to ``ScLERP(T_c, T_goal, tau)``, exactly), scaled down if needed so that ``beta V``
-    moves the tool point at most ``max_step_m`` and turns it at most ``max_step_rad`` (inf:
-    kinlib's planner; finite caps keep the first-order step error, hence the deviation from
-    the screw, small), and ``dq = beta J^T (J J^T)^-1 V``.
-    Baseline (``use_sew`` False): a step that would leave ``[l, u]`` is divided by
-    ``step_divisor`` until it fits; when ``max|dq| <= min_step_rad`` the leg fails (joint
-    limit). With ``use_sew`` (the paper's Algorithm 1), a step that would leave the outer bound
-    ``[l + eps_out, u - eps_out]`` triggers Mode 2: :func:`calculate_sew_change` gives the SEW
-    change ``d``, and the elbow swings to ``psi + d`` with ``dq = J_a^-1 [V_hold; dpsi]``,
-    ``J_a = [J_s; J_psi]`` (``V_hold`` keeps the tool at the pose where Mode 2 began, ``dpsi``
-    is ``sew_gain`` times the remaining change, at most ``sew_max_step_rad``); then Mode 1
-    resumes. If no SEW change helps, the leg fails (two joints at limits).
+    The paper's Algorithm 1, one iteration per loop: check the goal and (``track_screw``) that
+    the tool is on the leg's screw; :func:`mode1_step` (the damped RMRC step toward the next
+    ScLERP pose, its joint change capped); then the limit handling: baseline (``use_sew``
+    False) :func:`fit_within_limits` divides a step that would leave ``[l, u]`` by
+    ``step_divisor`` until it fits and fails (joint limit) when ``max|dq| <= min_step_rad``;
+    with ``use_sew`` a step that would leave the outer bound ``[l + eps_out, u - eps_out]``
+    calls :func:`sew_change`, which either swings the elbow (:func:`sew_self_motion`, Mode
+    2; then Mode 1 resumes), shortens the step to the outer bound (joints already inside the
+    inner bound), or fails (two joints at limits). With ``track_screw`` the screw parameter
+    advances by the same fraction as the step was shortened.
 
-    Outputs are written into ``q_out`` (max_iterations + 1, n) (every configuration, start
-    included), ``mode_out`` (same rows: 1 or 2) and ``episodes_out`` (E, 2: first/last row of
-    each Mode 2 episode).
+    A tool pose farther than ``max_screw_dev_m`` / ``max_screw_dev_rad`` from the screw (near
+    a singularity, where even the damped step cannot follow it) ends the leg with
+    ``STATUS_OFF_SCREW``; that pose is the last row.
+
+    Outputs are written into ``out`` (:class:`LegBuffers`).
 
     Returns:
         ``(status, n_rows, iterations, n_episodes, limit_mask, pos_err_m, rot_err_chordal)``;
         ``limit_mask`` has bit j set for each joint at (or blocking at) its limit.
     """
     n = q0.shape[0]
-    Tj = np.empty((n, 4, 4))
-    Tc = np.empty((4, 4))
-    J = np.empty((6, n))
-    Ja = np.empty((n, n))
-    xi = np.empty(6)
-    V = np.empty(6)
-    rhs = np.zeros(n)
-    dq = np.empty(n)
-    ndir = np.empty(n)
-    e_last = np.zeros(n)
-    e_last[n - 1] = 1.0
-    T_hold = np.empty((4, 4))
-    q = q0.copy()
-    rows = 0
-    q_out[0] = q
-    mode_out[0] = 1
+    w = make_work(n)
+    q = w.q
+    for j in range(n):
+        q[j] = q0[j]
+    out.q[0] = q
+    out.mode[0] = 1
     rows = 1
     it = 0
     n_ep = 0
-    max_ep = episodes_out.shape[0]
-    status = STATUS_ITERATION_CAP
     mask = 0
     pe = np.inf
     re = np.inf
-    for j in range(n):
-        if not np.isfinite(q[j]):
-            return STATUS_BAD_INPUT, rows, 0, 0, 0, pe, re
-    for r in range(4):
-        for c in range(4):
-            if not np.isfinite(T_goal[r, c]):
-                return STATUS_BAD_INPUT, rows, 0, 0, 0, pe, re
-    # the leg's screw (for track_screw): T(s) = T_start exp(s xi0), s in [0, 1]
-    T_start = np.empty((4, 4))
-    T_carrot = np.empty((4, 4))
-    E6 = np.empty((4, 4))
-    xi0 = np.empty(6)
-    xi_s = np.empty(6)
-    fk_frames(q, placements, axes, T_last_tcp, Tj, T_start)
-    log6_rel(T_start, T_goal, xi0)
-    lin0 = np.sqrt(xi0[0] * xi0[0] + xi0[1] * xi0[1] + xi0[2] * xi0[2])
-    ang0 = np.sqrt(xi0[3] * xi0[3] + xi0[4] * xi0[4] + xi0[5] * xi0[5])
+    if _bad_input(q0, T_goal):
+        return STATUS_BAD_INPUT, rows, 0, 0, 0, pe, re
+    # the leg's screw: T(s) = T_start exp(s xi0); ds_cap keeps a step within the tool caps
+    fk_frames(q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_start)
+    log6_rel(w.T_start, T_goal, w.xi0)
+    lin0 = np.sqrt(w.xi0[0] ** 2 + w.xi0[1] ** 2 + w.xi0[2] ** 2)
+    ang0 = np.sqrt(w.xi0[3] ** 2 + w.xi0[4] ** 2 + w.xi0[5] ** 2)
     ds_cap = 1.0
-    if lin0 * ds_cap > max_step_m:
-        ds_cap = max_step_m / lin0
-    if ang0 * ds_cap > max_step_rad:
-        ds_cap = max_step_rad / ang0
+    if lin0 * ds_cap > m1.max_step_m:
+        ds_cap = m1.max_step_m / lin0
+    if ang0 * ds_cap > m1.max_step_rad:
+        ds_cap = m1.max_step_rad / ang0
     s_cur = 0.0
     s_next = 0.0
+    status = STATUS_ITERATION_CAP
     while True:
-        fk_frames(q, placements, axes, T_last_tcp, Tj, Tc)
-        th = log6_rel(Tc, T_goal, xi)
-        dx = T_goal[0, 3] - Tc[0, 3]
-        dy = T_goal[1, 3] - Tc[1, 3]
-        dz = T_goal[2, 3] - Tc[2, 3]
+        fk_frames(q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_c)
+        th = log6_rel(w.T_c, T_goal, w.xi)
+        dx = T_goal[0, 3] - w.T_c[0, 3]
+        dy = T_goal[1, 3] - w.T_c[1, 3]
+        dz = T_goal[2, 3] - w.T_c[2, 3]
         pe = np.sqrt(dx * dx + dy * dy + dz * dz)
         re = 2.0 * np.sin(th / 4.0)
-        if pe < pos_tol_m and re < rot_tol_chordal:
+        if pe < m1.pos_tol_m and re < m1.rot_tol_chordal:
             status = STATUS_SUCCESS
             break
-        if it >= max_iterations:
+        if m1.track_screw:
+            s_next = aim_at_screw(s_cur, ds_cap, m1, w)
+            if off_screw(w, w.T_carrot, s_next, m1):
+                status = STATUS_OFF_SCREW
+                break
+        if it >= m1.max_iterations:
             status = STATUS_ITERATION_CAP
             break
-        if track_screw:
-            # carrot on the leg's own screw, advanced by the nominal ScLERP progress
-            if s_cur < 1.0:
-                ds = min(beta * tau * (1.0 - s_cur), ds_cap)
-                s_next = s_cur + ds
-                if 1.0 - s_next < 1e-9:
-                    s_next = 1.0
-            else:
-                s_next = 1.0
-            for i in range(6):
-                xi_s[i] = s_next * xi0[i]
-            exp6_into(xi_s, E6)
-            matmul4(T_start, E6, T_carrot)
-            log6_rel(Tc, T_carrot, xi)
-            adjoint_apply(Tc, xi, V, 1.0)
-            jacobian_spatial(Tj, axes, J)
-            if not pinv_apply(J, V, dq, pivot_tol):
+        ok, shrink = mode1_step(chain, m1, w)
+        if not ok:
+            status = STATUS_SINGULAR
+            break
+        if m2.use_sew and _outside(q, w.dq, chain.lower, chain.upper, m2.eps_out):
+            action, psi_d = sew_change(chain, m1, m2, w)
+            if action == _SEW_SINGULAR:
                 status = STATUS_SINGULAR
                 break
-        else:
-            adjoint_apply(Tc, xi, V, tau)
-            _cap_twist(V, Tc, max_step_m / beta, max_step_rad / beta)
-            jacobian_spatial(Tj, axes, J)
-            if not pinv_apply(J, V, dq, pivot_tol):
-                status = STATUS_SINGULAR
-                break
-            for j in range(n):
-                dq[j] *= beta
-        shrink = 1.0
-        if use_sew and _outside(q, dq, lower, upper, eps_out):
-            # ---------------- Mode 2: swing the elbow (Algorithm 1)
-            psi_c, Jpsi, ok = sew_at(Tj, e_t, e_r, use_cross)
-            if not ok:
-                status = STATUS_SINGULAR
-                break
-            for r in range(6):
-                for c in range(n):
-                    Ja[r, c] = J[r, c]
-            for c in range(n):
-                Ja[6, c] = Jpsi[c]
-            if not solve_square(Ja, e_last, ndir, pivot_tol):
-                status = STATUS_SINGULAR
-                break
-            d, ok = calculate_sew_change(q, ndir, lower, upper, eps_in, max_dpsi_rad,
-                                         min_margin_gain_rad)
-            if ok and abs(d) < psi_tol_rad:
-                # (nearly) inside the inner bound already: the step itself is too long
-                stuck = False
-                while _outside(q, dq, lower, upper, eps_out):
-                    big = 0.0
-                    for j in range(n):
-                        big = max(big, abs(dq[j]))
-                    if big <= min_step_rad:
-                        stuck = True
-                        break
-                    for j in range(n):
-                        dq[j] /= step_divisor
-                if stuck:
-                    status = STATUS_MODE2_BLOCKED
-                    for j in range(n):
-                        if q[j] + dq[j] < lower[j] + eps_out or q[j] + dq[j] > upper[j] - eps_out:
-                            mask |= 1 << j
-                    break
-            elif not ok:
+            if action == _SEW_BLOCKED:
                 status = STATUS_MODE2_BLOCKED
-                for j in range(n):
-                    if q[j] + dq[j] < lower[j] + eps_out or q[j] + dq[j] > upper[j] - eps_out:
-                        mask |= 1 << j
+                mask = _limit_mask(q, w.dq, chain.lower, chain.upper, m2.eps_out)
                 break
-            else:
-                psi_d = psi_c + d
-                T_hold[:, :] = Tc
+            if action == _SEW_SWING:
                 first = rows
-                sew_failed = False
-                for _k in range(max_sew_iterations):
-                    if it >= max_iterations:
-                        break
-                    fk_frames(q, placements, axes, T_last_tcp, Tj, Tc)
-                    psi_c, Jpsi, ok = sew_at(Tj, e_t, e_r, use_cross)
-                    if not ok:
-                        sew_failed = True
-                        break
-                    err = _wrap(psi_d - psi_c)
-                    if abs(err) < psi_tol_rad:
-                        break
-                    step = sew_gain * err
-                    if step > sew_max_step_rad:
-                        step = sew_max_step_rad
-                    elif step < -sew_max_step_rad:
-                        step = -sew_max_step_rad
-                    jacobian_spatial(Tj, axes, J)
-                    log6_rel(Tc, T_hold, xi)
-                    adjoint_apply(Tc, xi, V, 1.0)
-                    for r in range(6):
-                        rhs[r] = V[r]
-                        for c in range(n):
-                            Ja[r, c] = J[r, c]
-                    rhs[6] = step
-                    for c in range(n):
-                        Ja[6, c] = Jpsi[c]
-                    if not solve_square(Ja, rhs, dq, pivot_tol):
-                        sew_failed = True
-                        break
-                    if _outside(q, dq, lower, upper, 0.0):
-                        break
-                    for j in range(n):
-                        q[j] += dq[j]
-                    q_out[rows] = q
-                    mode_out[rows] = 2
-                    rows += 1
-                    it += 1
-                if n_ep < max_ep:
-                    episodes_out[n_ep, 0] = first
-                    episodes_out[n_ep, 1] = rows - 1
+                status, rows, it = sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w,
+                                                   out)
+                if n_ep < out.episodes.shape[0]:
+                    out.episodes[n_ep, 0] = first
+                    out.episodes[n_ep, 1] = rows - 1
                 n_ep += 1
-                if sew_failed:
-                    status = STATUS_SINGULAR
-                    break
-                if rows == first:
-                    # no self-motion step was possible: blocked
-                    status = STATUS_MODE2_BLOCKED
+                if status == STATUS_MODE2_BLOCKED:
                     for j in range(n):
-                        if q[j] < lower[j] + eps_in or q[j] > upper[j] - eps_in:
-                            mask |= 1 << j
+                        w.dq[j] = 0.0
+                    mask = _limit_mask(q, w.dq, chain.lower, chain.upper, m2.eps_in)
+                if status != STATUS_SUCCESS:
                     break
+                status = STATUS_ITERATION_CAP
                 continue
+            # _SEW_SHORTEN: the joints are inside the inner bound, the step is too long
+            f, blocked = fit_within_limits(q, w.dq, chain.lower, chain.upper, m2.eps_out,
+                                           m1.min_step_rad, m1.step_divisor)
+            if blocked:
+                status = STATUS_MODE2_BLOCKED
+                mask = _limit_mask(q, w.dq, chain.lower, chain.upper, m2.eps_out)
+                break
+            shrink *= f
         else:
-            blocked = False
-            while _outside(q, dq, lower, upper, 0.0):
-                big = 0.0
-                for j in range(n):
-                    big = max(big, abs(dq[j]))
-                if big <= min_step_rad:
-                    blocked = True
-                    break
-                for j in range(n):
-                    dq[j] /= step_divisor
-                shrink /= step_divisor
+            f, blocked = fit_within_limits(q, w.dq, chain.lower, chain.upper, 0.0,
+                                           m1.min_step_rad, m1.step_divisor)
             if blocked:
                 status = STATUS_JOINT_LIMIT
-                for j in range(n):
-                    if q[j] + dq[j] < lower[j] or q[j] + dq[j] > upper[j]:
-                        mask |= 1 << j
+                mask = _limit_mask(q, w.dq, chain.lower, chain.upper, 0.0)
                 break
+            shrink *= f
         for j in range(n):
-            q[j] += dq[j]
-        q_out[rows] = q
-        mode_out[rows] = 1
+            q[j] += w.dq[j]
+        out.q[rows] = q
+        out.mode[rows] = 1
         rows += 1
         it += 1
-        if track_screw:
+        if m1.track_screw:
             s_cur = s_cur + (s_next - s_cur) * shrink
     return status, rows, it, n_ep, mask, pe, re

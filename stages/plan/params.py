@@ -31,7 +31,17 @@ class RmrcParams:
         max_iterations: iteration cap (Mode 1 and Mode 2 steps together).
         step_divisor: a step that would cross a limit is divided by this and retried.
         min_step_rad: joint-limit failure when the largest joint step is at most this [rad].
-        pivot_tol: relative pivot below which ``J J^T`` (or ``J_a``) is declared singular.
+        pivot_tol: relative Cholesky pivot below which ``J J^T`` (or ``J_a J_a^T``) counts as
+            singular (then the step is fully damped).
+        damping_onset_sigma: damped least squares (Mode 1 and Mode 2) once the smallest
+            singular value of the Jacobian falls below this; the damping ``lambda^2 =
+            max_damping^2 (1 - (sigma / onset)^2)`` grows as it falls (0: never damped).
+        max_damping: the damping ``lambda`` at a singularity.
+        max_joint_step_rad: largest change of any joint in one step [rad] (the step is scaled
+            down, and the screw parameter with it).
+        max_screw_dev_m: the tool must stay this close to the leg's screw at every step
+            (``track_screw``), else the leg fails as ``singular`` [m] (inf: not checked).
+        max_screw_dev_rad: ... and within this angle of the screw pose [rad].
         max_step_m: largest tool-point displacement of one Mode 1 step [m] (inf = kinlib).
         max_step_rad: largest tool rotation of one Mode 1 step [rad] (inf = kinlib).
         track_screw: False (kinlib, the benchmark): each step goes to ScLERP(current, goal,
@@ -61,6 +71,11 @@ class RmrcParams:
     step_divisor: float = 10.0
     min_step_rad: float = 1e-4
     pivot_tol: float = 1e-12
+    damping_onset_sigma: float = 0.02
+    max_damping: float = 0.05
+    max_joint_step_rad: float = 0.2
+    max_screw_dev_m: float = 2e-3
+    max_screw_dev_rad: float = 0.01
     max_step_m: float = 0.01
     max_step_rad: float = 0.03
     track_screw: bool = True
@@ -78,8 +93,13 @@ class RmrcParams:
 
     @classmethod
     def kinlib(cls, **overrides: object) -> RmrcParams:
-        """kinlib's (and the C++ peer's) step: ScLERP from the current pose, no step caps."""
-        kw: dict = dict(track_screw=False, max_step_m=float("inf"), max_step_rad=float("inf"))
+        """kinlib's (and the C++ peer's) step: ScLERP from the current pose, no tool-step caps.
+
+        Its path is not the start-goal screw (each step re-aims from the current pose), so
+        the screw-deviation check is off; the damping and the joint-step cap stay.
+        """
+        kw: dict = dict(track_screw=False, max_step_m=float("inf"), max_step_rad=float("inf"),
+                        max_screw_dev_m=float("inf"), max_screw_dev_rad=float("inf"))
         kw.update(overrides)
         return cls(**kw)
 

@@ -36,6 +36,19 @@ STATUS_NAMES = {
     kernels.STATUS_MODE2_BLOCKED: "joint_limits_mode2",
     kernels.STATUS_SINGULAR: "singular",
     kernels.STATUS_BAD_INPUT: "bad_input",
+    kernels.STATUS_OFF_SCREW: "singular",
+}
+
+#: Kernel status code -> what happened, in words (for failure messages).
+STATUS_DETAILS = {
+    kernels.STATUS_SUCCESS: "",
+    kernels.STATUS_ITERATION_CAP: "iteration cap reached",
+    kernels.STATUS_JOINT_LIMIT: "a step would cross a joint limit",
+    kernels.STATUS_MODE2_BLOCKED: "no SEW self-motion moves the joints away from their limits",
+    kernels.STATUS_SINGULAR: "singular Jacobian or undefined SEW angle",
+    kernels.STATUS_BAD_INPUT: "non-finite configuration or goal",
+    kernels.STATUS_OFF_SCREW: "the tool left the leg's screw (near a singularity the damped "
+                              "step cannot follow it)",
 }
 
 
@@ -54,6 +67,7 @@ class LegResult:
         episodes: (E, 2) first and last row of each Mode 2 episode.
         n_episodes: number of Mode 2 episodes (may exceed ``len(episodes)``).
         time_s: wall time of the plan [s].
+        detail: what happened, in words (:data:`STATUS_DETAILS`; empty on success).
     """
 
     q: Array
@@ -66,6 +80,7 @@ class LegResult:
     episodes: NDArray[np.int64]
     n_episodes: int
     time_s: float
+    detail: str = ""
 
     @property
     def ok(self) -> bool:
@@ -110,12 +125,29 @@ class RmrcPlanner:
         self.params = params
         ch = panda.chain()
         self._chain = (ch.placements, ch.axes, ch.T_last_tcp)
-        self._lower = np.array(panda.lower)
-        self._upper = np.array(panda.upper)
-        self._q_buf = np.empty((params.max_iterations + 1, panda.nq))
-        self._mode_buf = np.empty(params.max_iterations + 1, dtype=np.int8)
-        self._ep_buf = np.zeros((params.max_episodes, 2), dtype=np.int64)
         self._use_cross = params.sew_normal == "cross"
+        p = params
+        self.chain = kernels.Chain(
+            np.ascontiguousarray(ch.placements, dtype=np.float64),
+            np.ascontiguousarray(ch.axes, dtype=np.float64),
+            np.ascontiguousarray(ch.T_last_tcp, dtype=np.float64),
+            np.array(panda.lower, dtype=np.float64), np.array(panda.upper, dtype=np.float64))
+        self.mode1 = kernels.Mode1Options(
+            float(p.beta), float(p.tau), float(p.pos_tol_m), float(p.rot_tol_chordal),
+            int(p.max_iterations), float(p.step_divisor), float(p.min_step_rad),
+            float(p.pivot_tol), float(p.max_step_m), float(p.max_step_rad), bool(p.track_screw),
+            float(p.damping_onset_sigma), float(p.max_damping), float(p.max_joint_step_rad),
+            float(p.max_screw_dev_m), float(p.max_screw_dev_rad))
+        self.mode2 = kernels.Mode2Options(
+            bool(p.use_sew), float(p.eps_in_rad), float(p.eps_out_rad), float(p.sew_gain),
+            float(p.sew_max_step_rad), float(p.psi_tol_rad), float(p.max_dpsi_rad),
+            float(p.min_margin_gain_rad), int(p.max_sew_iterations),
+            np.ascontiguousarray(sew.E_T, dtype=np.float64),
+            np.ascontiguousarray(sew.E_R, dtype=np.float64), self._use_cross)
+        self.buffers = kernels.LegBuffers(
+            np.empty((p.max_iterations + 1, panda.nq)),
+            np.empty(p.max_iterations + 1, dtype=np.int8),
+            np.zeros((p.max_episodes, 2), dtype=np.int64))
 
     def plan(self, q0: Array, T_base_goal: Array) -> LegResult:
         """Plan from ``q0`` (7,) to the tool pose ``T_base_goal`` (4, 4) in the base frame."""
@@ -126,33 +158,24 @@ class RmrcPlanner:
         status, rows, it, n_ep, mask, pe, re = self.run_kernel(q0, T_goal)
         dt = time.perf_counter() - t0
         joints = tuple(j + 1 for j in range(q0.shape[0]) if mask >> j & 1)
+        b = self.buffers
         return LegResult(
-            q=self._q_buf[:rows].copy(),
-            mode=self._mode_buf[:rows].copy(),
+            q=b.q[:rows].copy(),
+            mode=b.mode[:rows].copy(),
             status=STATUS_NAMES[int(status)],
             iterations=int(it),
             pos_err_m=float(pe),
             rot_err_chordal=float(re),
             limit_joints=joints,
-            episodes=self._ep_buf[: min(n_ep, p.max_episodes)].copy(),
+            episodes=b.episodes[: min(n_ep, p.max_episodes)].copy(),
             n_episodes=int(n_ep),
             time_s=dt,
+            detail=STATUS_DETAILS[int(status)],
         )
 
     def run_kernel(self, q0: Array, T_goal: Array) -> tuple:
         """The bare kernel call (for benchmarks): returns the kernel's tuple."""
-        p = self.params
-        pl, ax, tl = self._chain
-        return kernels.plan_leg(
-            q0, T_goal, pl, ax, tl, self._lower, self._upper,
-            p.beta, p.tau, p.pos_tol_m, p.rot_tol_chordal, p.max_iterations,
-            p.step_divisor, p.min_step_rad, p.pivot_tol, p.max_step_m, p.max_step_rad,
-            p.track_screw,
-            p.use_sew, p.eps_in_rad, p.eps_out_rad, p.sew_gain, p.sew_max_step_rad,
-            p.psi_tol_rad, p.max_dpsi_rad, p.min_margin_gain_rad, p.max_sew_iterations,
-            sew.E_T, sew.E_R, self._use_cross,
-            self._q_buf, self._mode_buf, self._ep_buf,
-        )
+        return kernels.plan_leg(q0, T_goal, self.chain, self.mode1, self.mode2, self.buffers)
 
     def sew_angles(self, Q: Array) -> Array:
         """SEW angle [rad] of each row of ``Q`` (N, 7) (NaN where undefined)."""
