@@ -69,20 +69,32 @@ def test_twist_step_is_the_spatial_twist_to_the_sclerp_point():
     np.testing.assert_allclose(V, se3.spatial_twist(T_c, se3.sclerp(T_c, T_f, 0.1)), atol=1e-10)
 
 
-def test_pinv_and_solve_match_numpy():
+def test_pinv_and_damped_solve_match_numpy():
     rng = np.random.default_rng(4)
     J = rng.normal(size=(6, 7))
     V = rng.normal(size=6)
     dq = np.empty(7)
     assert K.pinv_apply(J, V, dq, 1e-12)
     np.testing.assert_allclose(dq, np.linalg.pinv(J) @ V, atol=1e-10)
+    # Mode 2's square J_a: undamped, the damped solve is A^-1 b
     A = rng.normal(size=(7, 7))
     b = rng.normal(size=7)
     x = np.empty(7)
-    assert K.solve_square(A, b, x, 1e-14)
-    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-10)
+    scratch = (np.empty((7, 7)), np.empty((7, 7)), np.empty(7), np.full(7, 7 ** -0.5))
+    assert np.linalg.svd(A, compute_uv=False)[-1] > 0.02
+    ok, _ = K.damped_solve(A, b, x, 0.02, 0.05, 1e-12, *scratch)
+    assert ok
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-9)
     J[5] = J[4]  # rank 5
     assert not K.pinv_apply(J, V, dq, 1e-12)
+    ok, sigma = K.damped_solve(J, V, dq, 0.0, 0.0, 1e-12, *(a[:6, :6] if a.ndim == 2 else a[:6]
+                                                            for a in scratch))
+    assert not ok  # no damping allowed: a singular J is a failure
+    ok, sigma = K.damped_solve(J, V, dq, 0.02, 0.05, 1e-12, *(a[:6, :6] if a.ndim == 2 else a[:6]
+                                                             for a in scratch))
+    assert ok and sigma == 0.0
+    np.testing.assert_allclose(dq, J.T @ np.linalg.solve(J @ J.T + 0.05 ** 2 * np.eye(6), V),
+                               atol=1e-9)
 
 
 @pytest.mark.parametrize("use_cross", [False, True])

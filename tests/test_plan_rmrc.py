@@ -119,3 +119,92 @@ def test_screw_deviation_matches_a_dense_numpy_search():
     k = np.argmin(d, axis=1)
     assert dp == pytest.approx(float(d.min(axis=1).max()), abs=1e-6)
     assert da == pytest.approx(float(se3.angle_distance(dense[k], T_path).max()), abs=1e-4)
+
+
+#: Singular passages (start q, goal = FK of the second q), built beside configurations with
+#: q2 = q5 = 0 and a nearly stretched elbow where J J^T is singular to ~1e-6; at the branch
+#: base the undamped planner jumped 0.6-2.4 rad in one step here and left the screw by
+#: 24-339 mm (sclerp_sew and sclerp, most legs still reported as successes).
+SINGULAR_PASSAGES = [
+    ([-2.2712, -0.4984, 1.7119, -0.4832, 0.0422, 1.7156, 0.0369],
+     [-2.5308, 0.4984, 1.7796, -0.589, -0.0422, 1.5152, -0.2797]),
+    ([2.1058, 0.0322, 2.1442, -0.5176, 0.3741, 0.4307, 1.0761],
+     [2.2805, -0.0322, 1.9093, -0.4488, -0.3741, 0.6377, 1.2235]),
+    ([1.5061, 0.0403, -1.9443, -0.477, -0.202, 2.3807, 0.1855],
+     [1.7638, -0.0403, -1.6208, -0.3028, 0.202, 2.6249, 0.1666]),
+    ([-2.3246, 0.0051, 1.2411, -0.5886, 0.0592, 0.8939, 1.0862],
+     [-1.9385, -0.0051, 1.1941, -0.3327, -0.0592, 1.1431, 1.3035]),
+]
+
+
+@pytest.mark.parametrize("planner", ["sclerp_sew", "sclerp"])
+def test_singular_passages_stay_on_the_screw_or_fail_as_singular(panda, planners, planner):
+    """Damped steps, capped joint steps, and the screw tolerance at every step."""
+    prm = RmrcParams()
+    pl = planners[planner]
+    outcomes = []
+    for q_a, q_b in SINGULAR_PASSAGES:
+        q_a = np.array(q_a)
+        assert np.linalg.svd(panda.jacobian_spatial(q_a), compute_uv=False)[-1] < 5e-3
+        T_a, T_b = panda.fk(q_a), panda.fk(np.array(q_b))
+        r = pl.plan(q_a, T_b)
+        outcomes.append(r.status)
+        assert np.abs(np.diff(r.q, axis=0)).max() <= prm.max_joint_step_rad + 1e-12
+        assert r.ok or (r.status == "singular" and r.off_screw), r.status
+        kept = r.q if r.ok else r.q[:-1]  # an off-screw failure ends at the offending pose
+        dp, da = screw_deviation(pl.tool_poses(kept), T_a, T_b)
+        # the kernel measures against the nearest screw pose in a weighted norm; the
+        # diagnostic against the position-nearest one: allow that small difference
+        assert dp < prm.max_screw_dev_m * 1.05 and da < prm.max_screw_dev_rad * 1.05
+        if not r.ok:
+            dp_all, da_all = screw_deviation(pl.tool_poses(r.q), T_a, T_b)
+            assert dp_all > prm.max_screw_dev_m * 0.95 or da_all > prm.max_screw_dev_rad * 0.95
+    assert outcomes.count("success") >= 2  # the damping carries most of them through
+
+
+def test_damping_bounds_the_step_at_an_exact_singularity(panda):
+    """At a rank-deficient J the plain pseudo-inverse fails; the damped one stays bounded."""
+    from stages.plan import kernels as K
+
+    q = np.array([-1.691, 0.0, -1.572, -0.273, 0.0, 3.358, -1.67])  # sigma_min ~ 5e-7
+    J = panda.jacobian_spatial(q)
+    U, S, Vt = np.linalg.svd(J)
+    V = U[:, -1] * 0.01  # 1 cm / 0.01 rad along the lost direction
+    dq = np.empty(7)
+    M, L, y, u = np.empty((6, 6)), np.empty((6, 6)), np.empty(6), np.full(6, 6 ** -0.5)
+    assert np.linalg.norm(np.linalg.pinv(J) @ V) > 1e3  # what the plain step would be
+    ok, sigma = K.damped_solve(J, V, dq, 0.02, 0.05, 1e-12, M, L, y, u)
+    assert ok and sigma < 1e-3
+    lam2 = 0.05 ** 2 * (1 - (sigma / 0.02) ** 2)
+    np.testing.assert_allclose(dq, J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), V),
+                               atol=1e-9)
+    assert np.linalg.norm(dq) <= 0.01 / (2 * np.sqrt(lam2)) + 1e-12
+    # away from singularities it is the exact minimum-norm step (no damping)
+    q = np.array(panda.q_neutral)
+    J = panda.jacobian_spatial(q)
+    u[:] = 6 ** -0.5
+    ok, sigma = K.damped_solve(J, V, dq, 0.02, 0.05, 1e-12, M, L, y, u)
+    sigma_true = np.linalg.svd(J, compute_uv=False)[-1]
+    assert ok and sigma_true - 1e-12 <= sigma < sigma_true * 1.01  # an upper bound, cold start
+    np.testing.assert_allclose(dq, np.linalg.pinv(J) @ V, atol=1e-12)
+
+
+@pytest.mark.parametrize("damped", [False, True])
+def test_a_step_shortened_in_mode2_advances_the_screw_by_as_much(panda, damped):
+    """Mode 2's "joints already inside the inner bound" branch divides the step: the screw
+    parameter must shrink with it. At the branch base it did not, the carrot ran ahead and
+    the next steps were up to 7.9x the 1 cm cap (40 mm off the screw on this leg)."""
+    plain = {} if damped else dict(damping_onset_sigma=0.0, max_damping=0.0,
+                                   max_joint_step_rad=np.inf, max_screw_dev_m=np.inf,
+                                   max_screw_dev_rad=np.inf)
+    prm = RmrcParams(eps_in_rad=0.03, use_sew=True, **plain)  # small inner bound: often hit
+    pl = RmrcPlanner(panda, prm)
+    q0 = np.array(panda.q_neutral)
+    T_goal = panda.fk(np.array([-1.3661, -1.5393, -1.4944, -2.8164, 1.7834, 0.6243, -1.7654]))
+    r = pl.plan(q0, T_goal)
+    assert r.ok, r.status
+    P = pl.tool_poses(r.q)[:, :3, 3]
+    d = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    mode1 = (r.mode[1:] == 1) & (r.mode[:-1] == 1)
+    assert d[mode1].max() < prm.max_step_m * 1.05
+    assert screw_deviation(pl.tool_poses(r.q), panda.fk(q0), T_goal)[0] < 1e-3

@@ -73,7 +73,7 @@ class RmrcParams:
     pivot_tol: float = 1e-12
     damping_onset_sigma: float = 0.02
     max_damping: float = 0.05
-    max_joint_step_rad: float = 0.2
+    max_joint_step_rad: float = 0.1
     max_screw_dev_m: float = 2e-3
     max_screw_dev_rad: float = 0.01
     max_step_m: float = 0.01

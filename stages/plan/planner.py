@@ -225,13 +225,18 @@ def plan_instance(
         if not r.ok:
             T_stop = panda.fk(r.q[-1])
             joints = r.limit_joints
+            rm = leg_planner.params
             msg = {
                 "joint_limit": f"joint(s) {list(joints)} at their limits",
                 "joint_limits_mode2": f"joint(s) {list(joints)} at limits; no SEW motion helps"
-                + (" (the elbow joint 4 is fixed by the shoulder-wrist distance)"
+                + (" (the self-motion holds the tool, so the shoulder-wrist distance |W - S|, "
+                   "a function of q4..q6, stays fixed: joint 4 moves only with joints 5 and 6)"
                    if 4 in joints else ""),
                 "iteration_cap": f"{r.iterations} iterations without reaching the goal",
-                "singular": "singular Jacobian or undefined SEW angle",
+                "singular": r.detail + (
+                    f": {dev_m * 1e3:.1f} mm / {dev_rad:.3g} rad off the screw (allowed "
+                    f"{rm.max_screw_dev_m * 1e3:.1f} mm / {rm.max_screw_dev_rad:.3g} rad)"
+                    if r.off_screw else ""),
                 "bad_input": "non-finite configuration or goal",
             }[r.status]
             kind = "invalid_pose" if r.status == "bad_input" else r.status

@@ -68,6 +68,8 @@ class LegResult:
         n_episodes: number of Mode 2 episodes (may exceed ``len(episodes)``).
         time_s: wall time of the plan [s].
         detail: what happened, in words (:data:`STATUS_DETAILS`; empty on success).
+        off_screw: the leg failed (``"singular"``) because the tool left its screw by more
+            than ``max_screw_dev_m`` / ``max_screw_dev_rad``; the last row is that pose.
     """
 
     q: Array
@@ -81,6 +83,7 @@ class LegResult:
     n_episodes: int
     time_s: float
     detail: str = ""
+    off_screw: bool = False
 
     @property
     def ok(self) -> bool:
@@ -171,6 +174,7 @@ class RmrcPlanner:
             n_episodes=int(n_ep),
             time_s=dt,
             detail=STATUS_DETAILS[int(status)],
+            off_screw=int(status) == kernels.STATUS_OFF_SCREW,
         )
 
     def run_kernel(self, q0: Array, T_goal: Array) -> tuple:

@@ -89,13 +89,19 @@ def _pchip_path(Q: Array):
 
 
 def thin_waypoints(Q: Array, min_spacing_rad: float = MIN_WAYPOINT_SPACING_RAD) -> Array:
-    """Drop waypoints closer than ``min_spacing_rad`` to the last kept one (keeps the last)."""
+    """Drop waypoints closer than ``min_spacing_rad`` to the last kept one (keeps the last).
+
+    A path that never moves farther than ``min_spacing_rad`` from its start is one waypoint
+    (its last), so time scaling holds still instead of interpolating a zero-length path.
+    """
     Q = np.asarray(Q, dtype=float)
     keep = [0]
     for k in range(1, len(Q)):
         if np.linalg.norm(Q[k] - Q[keep[-1]]) >= min_spacing_rad:
             keep.append(k)
     if keep[-1] != len(Q) - 1:
+        if len(keep) == 1 and np.linalg.norm(Q[-1] - Q[0]) < min_spacing_rad:
+            return Q[-1:]  # no motion (e.g. a zero-length transit): one waypoint, at rest
         if len(keep) > 1 and np.linalg.norm(Q[-1] - Q[keep[-1]]) < min_spacing_rad:
             keep[-1] = len(Q) - 1
         else:

@@ -1,0 +1,76 @@
+"""Planner failures are data with true messages; degenerate instances do not raise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.common import grasp, se3
+from stages.common.robot import load_panda
+from stages.plan.params import Params
+from stages.plan.planner import PlanTask, make_leg_planner, plan_instance, pre_grasp, pre_grasp_ik
+
+BRICK = (0.1016, 0.0508, 0.0508)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_panda()
+
+
+def _task():
+    O1 = se3.trans(0.45, -0.3, 0.0254)
+    O2 = se3.trans(0.5, 0.25, 0.0254) @ se3.rot_z(np.pi / 2)
+    G = np.stack([O1, O1 @ se3.trans(0, 0, 0.15), O2 @ se3.trans(0, 0, 0.1), O2])
+    return PlanTask(0, np.eye(4), O1, O2, G)
+
+
+def test_an_instance_starting_at_its_pre_grasp_is_planned(panda):
+    """A zero-length transit (robot already at the pre-grasp) raised scipy's "x must be
+    strictly increasing" from the time scaling at the branch base."""
+    params = Params()
+    T_obj_tcp = grasp.T_obj_tcp("brick", BRICK)
+    task = _task()
+    q_pre = pre_grasp_ik(panda, pre_grasp(task, T_obj_tcp, params), np.array(panda.q_neutral),
+                         params).q
+    p = plan_instance(panda, make_leg_planner(panda, "sclerp_sew", params), task, T_obj_tcp,
+                      q_pre, params)
+    assert p.status == "success", p.failure
+    transit = p.legs[0]
+    assert transit.name == "transit" and np.ptp(transit.q, axis=0).max() < 1e-4
+    np.testing.assert_allclose(p.trajectory.q[0], q_pre, atol=1e-4)
+    assert np.all(np.diff(p.trajectory.t_s) > 0)
+
+
+def test_the_joint4_mode2_message_says_what_is_true(panda):
+    """Folding the elbow to its limit: SEW self-motion cannot help joint 4, because it keeps
+    |W - S| (W at the joint-7 origin), which depends on q4, q5 and q6, not on q4 alone."""
+    params = Params()
+    q0 = np.array(panda.q_neutral)
+    T_goal = se3.trans(-0.2, 0.0, -0.2) @ panda.fk(q0)  # towards the base, down
+    pl = make_leg_planner(panda, "sclerp_sew", params)
+    r = pl.plan(q0, T_goal)
+    assert r.status == "joint_limits_mode2" and 4 in r.limit_joints
+    O1 = se3.inv(grasp.T_obj_tcp("brick", BRICK))
+    task = PlanTask(0, np.eye(4), panda.fk(q0) @ se3.trans(0, 0, 0.1) @ O1, T_goal @ O1,
+                    np.stack([T_goal @ O1]))
+    p = plan_instance(panda, pl, task, grasp.T_obj_tcp("brick", BRICK), q0, params)
+    f = p.failure
+    assert p.status == "failed" and f.kind == "joint_limits_mode2" and 4 in f.joints
+    assert "fixed by the shoulder-wrist distance" not in f.message
+    assert "|W - S|" in f.message and "q4..q6" in f.message
+
+    def sw(q):
+        P = panda.joint_poses(q)
+        return float(np.linalg.norm(P[6][:3, 3] - P[1][:3, 3]))  # W: joint 7, S: joint 2
+
+    # where it stopped, and at a generic configuration (q5 = 0 is a stationary point of it)
+    for q in (f.q, f.q + np.array([0.3, 0.3, 0.3, 0.5, 0.4, 0.3, 0.3])):
+        for j in range(7):
+            dq = np.zeros(7)
+            dq[j] = 0.1
+            change = abs(sw(q + dq) - sw(q))
+            if j in (0, 1, 2, 6):
+                assert change < 1e-12, j
+            elif abs(q[4]) > 0.1:
+                assert change > 1e-4, j
