@@ -5,6 +5,9 @@ q0 from start.csv, stop at 5e-4 m and 5e-3 chordal, beta 0.5, tau 0.1, 10000 ite
 step /10 at a limit, joint-limit failure at max|dq| <= 1e-4. Each goal is planned once as a
 warm-up and then ``--repeats`` times; the median time is the goal's time (as the peer did).
 
+The first lines of the output are the two figures the planner kernel is held to: the median
+time per step of successful ``sclerp_sew`` plans and its success on the fk_random goals.
+
 Run:  python bench/bench_planner.py [--bench-dir ../shared/bench] [--repeats 7]
 """
 
@@ -74,6 +77,11 @@ _PARTS = {
     "log6 of the remaining motion": "acc += K.log6_rel(Tc, Tj[3], xi)",
     "twist + pinv (6x6 Cholesky)":
         "K.adjoint_apply(Tc, xi, V, 0.1); K.pinv_apply(J, V, dq, 1e-12); acc += dq[0]",
+    "twist + damped solve (small step)":
+        "K.adjoint_apply(Tc, xi, V, 0.1); ok, sg = K.damped_solve(J, V, dq, 0.1, 0.02, 0.05, "
+        "1e-12, M, L, y, u, 3); acc += dq[0]",
+    "screw pose + off-screw check":
+        "acc += K.off_screw(Tc, w.e0, 0.5, w.T_start, w.xi0, m1, w.xi_s, w.E6, w.T_s)",
     "SEW angle + J_psi (Mode 2 only)": "psi, Jp, ok = K.sew_at(Tj, e_t, e_r, False); acc += psi",
 }
 
@@ -86,12 +94,19 @@ def step_breakdown_us(planner: RmrcPlanner, q0: np.ndarray, n: int = 20000) -> d
     from stages.plan import kernels as K
 
     pl, ax, tl = planner._chain
+    m1 = planner.mode1
     out = {}
     for label, body in _PARTS.items():
         src = (
-            "def f(q, pl, ax, tl, n, e_t, e_r):\n"
+            "def f(q, pl, ax, tl, n, e_t, e_r, m1):\n"
             "    Tj = np.empty((7, 4, 4)); Tc = np.empty((4, 4)); J = np.empty((6, 7))\n"
             "    xi = np.zeros(6); V = np.empty(6); dq = np.empty(7); acc = 0.0\n"
+            "    M = np.empty((6, 6)); L = np.empty((6, 6)); y = np.empty(6)\n"
+            "    u = np.full(6, 6 ** -0.5)\n"
+            "    w = K.make_work(7)\n"
+            "    K.fk_frames(q, pl, ax, tl, Tj, w.T_start)\n"
+            "    w.xi0[:] = 0.1\n"
+            "    w.e0[:] = 0.001\n"
             "    K.fk_frames(q, pl, ax, tl, Tj, Tc)\n"
             "    K.jacobian_spatial(Tj, ax, J)\n"
             "    for _ in range(n):\n"
@@ -101,11 +116,11 @@ def step_breakdown_us(planner: RmrcPlanner, q0: np.ndarray, n: int = 20000) -> d
         ns = {"np": np, "K": K}
         exec(src, ns)
         f = numba.njit(ns["f"])
-        f(q0, pl, ax, tl, 10, sew.E_T, sew.E_R)
+        f(q0, pl, ax, tl, 10, sew.E_T, sew.E_R, m1)
         best = np.inf
         for _ in range(7):  # the least of 7 runs: other load on the machine only adds time
             t0 = time.perf_counter()
-            f(q0, pl, ax, tl, n, sew.E_T, sew.E_R)
+            f(q0, pl, ax, tl, n, sew.E_T, sew.E_R, m1)
             best = min(best, time.perf_counter() - t0)
         out[label] = best / n * 1e6
     return out
@@ -128,11 +143,17 @@ def summary(df: pd.DataFrame, sets: pd.Series) -> list[dict]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bench-dir", type=Path,
-                    default=Path(__file__).resolve().parents[2] / "shared" / "bench")
+    ap.add_argument("--bench-dir", type=Path, default=None,
+                    help="the peer's goals (default: the nearest shared/bench above the repo)")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--csv-out", type=Path, default=None, help="write per-goal results here")
     args = ap.parse_args()
+    if args.bench_dir is None:
+        here = Path(__file__).resolve().parents[1]
+        found = [d / "shared" / "bench" for d in here.parents if (d / "shared" / "bench").is_dir()]
+        if not found:
+            raise SystemExit(f"no shared/bench above {here}; pass --bench-dir")
+        args.bench_dir = found[0]
 
     panda = load_panda()
     q0, goals, T_goals = load_goals(args.bench_dir)
@@ -165,6 +186,12 @@ def main() -> None:
                                 np.where(pr.status == 1, "iteration_cap", "joint_limit"))
         for r in summary(pr, pr["set"]):
             table.append(dict(who=f"peer {peer}", **r))
+    sew_fk = next(r for r in table if r["who"] == "ours sclerp_sew" and r["set"] == "fk_random")
+    sew_rows = all_rows[0]
+    ok = sew_rows[sew_rows.status == "success"]
+    print(f"\nsclerp_sew: median time per step of successful plans "
+          f"{float((ok.time_us / ok.steps.clip(lower=1)).median()):.3f} us; "
+          f"fk_random success {sew_fk['success']}")
     print()
     print(f"{'planner':22s} {'set':12s} {'success':22s} {'median us':>10s} {'p90 us':>9s} "
           f"{'steps med':>9s} {'us/step':>8s}  failures")

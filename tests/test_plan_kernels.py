@@ -82,16 +82,15 @@ def test_pinv_and_damped_solve_match_numpy():
     x = np.empty(7)
     scratch = (np.empty((7, 7)), np.empty((7, 7)), np.empty(7), np.full(7, 7 ** -0.5))
     assert np.linalg.svd(A, compute_uv=False)[-1] > 0.02
-    ok, _ = K.damped_solve(A, b, x, 0.02, 0.05, 1e-12, *scratch)
+    ok, _ = K.damped_solve(A, b, x, np.inf, 0.02, 0.05, 1e-12, *scratch, 3)
     assert ok
     np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-9)
     J[5] = J[4]  # rank 5
     assert not K.pinv_apply(J, V, dq, 1e-12)
-    ok, sigma = K.damped_solve(J, V, dq, 0.0, 0.0, 1e-12, *(a[:6, :6] if a.ndim == 2 else a[:6]
-                                                            for a in scratch))
+    s6 = (np.empty((6, 6)), np.empty((6, 6)), np.empty(6), np.full(6, 6 ** -0.5))
+    ok, sigma = K.damped_solve(J, V, dq, 0.1, 0.0, 0.0, 1e-12, *s6, 1)
     assert not ok  # no damping allowed: a singular J is a failure
-    ok, sigma = K.damped_solve(J, V, dq, 0.02, 0.05, 1e-12, *(a[:6, :6] if a.ndim == 2 else a[:6]
-                                                             for a in scratch))
+    ok, sigma = K.damped_solve(J, V, dq, 0.1, 0.02, 0.05, 1e-12, *s6, 1)
     assert ok and sigma == 0.0
     np.testing.assert_allclose(dq, J.T @ np.linalg.solve(J @ J.T + 0.05 ** 2 * np.eye(6), V),
                                atol=1e-9)

@@ -173,20 +173,27 @@ def test_damping_bounds_the_step_at_an_exact_singularity(panda):
     dq = np.empty(7)
     M, L, y, u = np.empty((6, 6)), np.empty((6, 6)), np.empty(6), np.full(6, 6 ** -0.5)
     assert np.linalg.norm(np.linalg.pinv(J) @ V) > 1e3  # what the plain step would be
-    ok, sigma = K.damped_solve(J, V, dq, 0.02, 0.05, 1e-12, M, L, y, u)
+    ok, sigma = K.damped_solve(J, V, dq, 0.1, 0.02, 0.05, 1e-12, M, L, y, u, 3)
     assert ok and sigma < 1e-3
     lam2 = 0.05 ** 2 * (1 - (sigma / 0.02) ** 2)
     np.testing.assert_allclose(dq, J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), V),
                                atol=1e-9)
     assert np.linalg.norm(dq) <= 0.01 / (2 * np.sqrt(lam2)) + 1e-12
-    # away from singularities it is the exact minimum-norm step (no damping)
+    # away from singularities: the exact minimum-norm step; the estimate bounds sigma above
     q = np.array(panda.q_neutral)
     J = panda.jacobian_spatial(q)
     u[:] = 6 ** -0.5
-    ok, sigma = K.damped_solve(J, V, dq, 0.02, 0.05, 1e-12, M, L, y, u)
+    ok, sigma = K.damped_solve(J, V, dq, 0.0, 0.02, 0.05, 1e-12, M, L, y, u, 3)
     sigma_true = np.linalg.svd(J, compute_uv=False)[-1]
-    assert ok and sigma_true - 1e-12 <= sigma < sigma_true * 1.01  # an upper bound, cold start
+    assert ok and sigma_true - 1e-12 <= sigma < sigma_true * 1.01
     np.testing.assert_allclose(dq, np.linalg.pinv(J) @ V, atol=1e-12)
+    # a small step near the singularity is exact too (nothing asks for the lost direction)
+    q = np.array([-1.691, 0.0, -1.572, -0.273, 0.0, 3.358, -1.67])
+    J = panda.jacobian_spatial(q)
+    V_ok = np.linalg.svd(J)[0][:, 0] * 0.01
+    ok, sigma = K.damped_solve(J, V_ok, dq, 0.1, 0.02, 0.05, 1e-12, M, L, y, u, 3)
+    assert ok and sigma == np.inf
+    np.testing.assert_allclose(J @ dq, V_ok, atol=1e-9)
 
 
 @pytest.mark.parametrize("damped", [False, True])

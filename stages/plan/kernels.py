@@ -303,7 +303,7 @@ def adjoint_apply(T, xi, out, scale):
 
 
 # ----------------------------------------------------------------------------- linear algebra
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _normal_matrix(A, M):
     """``M = A A^T`` (m, m) for ``A`` (m, n)."""
     m, n = A.shape
@@ -316,7 +316,7 @@ def _normal_matrix(A, M):
             M[c, r] = s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cholesky(M, L, pivot_tol):
     """Lower Cholesky factor ``L`` of the symmetric ``M``; False if a pivot is at most
     ``pivot_tol`` times the largest diagonal entry (``M`` (near) singular)."""
@@ -339,7 +339,7 @@ def _cholesky(M, L, pivot_tol):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cholesky_solve(L, b, x):
     """``x = (L L^T)^-1 b`` by forward and back substitution (``x`` may alias ``b``)."""
     m = L.shape[0]
@@ -355,7 +355,7 @@ def _cholesky_solve(L, b, x):
         x[i] = t / L[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _transpose_apply(A, y, x):
     """``x = A^T y``."""
     m, n = A.shape
@@ -386,57 +386,71 @@ def pinv_apply(J, V, dq, pivot_tol):
 
 
 @njit(cache=True)
-def damped_solve(A, b, x, onset_sigma, max_damping, pivot_tol, M, L, y, u):
-    """Damped least squares ``x = A^T (A A^T + lam^2 I)^-1 b``, damping from the smallest
-    singular value ``sigma`` of ``A`` (m, n), m <= n.
+def damped_solve(A, b, x, max_step, onset_sigma, max_damping, pivot_tol, M, L, y, u,
+                 iterations):
+    """The minimum-norm solution of ``A x = b`` (A (m, n), m <= n), damped where it would jump.
 
-    ``lam^2 = max_damping^2 (1 - (sigma / onset_sigma)^2)`` when ``sigma < onset_sigma``, else
-    0 (then ``x`` is the exact minimum-norm solution; for a square ``A`` it is ``A^-1 b``). So
+    First the exact ``x = A^T (A A^T)^-1 b`` (for a square ``A``, ``A^-1 b``). If ``A A^T`` is
+    (near) singular or ``max|x| > max_step``, the smallest singular value ``sigma`` of ``A``
+    is estimated and, below ``onset_sigma``, ``x`` becomes the damped least squares solution
+    ``A^T (A A^T + lam^2 I)^-1 b`` with ``lam^2 = max_damping^2 (1 - (sigma / onset_sigma)^2)``:
     the damping grows smoothly from 0 at ``onset_sigma`` to ``max_damping`` at a singularity
-    (Nakamura & Hanafusa 1986; Maciejewski & Klein 1988), and a step never exceeds about
-    ``|b| / (2 max_damping)``. ``sigma^2`` is the Rayleigh quotient ``u^T (A A^T) u`` after two
-    inverse iterations with the Cholesky factor of ``A A^T``, warm-started from ``u`` (m,),
-    the previous call's estimate of the weakest direction (updated in place): an upper bound
-    of the true ``sigma^2`` that converges within a step or two along a path. ``M``, ``L``
-    (m, m) and ``y`` (m,) are scratch. With ``onset_sigma = 0`` this is the plain
-    pseudo-inverse (no damping, no estimate).
+    (Nakamura & Hanafusa 1986; Maciejewski & Klein 1988), and ``|x|`` stays below about
+    ``|b| / (2 max_damping)``. A step that passes a near-singular configuration without
+    asking for motion along the lost direction is small and stays exact. The caller caps the
+    step itself. ``sigma^2`` comes from ``iterations`` inverse iterations with the Cholesky
+    factor of ``A A^T``, from ``u`` (m,) (the weakest direction found, updated in place):
+    with ``z = (A A^T)^-1 u``, ``sigma^2 ~ 1 / (u . z)``, an upper bound of the true one.
+    ``M``, ``L`` (m, m) and ``y`` (m,) are scratch.
 
     Returns:
-        ``(ok, sigma)``: ok is False only when ``A A^T`` is singular and ``max_damping`` is 0;
-        ``sigma`` is the estimate (0 when the factorisation failed).
+        ``(ok, sigma)``: ok is False only when ``A A^T`` is singular and no damping is
+        allowed (``max_damping`` or ``onset_sigma`` 0); ``sigma`` the estimate (inf when not
+        needed, 0 when the factorisation failed).
+
+    Example:
+        >>> A = np.diag([1.0, 1e-4]); x = np.empty(2)
+        >>> ok, s = damped_solve(A, np.array([1.0, 1.0]), x, 0.1, 0.02, 0.05, 1e-12,
+        ...                      np.empty((2, 2)), np.empty((2, 2)), np.empty(2),
+        ...                      np.array([0.0, 1.0]), 1)
+        >>> ok, round(s, 6), round(x[1], 4)  # 1e-4 / (1e-8 + 0.05^2 (1 - 1/4e4)): not 1e4
+        (True, 0.0001, 0.04)
     """
     m = A.shape[0]
+    n = A.shape[1]
     _normal_matrix(A, M)
     sig2 = 0.0
     if _cholesky(M, L, pivot_tol):
-        if onset_sigma <= 0.0:
-            _cholesky_solve(L, b, y)
-            _transpose_apply(A, y, x)
+        _cholesky_solve(L, b, y)
+        _transpose_apply(A, y, x)
+        big = 0.0
+        for k in range(n):
+            big = max(big, abs(x[k]))
+        if big <= max_step or onset_sigma <= 0.0:
             return True, np.inf
-        for _ in range(2):
+        for _ in range(iterations):
             _cholesky_solve(L, u, y)
+            uz = 0.0
             nrm = 0.0
             for i in range(m):
+                uz += u[i] * y[i]
                 nrm += y[i] * y[i]
             nrm = np.sqrt(nrm)
-            if not nrm > 0.0 or not np.isfinite(nrm):
+            if not (nrm > 0.0 and uz > 0.0 and np.isfinite(nrm)):
+                uz = 0.0
                 nrm = np.sqrt(m)
                 for i in range(m):
                     y[i] = 1.0
             for i in range(m):
                 u[i] = y[i] / nrm
-        for r in range(m):
-            t = 0.0
-            for c in range(m):
-                t += M[r, c] * u[c]
-            sig2 += u[r] * t
+            sig2 = 1.0 / uz if uz > 0.0 else np.inf
         if sig2 >= onset_sigma * onset_sigma:
-            _cholesky_solve(L, b, y)
-            _transpose_apply(A, y, x)
             return True, np.sqrt(sig2)
     lam2 = max_damping * max_damping
     if onset_sigma > 0.0:
         lam2 *= max(0.0, 1.0 - sig2 / (onset_sigma * onset_sigma))
+    else:
+        lam2 = 0.0
     if not lam2 > 0.0:
         return False, np.sqrt(sig2)
     for i in range(m):
@@ -786,7 +800,7 @@ def make_work(n):
 
 
 # ----------------------------------------------------------------------------- the planner
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cap_twist(V, Tc, max_m, max_rad):
     """Scale the spatial twist V so the tool point moves <= max_m and turns <= max_rad."""
     px, py, pz = Tc[0, 3], Tc[1, 3], Tc[2, 3]
@@ -806,7 +820,7 @@ def _cap_twist(V, Tc, max_m, max_rad):
             V[i] *= s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _outside(q, dq, lo, hi, margin):
     for j in range(q.shape[0]):
         v = q[j] + dq[j]
@@ -815,7 +829,7 @@ def _outside(q, dq, lo, hi, margin):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _limit_mask(q, dq, lo, hi, margin):
     """Bit j set for each joint with ``q + dq`` outside ``[l + margin, u - margin]``."""
     mask = 0
@@ -826,7 +840,7 @@ def _limit_mask(q, dq, lo, hi, margin):
     return mask
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cap_joint_step(dq, max_rad):
     """Scale ``dq`` so its largest joint change is at most ``max_rad``; returns the factor."""
     big = 0.0
@@ -840,7 +854,7 @@ def cap_joint_step(dq, max_rad):
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fit_within_limits(q, dq, lower, upper, margin, min_step_rad, divisor):
     """Limit handling: divide ``dq`` by ``divisor`` until ``q + dq`` is inside
     ``[l + margin, u - margin]``.
@@ -862,25 +876,26 @@ def fit_within_limits(q, dq, lower, upper, margin, min_step_rad, divisor):
     return shrink, False
 
 
-@njit(cache=True)
-def screw_pose(w, s, out):
-    """``out = T_start exp(s xi0)``: the leg's screw at ``s``."""
+@njit(cache=True, inline="always")
+def screw_pose(T_start, xi0, s, xi_s, E6, out):
+    """``out = T_start exp(s xi0)``: the leg's screw at ``s`` (``xi_s``, ``E6`` scratch)."""
     for i in range(6):
-        w.xi_s[i] = s * w.xi0[i]
-    exp6_into(w.xi_s, w.E6)
-    matmul4(w.T_start, w.E6, out)
+        xi_s[i] = s * xi0[i]
+    exp6_into(xi_s, E6)
+    matmul4(T_start, E6, out)
 
 
-@njit(cache=True)
-def off_screw(w, T_ref, s_ref, m1):
-    """True when the tool pose ``w.T_c`` is farther than the tolerances from the leg's screw.
+@njit(cache=True, inline="always")
+def off_screw(T_c, e0, s_ref, T_start, xi0, m1, xi_s, E6, T_s):
+    """True when the tool pose ``T_c`` is farther than the tolerances from the leg's screw.
 
-    ``w.e0 = log(inv(T_ref) T_c)`` is the tool's body twist from the screw pose ``T_ref`` at
-    ``s_ref``. To first order ``log(inv(T(s)) T_c) = e0 - (s - s_ref) xi0``, so the nearest
-    screw pose (in the norm that weighs position by ``1 / max_screw_dev_m`` and angle by
+    ``e0 = log(inv(T(s_ref)) T_c)`` is the tool's body twist from the screw pose at ``s_ref``.
+    To first order ``log(inv(T(s)) T_c) = e0 - (s - s_ref) xi0``, so the nearest screw pose (in
+    the norm that weighs position by ``1 / max_screw_dev_m`` and angle by
     ``1 / max_screw_dev_rad``) is at ``s* = s_ref + <e0, xi0> / <xi0, xi0>`` (clipped to
     [0, 1]); the tool's exact position distance and angle to ``T(s*)`` are then compared with
     the tolerances (both must hold: a pose on the screw path within 2 mm and 0.01 rad, say).
+    ``xi_s``, ``E6``, ``T_s`` are scratch.
     """
     if not m1.track_screw or (m1.max_screw_dev_m == np.inf and m1.max_screw_dev_rad == np.inf):
         return False
@@ -889,14 +904,12 @@ def off_screw(w, T_ref, s_ref, m1):
     num = 0.0
     den = 0.0
     for i in range(3):
-        num += wp * w.e0[i] * w.xi0[i] + wr * w.e0[i + 3] * w.xi0[i + 3]
-        den += wp * w.xi0[i] * w.xi0[i] + wr * w.xi0[i + 3] * w.xi0[i + 3]
+        num += wp * e0[i] * xi0[i] + wr * e0[i + 3] * xi0[i + 3]
+        den += wp * xi0[i] * xi0[i] + wr * xi0[i + 3] * xi0[i + 3]
     s = s_ref
     if den > 0.0:
         s = min(1.0, max(0.0, s_ref + num / den))
-    screw_pose(w, s, w.T_s)
-    T_s = w.T_s
-    T_c = w.T_c
+    screw_pose(T_start, xi0, s, xi_s, E6, T_s)
     d2 = 0.0
     tr = 0.0
     for r in range(3):
@@ -907,12 +920,12 @@ def off_screw(w, T_ref, s_ref, m1):
         min(m1.max_screw_dev_rad, np.pi))
 
 
-@njit(cache=True)
-def aim_at_screw(s_cur, ds_cap, m1, w):
+@njit(cache=True, inline="always")
+def aim_at_screw(s_cur, ds_cap, m1, T_start, xi0, T_c, xi, e0, T_carrot, xi_s, E6):
     """The carrot of a ``track_screw`` step: the leg's screw advanced by the nominal ScLERP
     progress, ``s_next = s_cur + min(beta tau (1 - s_cur), ds_cap)``.
 
-    Sets ``w.T_carrot = T(s_next)``, ``w.xi = log(inv(T_c) T_carrot)`` and ``w.e0 = -w.xi``
+    Sets ``T_carrot = T(s_next)``, ``xi = log(inv(T_c) T_carrot)`` and ``e0 = -xi``
     (``= log(inv(T_carrot) T_c)``, for :func:`off_screw`); returns ``s_next``.
     """
     if s_cur < 1.0:
@@ -921,41 +934,43 @@ def aim_at_screw(s_cur, ds_cap, m1, w):
             s_next = 1.0
     else:
         s_next = 1.0
-    screw_pose(w, s_next, w.T_carrot)
-    log6_rel(w.T_c, w.T_carrot, w.xi)
+    screw_pose(T_start, xi0, s_next, xi_s, E6, T_carrot)
+    log6_rel(T_c, T_carrot, xi)
     for i in range(6):
-        w.e0[i] = -w.xi[i]
+        e0[i] = -xi[i]
     return s_next
 
 
-@njit(cache=True)
-def mode1_step(chain, m1, w):
-    """Algorithm 1's Mode 1 step: ``w.dq`` from the twist to the next ScLERP pose.
+@njit(cache=True, inline="always")
+def mode1_step(Tj, T_c, xi, V, J, dq, axes, m1, sigma_iterations, M6, L6, y6, u6):
+    """Algorithm 1's Mode 1 step: ``dq`` from the twist to the next ScLERP pose.
 
-    ``track_screw``: the target is the carrot on the leg's own screw (``w.xi`` already holds
-    the body twist to it, :func:`aim_at_screw`); kinlib: ``tau`` of the way from ``T_c`` to
-    the goal (``w.xi = log(inv(T_c) T_goal)``), the twist capped and the step scaled by
-    ``beta``. The joint step is the damped least squares solution
-    (:func:`damped_solve`), then scaled to at most ``max_joint_step_rad``.
+    ``track_screw``: the target is the carrot on the leg's own screw (``xi`` holds the body
+    twist to it, :func:`aim_at_screw`); kinlib: ``tau`` of the way from ``T_c`` to the goal
+    (``xi = log(inv(T_c) T_goal)``), the twist capped and the step scaled by ``beta``. The
+    joint step is the minimum-norm solution, damped where it would exceed
+    ``max_joint_step_rad`` near a singularity (:func:`damped_solve`, ``sigma_iterations``
+    inverse iterations for the estimate), then scaled to at most ``max_joint_step_rad``.
 
     Returns:
         ``(ok, shrink)``: ok False when ``J`` is singular and no damping is allowed;
         ``shrink`` the factor the joint-step cap scaled the step by.
     """
     if m1.track_screw:
-        adjoint_apply(w.T_c, w.xi, w.V, 1.0)
+        adjoint_apply(T_c, xi, V, 1.0)
     else:
-        adjoint_apply(w.T_c, w.xi, w.V, m1.tau)
-        _cap_twist(w.V, w.T_c, m1.max_step_m / m1.beta, m1.max_step_rad / m1.beta)
-    jacobian_spatial(w.Tj, chain.axes, w.J)
-    ok, _ = damped_solve(w.J, w.V, w.dq, m1.damping_onset_sigma, m1.max_damping, m1.pivot_tol,
-                         w.M6, w.L6, w.y6, w.u6)
+        adjoint_apply(T_c, xi, V, m1.tau)
+        _cap_twist(V, T_c, m1.max_step_m / m1.beta, m1.max_step_rad / m1.beta)
+    jacobian_spatial(Tj, axes, J)
+    big = m1.max_joint_step_rad if m1.track_screw else m1.max_joint_step_rad / m1.beta
+    ok, _ = damped_solve(J, V, dq, big, m1.damping_onset_sigma, m1.max_damping, m1.pivot_tol,
+                         M6, L6, y6, u6, sigma_iterations)
     if not ok:
         return False, 1.0
     if not m1.track_screw:
-        for j in range(w.dq.shape[0]):
-            w.dq[j] *= m1.beta
-    return True, cap_joint_step(w.dq, m1.max_joint_step_rad)
+        for j in range(dq.shape[0]):
+            dq[j] *= m1.beta
+    return True, cap_joint_step(dq, m1.max_joint_step_rad)
 
 
 # what :func:`sew_change` asks the caller to do
@@ -966,8 +981,8 @@ _SEW_SINGULAR = 3  # SEW angle undefined or J_a singular
 
 
 @njit(cache=True)
-def sew_change(chain, m1, m2, w):
-    """Algorithm 1's ``calculateSEWChange`` at ``w.q`` (frames and ``w.J`` current).
+def sew_change(q, Tj, J, chain, m1, m2, w):
+    """Algorithm 1's ``calculateSEWChange`` at ``q`` (joint frames ``Tj`` and ``J`` current).
 
     The self-motion direction ``dq/dpsi = J_a^-1 [0_6; 1]`` (damped like Mode 1) and
     :func:`calculate_sew_change` give the SEW change ``d``.
@@ -976,20 +991,22 @@ def sew_change(chain, m1, m2, w):
         ``(action, psi_target)``: one of ``_SEW_SWING`` (to ``psi_target``), ``_SEW_SHORTEN``,
         ``_SEW_BLOCKED``, ``_SEW_SINGULAR``.
     """
-    n = w.q.shape[0]
-    psi_c, Jpsi, ok = sew_at(w.Tj, m2.e_t, m2.e_r, m2.use_cross)
+    n = q.shape[0]
+    J_a = w.J_a
+    ndir = w.ndir
+    psi_c, Jpsi, ok = sew_at(Tj, m2.e_t, m2.e_r, m2.use_cross)
     if not ok:
         return _SEW_SINGULAR, 0.0
     for r in range(6):
         for c in range(n):
-            w.J_a[r, c] = w.J[r, c]
+            J_a[r, c] = J[r, c]
     for c in range(n):
-        w.J_a[6, c] = Jpsi[c]
-    ok, _ = damped_solve(w.J_a, w.e_last, w.ndir, m1.damping_onset_sigma, m1.max_damping,
-                         m1.pivot_tol, w.M7, w.L7, w.y7, w.u7)
+        J_a[6, c] = Jpsi[c]
+    ok, _ = damped_solve(J_a, w.e_last, ndir, np.inf, m1.damping_onset_sigma, m1.max_damping,
+                         m1.pivot_tol, w.M7, w.L7, w.y7, w.u7, 3)
     if not ok:
         return _SEW_SINGULAR, 0.0
-    d, ok = calculate_sew_change(w.q, w.ndir, chain.lower, chain.upper, m2.eps_in,
+    d, ok = calculate_sew_change(q, ndir, chain.lower, chain.upper, m2.eps_in,
                                  m2.max_dpsi_rad, m2.min_margin_gain_rad)
     if not ok:
         return _SEW_BLOCKED, 0.0
@@ -1005,54 +1022,62 @@ def sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w, out):
     Each step solves ``J_a dq = [V_hold; dpsi]`` (damped like Mode 1; ``V_hold`` the twist
     back to the pose where Mode 2 began, ``dpsi`` = ``gain`` times the remaining change, at
     most ``max_step_rad``), capped to ``max_joint_step_rad``; the episode ends at the target,
-    at a step that would leave the limits, or after ``max_iterations`` steps. Rows are
-    appended to ``out`` (mode 2).
+    at a step that would leave the limits, or after ``max_iterations`` steps, and every pose
+    is checked against the leg's screw like Mode 1's. Rows are appended to ``out`` (mode 2);
+    ``w.q``, ``w.Tj``, ``w.T_c`` follow the robot.
 
     Returns:
         ``(status, rows, it)``: ``STATUS_SUCCESS`` (the episode ran), ``STATUS_SINGULAR``,
         ``STATUS_OFF_SCREW`` or ``STATUS_MODE2_BLOCKED`` (no step was possible).
     """
-    n = w.q.shape[0]
-    q = w.q
+    q, dq, Tj, T_c, J, J_a = w.q, w.dq, w.Tj, w.T_c, w.J, w.J_a
+    xi, e0, V, rhs = w.xi, w.e0, w.V, w.rhs
+    T_hold, T_ref, T_start, xi0 = w.T_hold, w.T_ref, w.T_start, w.xi0
+    xi_s, E6, T_s = w.xi_s, w.E6, w.T_s
+    M7, L7, y7, u7 = w.M7, w.L7, w.y7, w.u7
+    placements, axes, T_last_tcp, lower, upper = (chain.placements, chain.axes,
+                                                  chain.T_last_tcp, chain.lower, chain.upper)
+    e_t, e_r = m2.e_t, m2.e_r
+    n = q.shape[0]
     for r in range(4):
         for c in range(4):
-            w.T_hold[r, c] = w.T_c[r, c]
-    screw_pose(w, s_cur, w.T_ref)
+            T_hold[r, c] = T_c[r, c]
+    screw_pose(T_start, xi0, s_cur, xi_s, E6, T_ref)
     first = rows
     for _k in range(m2.max_iterations):
         if it >= m1.max_iterations:
             break
         if rows > first:
-            fk_frames(q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_c)
-            log6_rel(w.T_ref, w.T_c, w.e0)
-            if off_screw(w, w.T_ref, s_cur, m1):
+            fk_frames(q, placements, axes, T_last_tcp, Tj, T_c)
+            log6_rel(T_ref, T_c, e0)
+            if off_screw(T_c, e0, s_cur, T_start, xi0, m1, xi_s, E6, T_s):
                 return STATUS_OFF_SCREW, rows, it
-        psi_c, Jpsi, ok = sew_at(w.Tj, m2.e_t, m2.e_r, m2.use_cross)
+        psi_c, Jpsi, ok = sew_at(Tj, e_t, e_r, m2.use_cross)
         if not ok:
             return STATUS_SINGULAR, rows, it
         err = _wrap(psi_d - psi_c)
         if abs(err) < m2.psi_tol_rad:
             break
         step = min(max(m2.gain * err, -m2.max_step_rad), m2.max_step_rad)
-        jacobian_spatial(w.Tj, chain.axes, w.J)
-        log6_rel(w.T_c, w.T_hold, w.xi)
-        adjoint_apply(w.T_c, w.xi, w.V, 1.0)
+        jacobian_spatial(Tj, axes, J)
+        log6_rel(T_c, T_hold, xi)
+        adjoint_apply(T_c, xi, V, 1.0)
         for r in range(6):
-            w.rhs[r] = w.V[r]
+            rhs[r] = V[r]
             for c in range(n):
-                w.J_a[r, c] = w.J[r, c]
-        w.rhs[6] = step
+                J_a[r, c] = J[r, c]
+        rhs[6] = step
         for c in range(n):
-            w.J_a[6, c] = Jpsi[c]
-        ok, _ = damped_solve(w.J_a, w.rhs, w.dq, m1.damping_onset_sigma, m1.max_damping,
-                             m1.pivot_tol, w.M7, w.L7, w.y7, w.u7)
+            J_a[6, c] = Jpsi[c]
+        ok, _ = damped_solve(J_a, rhs, dq, m1.max_joint_step_rad, m1.damping_onset_sigma,
+                             m1.max_damping, m1.pivot_tol, M7, L7, y7, u7, 3)
         if not ok:
             return STATUS_SINGULAR, rows, it
-        cap_joint_step(w.dq, m1.max_joint_step_rad)
-        if _outside(q, w.dq, chain.lower, chain.upper, 0.0):
+        cap_joint_step(dq, m1.max_joint_step_rad)
+        if _outside(q, dq, lower, upper, 0.0):
             break
         for j in range(n):
-            q[j] += w.dq[j]
+            q[j] += dq[j]
         out.q[rows] = q
         out.mode[rows] = 2
         rows += 1
@@ -1062,7 +1087,7 @@ def sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w, out):
     return STATUS_SUCCESS, rows, it
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _bad_input(q0, T_goal):
     for j in range(q0.shape[0]):
         if not np.isfinite(q0[j]):
@@ -1101,11 +1126,18 @@ def plan_leg(q0, T_goal, chain, m1, m2, out):
     """
     n = q0.shape[0]
     w = make_work(n)
-    q = w.q
+    # the arrays as locals (a field read from a tuple costs a reference count in the loop)
+    q, dq, Tj, T_c, J = w.q, w.dq, w.Tj, w.T_c, w.J
+    xi, e0, V = w.xi, w.e0, w.V
+    T_start, xi0, T_carrot, xi_s, E6, T_s = w.T_start, w.xi0, w.T_carrot, w.xi_s, w.E6, w.T_s
+    M6, L6, y6, u6 = w.M6, w.L6, w.y6, w.u6
+    placements, axes, T_last_tcp, lower, upper = (chain.placements, chain.axes,
+                                                  chain.T_last_tcp, chain.lower, chain.upper)
+    q_out, mode_out, episodes_out = out.q, out.mode, out.episodes
     for j in range(n):
         q[j] = q0[j]
-    out.q[0] = q
-    out.mode[0] = 1
+    q_out[0] = q
+    mode_out[0] = 1
     rows = 1
     it = 0
     n_ep = 0
@@ -1115,10 +1147,10 @@ def plan_leg(q0, T_goal, chain, m1, m2, out):
     if _bad_input(q0, T_goal):
         return STATUS_BAD_INPUT, rows, 0, 0, 0, pe, re
     # the leg's screw: T(s) = T_start exp(s xi0); ds_cap keeps a step within the tool caps
-    fk_frames(q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_start)
-    log6_rel(w.T_start, T_goal, w.xi0)
-    lin0 = np.sqrt(w.xi0[0] ** 2 + w.xi0[1] ** 2 + w.xi0[2] ** 2)
-    ang0 = np.sqrt(w.xi0[3] ** 2 + w.xi0[4] ** 2 + w.xi0[5] ** 2)
+    fk_frames(q, placements, axes, T_last_tcp, Tj, T_start)
+    log6_rel(T_start, T_goal, xi0)
+    lin0 = np.sqrt(xi0[0] ** 2 + xi0[1] ** 2 + xi0[2] ** 2)
+    ang0 = np.sqrt(xi0[3] ** 2 + xi0[4] ** 2 + xi0[5] ** 2)
     ds_cap = 1.0
     if lin0 * ds_cap > m1.max_step_m:
         ds_cap = m1.max_step_m / lin0
@@ -1128,73 +1160,74 @@ def plan_leg(q0, T_goal, chain, m1, m2, out):
     s_next = 0.0
     status = STATUS_ITERATION_CAP
     while True:
-        fk_frames(q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_c)
-        th = log6_rel(w.T_c, T_goal, w.xi)
-        dx = T_goal[0, 3] - w.T_c[0, 3]
-        dy = T_goal[1, 3] - w.T_c[1, 3]
-        dz = T_goal[2, 3] - w.T_c[2, 3]
+        fk_frames(q, placements, axes, T_last_tcp, Tj, T_c)
+        th = log6_rel(T_c, T_goal, xi)
+        dx = T_goal[0, 3] - T_c[0, 3]
+        dy = T_goal[1, 3] - T_c[1, 3]
+        dz = T_goal[2, 3] - T_c[2, 3]
         pe = np.sqrt(dx * dx + dy * dy + dz * dz)
         re = 2.0 * np.sin(th / 4.0)
         if pe < m1.pos_tol_m and re < m1.rot_tol_chordal:
             status = STATUS_SUCCESS
             break
         if m1.track_screw:
-            s_next = aim_at_screw(s_cur, ds_cap, m1, w)
-            if off_screw(w, w.T_carrot, s_next, m1):
+            s_next = aim_at_screw(s_cur, ds_cap, m1, T_start, xi0, T_c, xi, e0, T_carrot, xi_s,
+                                  E6)
+            if off_screw(T_c, e0, s_next, T_start, xi0, m1, xi_s, E6, T_s):
                 status = STATUS_OFF_SCREW
                 break
         if it >= m1.max_iterations:
             status = STATUS_ITERATION_CAP
             break
-        ok, shrink = mode1_step(chain, m1, w)
+        ok, shrink = mode1_step(Tj, T_c, xi, V, J, dq, axes, m1, 3, M6, L6, y6, u6)
         if not ok:
             status = STATUS_SINGULAR
             break
-        if m2.use_sew and _outside(q, w.dq, chain.lower, chain.upper, m2.eps_out):
-            action, psi_d = sew_change(chain, m1, m2, w)
+        if m2.use_sew and _outside(q, dq, lower, upper, m2.eps_out):
+            action, psi_d = sew_change(q, Tj, J, chain, m1, m2, w)
             if action == _SEW_SINGULAR:
                 status = STATUS_SINGULAR
                 break
             if action == _SEW_BLOCKED:
                 status = STATUS_MODE2_BLOCKED
-                mask = _limit_mask(q, w.dq, chain.lower, chain.upper, m2.eps_out)
+                mask = _limit_mask(q, dq, lower, upper, m2.eps_out)
                 break
             if action == _SEW_SWING:
                 first = rows
                 status, rows, it = sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w,
                                                    out)
-                if n_ep < out.episodes.shape[0]:
-                    out.episodes[n_ep, 0] = first
-                    out.episodes[n_ep, 1] = rows - 1
+                if n_ep < episodes_out.shape[0]:
+                    episodes_out[n_ep, 0] = first
+                    episodes_out[n_ep, 1] = rows - 1
                 n_ep += 1
                 if status == STATUS_MODE2_BLOCKED:
                     for j in range(n):
-                        w.dq[j] = 0.0
-                    mask = _limit_mask(q, w.dq, chain.lower, chain.upper, m2.eps_in)
+                        dq[j] = 0.0
+                    mask = _limit_mask(q, dq, lower, upper, m2.eps_in)
                 if status != STATUS_SUCCESS:
                     break
                 status = STATUS_ITERATION_CAP
                 continue
             # _SEW_SHORTEN: the joints are inside the inner bound, the step is too long
-            f, blocked = fit_within_limits(q, w.dq, chain.lower, chain.upper, m2.eps_out,
-                                           m1.min_step_rad, m1.step_divisor)
+            f, blocked = fit_within_limits(q, dq, lower, upper, m2.eps_out, m1.min_step_rad,
+                                           m1.step_divisor)
             if blocked:
                 status = STATUS_MODE2_BLOCKED
-                mask = _limit_mask(q, w.dq, chain.lower, chain.upper, m2.eps_out)
+                mask = _limit_mask(q, dq, lower, upper, m2.eps_out)
                 break
             shrink *= f
         else:
-            f, blocked = fit_within_limits(q, w.dq, chain.lower, chain.upper, 0.0,
-                                           m1.min_step_rad, m1.step_divisor)
+            f, blocked = fit_within_limits(q, dq, lower, upper, 0.0, m1.min_step_rad,
+                                           m1.step_divisor)
             if blocked:
                 status = STATUS_JOINT_LIMIT
-                mask = _limit_mask(q, w.dq, chain.lower, chain.upper, 0.0)
+                mask = _limit_mask(q, dq, lower, upper, 0.0)
                 break
             shrink *= f
         for j in range(n):
-            q[j] += w.dq[j]
-        out.q[rows] = q
-        out.mode[rows] = 1
+            q[j] += dq[j]
+        q_out[rows] = q
+        mode_out[rows] = 1
         rows += 1
         it += 1
         if m1.track_screw:
