@@ -33,8 +33,9 @@ class RmrcParams:
         min_step_rad: joint-limit failure when the largest joint step is at most this [rad].
         pivot_tol: relative Cholesky pivot below which ``J J^T`` (or ``J_a J_a^T``) counts as
             singular (then the step is fully damped).
-        damping_onset_sigma: damped least squares (Mode 1 and Mode 2) once the smallest
-            singular value of the Jacobian falls below this; the damping ``lambda^2 =
+        damping_onset_sigma: a step (Mode 1 or Mode 2) whose exact solution would change a
+            joint by more than ``max_joint_step_rad`` becomes damped least squares when the
+            Jacobian's smallest singular value is below this; the damping ``lambda^2 =
             max_damping^2 (1 - (sigma / onset)^2)`` grows as it falls (0: never damped).
         max_damping: the damping ``lambda`` at a singularity.
         max_joint_step_rad: largest change of any joint in one step [rad] (the step is scaled
