@@ -81,7 +81,7 @@ _PARTS = {
         "K.adjoint_apply(Tc, xi, V, 0.1); ok, sg = K.damped_solve(J, V, dq, 0.1, 0.02, 0.05, "
         "1e-12, M, L, y, u, 3); acc += dq[0]",
     "screw pose + off-screw check":
-        "acc += K.off_screw(Tc, w.e0, 0.5, w.T_start, w.xi0, m1, w.xi_s, w.E6, w.T_s)",
+        "acc += K.off_screw(Tc, w.e0, 1e-9 * _, w.T_start, w.xi0, m1, w.xi_s, w.E6, w.T_s)",
     "SEW angle + J_psi (Mode 2 only)": "psi, Jp, ok = K.sew_at(Tj, e_t, e_r, False); acc += psi",
 }
 

@@ -6,9 +6,17 @@ kernel and pinocchio describe the same robot; ``tests/test_plan_kernels.py`` che
 spatial Jacobian against pinocchio to 1e-12. The SEW angle and ``J_psi`` are
 :mod:`stages.common.sew`'s own functions (``register_jitable``), compiled into these kernels.
 
-Compiled-only helpers (4x4 logarithm, 6x6 Cholesky, 7x7 elimination) are the scalar forms of
-what :mod:`stages.common.se3` and numpy do on batches; they exist because a numpy call on a
-6x6 matrix costs microseconds of overhead, the whole budget of one planner step.
+Compiled-only helpers (4x4 logarithm, Cholesky of the 6x6 / 7x7 normal matrices) are the
+scalar forms of what :mod:`stages.common.se3` and numpy do on batches; they exist because a
+numpy call on a 6x6 matrix costs microseconds of overhead, the whole budget of one planner
+step.
+
+The planner (:func:`plan_leg`) takes its robot and options as typed named tuples
+(:class:`Chain`, :class:`Mode1Options`, :class:`Mode2Options`, :class:`LegBuffers`; numba
+compiles them as structs) and runs the paper's Algorithm 1 as named steps:
+:func:`aim_at_screw` and :func:`mode1_step` (Mode 1, a damped step near singularities,
+:func:`damped_solve`), :func:`off_screw` (the screw tolerance), :func:`fit_within_limits`
+(limit handling) and :func:`sew_change` / :func:`sew_self_motion` (Mode 2).
 
 The first call compiles (a few seconds) and writes numba's on-disk cache next to this file;
 later processes load it in well under a second.
