@@ -419,7 +419,8 @@ def test_cli_values_range_checked(proj: Path, args: tuple[str, ...], option: str
 
 def test_bad_layout_or_recording_refused_before_anything_changes(
         proj: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("PIPELINE_STAGES", TOY + ",stages.instances.stage:InstancesStage")
+    monkeypatch.setenv("PIPELINE_STAGES", TOY + ",stages.ingest.stage:IngestStage,"
+                       "stages.segment.stage:SegmentStage,stages.instances.stage:InstancesStage")
     assert invoke(proj, "run", "all").exit_code == 0
     before = snapshot(proj)
     cfg = proj / "pipeline.toml"
