@@ -551,9 +551,11 @@ def test_wall_clock_summary_goes_to_stats_and_timing_names_are_leaves(
 # ----------------------------------------------------------------------------- item 7, 8
 def _rrd_project(proj: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """The toy project plus the instances stage on a one-brick layout in a second suite."""
-    monkeypatch.setenv("PIPELINE_STAGES", "stages.instances.stage:InstancesStage")
+    monkeypatch.setenv("PIPELINE_STAGES", "stages.ingest.stage:IngestStage,"
+                       "stages.segment.stage:SegmentStage,stages.instances.stage:InstancesStage")
     (proj / "pipeline.toml").write_text(
         '[project]\ndefault_suite = "default"\n[suites.default]\nactivities = []\n'
+        '[stages.instances]\nfeasibility = false\n'
         '[suites.other]\n[[suites.other.activities]]\nname = "tiny"\nrecording = "a"\n'
         'layout = "w"\nplanners = ["sclerp"]\n'
         '[layouts.w]\nkind = "brick"\nshape = "straight"\ncourses = 1\nbricks_per_course = 1\n'

@@ -121,6 +121,10 @@ class Params:
         ik_restarts: when the pre-grasp IK from the current configuration fails, this many
             seeded random starts are tried and the solution farthest from the joint limits
             (largest smallest margin) is taken.
+        ik_min_sigma: a pre-grasp configuration whose tool Jacobian's smallest singular value
+            is below this is near a singularity (the approach leaving it would be damped and
+            leave its screw): the local solution is then not taken, and among the restarts the
+            well-conditioned ones win. Twice the RMRC damping onset (0.02).
         free_step_rad: joint-space interpolation step of free motions [rad].
         velocity_scale: fraction of the URDF velocity limits used by time scaling.
         accel_scale: fraction of the datasheet acceleration limits used by time scaling.
@@ -169,6 +173,7 @@ class Params:
     ik_pos_tol_m: float = 1e-6
     ik_rot_tol_rad: float = 1e-5
     ik_restarts: int = 32
+    ik_min_sigma: float = 0.04
     free_step_rad: float = 0.05
     velocity_scale: float = 0.9
     accel_scale: float = 0.9

@@ -229,19 +229,30 @@ def ready_pose(kind: str) -> Array:
 
 
 def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
-    """IK of the pre-grasp: from ``q_start`` if that converges, else the best of the restarts.
+    """IK of the pre-grasp: from ``q_start`` if that converges to a well-conditioned
+    configuration, else the best of the restarts.
 
-    The solution nearest the current configuration is the natural one (a short transit); when
-    the local attempt fails, ``params.ik_restarts`` seeded random starts are tried and the
-    solution with the largest smallest joint margin is taken (a solution the clipped DLS finds
-    *at* a joint limit would stop the next ScLERP leg at once).
+    The solution nearest the current configuration is the natural one (a short transit). When
+    the local attempt fails, or lands near a singularity (smallest singular value of the tool
+    Jacobian below ``params.ik_min_sigma``: the approach leg leaving it would have to be damped
+    and would leave its screw), ``params.ik_restarts`` seeded random starts are tried; the
+    well-conditioned solutions win over the others, and among them the one with the largest
+    smallest joint margin (a solution the clipped DLS finds *at* a joint limit would stop the
+    next ScLERP leg at once).
     """
     tol = dict(pos_tol_m=params.ik_pos_tol_m, rot_tol_rad=params.ik_rot_tol_rad)
+
+    def sigma(q: Array) -> float:
+        return float(np.linalg.svd(panda.jacobian_spatial(q), compute_uv=False)[-1])
+
     local = panda.ik(T_base_tcp, q_start, restarts=0, **tol)
-    if local.ok or params.ik_restarts == 0:
+    if params.ik_restarts == 0 or (local.ok and sigma(local.q) >= params.ik_min_sigma):
         return local
     rng = np.random.default_rng(0)
-    best, best_margin, iterations = local, -np.inf, local.iterations
+    best, best_key, iterations = local, (-np.inf, -np.inf), local.iterations
+    if local.ok:  # converged but ill-conditioned: a fallback, beaten by any conditioned one
+        best_key = (0.0, float(np.min(np.minimum(local.q - panda.lower,
+                                                  panda.upper - local.q))))
     for _ in range(int(params.ik_restarts)):
         r = panda.ik(T_base_tcp, rng.uniform(panda.lower, panda.upper), restarts=0, **tol)
         iterations += r.iterations
@@ -250,8 +261,9 @@ def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
                 best = r
             continue
         margin = float(np.min(np.minimum(r.q - panda.lower, panda.upper - r.q)))
-        if margin > best_margin:
-            best, best_margin = r, margin
+        key = (1.0 if sigma(r.q) >= params.ik_min_sigma else 0.0, margin)
+        if key > best_key:
+            best, best_key = r, key
     return dataclasses.replace(best, iterations=iterations)
 
 
