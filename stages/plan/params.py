@@ -42,7 +42,11 @@ class RmrcParams:
             down, and the screw parameter with it).
         max_screw_dev_m: the tool must stay this close to the leg's screw at every step
             (``track_screw``), else the leg fails as ``singular`` [m] (inf: not checked).
-        max_screw_dev_rad: ... and within this angle of the screw pose [rad].
+            5 mm: below the placement tolerance (7.5 mm) and far below the excursions the
+            check exists for (24-339 mm near q2 ~ q5 ~ 0); clearance to the scene along the
+            real path is the collision check's job (docs/DECISIONS.md, "Plan").
+        max_screw_dev_rad: ... and within this angle of the screw pose [rad] (0.02: below
+            the 2-degree yaw tolerance, 0.035 rad).
         max_step_m: largest tool-point displacement of one Mode 1 step [m] (inf = kinlib).
         max_step_rad: largest tool rotation of one Mode 1 step [rad] (inf = kinlib).
         track_screw: False (kinlib, the benchmark): each step goes to ScLERP(current, goal,
@@ -75,8 +79,8 @@ class RmrcParams:
     damping_onset_sigma: float = 0.02
     max_damping: float = 0.05
     max_joint_step_rad: float = 0.1
-    max_screw_dev_m: float = 2e-3
-    max_screw_dev_rad: float = 0.01
+    max_screw_dev_m: float = 5e-3
+    max_screw_dev_rad: float = 0.02
     max_step_m: float = 0.01
     max_step_rad: float = 0.03
     track_screw: bool = True
