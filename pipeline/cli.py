@@ -88,10 +88,13 @@ class _Bar:
 @click.option("--wait", "wait_s", type=float, default=0.0,
               help="Wait up to this many seconds for another run's lock.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run report as JSON.")
+@click.option("--robustness-k", "robustness_k", type=click.IntRange(min=0), default=None,
+              help="Also run K seeded perturbations of every activity (default: the suite's "
+                   "robustness_k, 0 if unset).")
 @click.pass_obj
 def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs: int,
             suite: str | None, executor: str, address: str | None, wait_s: float,
-            as_json: bool) -> None:
+            as_json: bool, robustness_k: int | None) -> None:
     """Run STAGES (or `all`) and everything upstream they need; only stale units run."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
@@ -109,7 +112,7 @@ def run_cmd(obj: _Ctx, stages: tuple[str, ...], force: bool, dry_run: bool, jobs
         rep = runner.run(root, list(stages) or ["all"], suite=suite, force=force,
                          dry_run=dry_run, jobs=jobs, executor=executor, address=address,
                          verbose=obj.verbose, log_file=None if dry_run else log_file,
-                         progress=_Bar(prog), wait_s=wait_s)
+                         progress=_Bar(prog), wait_s=wait_s, robustness_k=robustness_k)
     elapsed = time.perf_counter() - t0
     out = {
         "dry_run": dry_run,

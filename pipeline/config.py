@@ -9,6 +9,7 @@ import dataclasses
 import tomllib
 import types
 import typing
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,8 +19,20 @@ from pipeline.errors import ConfigError
 CONFIG_NAME = "pipeline.toml"
 TOP_LEVEL_KEYS = ("project", "stages", "layouts", "suites")
 PROJECT_KEYS = ("default_suite",)
-SUITE_KEYS = ("description", "activities", "matrix")
-ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners", "table")
+SUITE_KEYS = ("description", "activities", "matrix", "robustness_k", "robustness")
+ACTIVITY_KEYS = ("name", "recording", "layout", "base", "planners", "table", "perturb")
+#: Robustness runs: what a real site varies, each drawn uniformly within +- the bound, per
+#: perturbed copy of an activity (``[suites.X] robustness = {...}`` overrides a bound).
+ROBUSTNESS_DEFAULTS: dict[str, float] = {
+    "pile_pos_m": 0.003,       # each pile brick / station tile: x, y
+    "pile_yaw_deg": 1.0,       # ... and yaw
+    "friction_rel": 0.2,       # each friction coefficient of the world, relative
+    "goal_pos_m": 0.003,       # the whole wall / frame (setting-out tolerance): x, y
+    "goal_yaw_deg": 0.25,      # ... and yaw about its first goal
+    "input_ulp": 1.0,          # every pose entry of the instances nudged by up to this many ULP
+}
+#: Separates an activity's name from its perturbation number (``wall_l1-brick_demo_1~r3``).
+PERTURB_SEP = "~r"
 MATRIX_KEYS = ("recordings", "layouts", "base", "planners", "name_format", "table_rows",
                "table_columns")
 DEFAULT_NAME_FORMAT = "{layout}-{recording}"
@@ -114,13 +127,56 @@ def expand_suite(suite: Mapping[str, Any], where: str) -> list[dict[str, Any]]:
     return acts
 
 
-def select_suite(cfg: Mapping[str, Any], suite: str | None) -> tuple[str, tuple[dict, ...]]:
-    """The suite name and its activities (``suite=None`` takes ``project.default_suite``)."""
+def select_suite(cfg: Mapping[str, Any], suite: str | None, robustness_k: int | None = None
+                 ) -> tuple[str, tuple[dict, ...]]:
+    """The suite name and its activities (``suite=None`` takes ``project.default_suite``).
+
+    With ``robustness_k`` K > 0 (or the suite's ``robustness_k`` key when the argument is
+    None) every activity is followed by K perturbed copies (:func:`robustness_copies`).
+    """
     name = suite or cfg.get("project", {}).get("default_suite", "default")
     suites = cfg.get("suites", {})
     if name not in suites:
         raise ConfigError(f"unknown suite {name!r}; defined: {sorted(suites)}")
-    return name, tuple(expand_suite(suites[name], f"[suites.{name}]"))
+    where = f"[suites.{name}]"
+    acts = expand_suite(suites[name], where)
+    k = suites[name].get("robustness_k", 0) if robustness_k is None else robustness_k
+    if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+        raise ConfigError(f"{where}: robustness_k must be an integer >= 0, got {k!r}")
+    bounds = dict(ROBUSTNESS_DEFAULTS)
+    over = suites[name].get("robustness", {})
+    _check_keys(over, tuple(ROBUSTNESS_DEFAULTS), f"{where}: robustness")
+    for key, v in over.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+            raise ConfigError(f"{where}: robustness.{key} must be a number >= 0, got {v!r}")
+        bounds[key] = float(v)
+    return name, tuple(a for act in acts for a in (act, *robustness_copies(act, k, bounds)))
+
+
+def robustness_copies(activity: Mapping[str, Any], k: int, bounds: Mapping[str, float]
+                      ) -> list[dict[str, Any]]:
+    """K perturbed copies of an activity: ``<name>~r1 .. ~rK`` with a ``perturb`` table.
+
+    The table holds ``of`` (the activity's name), ``k``, a ``seed`` derived from the name and k
+    (CRC-32, so the same copy gets the same perturbation on every machine and run) and the
+    bounds; the instances stage perturbs the poses, the simulate stage the friction. Each copy
+    is its own chain of cached units. Copies are not Table I cells (``table`` is kept under
+    ``perturb``).
+
+    Example:
+        >>> c = robustness_copies({"name": "w", "planners": ["p"]}, 2, {"pile_pos_m": 0.003})
+        >>> [a["name"] for a in c], c[0]["perturb"]["seed"] != c[1]["perturb"]["seed"]
+        (['w~r1', 'w~r2'], True)
+    """
+    out = []
+    for i in range(1, k + 1):
+        a = {key: v for key, v in activity.items() if key != "table"}
+        a["name"] = f"{activity['name']}{PERTURB_SEP}{i}"
+        a["perturb"] = {"of": str(activity["name"]), "k": i,
+                        "seed": zlib.crc32(f"{activity['name']}{PERTURB_SEP}{i}".encode()),
+                        "table": dict(activity.get("table", {})), **dict(bounds)}
+        out.append(a)
+    return out
 
 
 def build_params(params_cls: type, section: Mapping[str, Any] | None, where: str) -> Any:

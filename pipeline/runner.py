@@ -74,10 +74,14 @@ class Graph:
         return [n for n in self.nodes if n in seen]
 
 
-def load_project(root: Path, suite: str | None = None) -> tuple[Project, dict[str, Any]]:
-    """Parse the config and build each stage's Params (unknown stage sections are errors)."""
+def load_project(root: Path, suite: str | None = None, robustness_k: int | None = None
+                 ) -> tuple[Project, dict[str, Any]]:
+    """Parse the config and build each stage's Params (unknown stage sections are errors).
+
+    ``robustness_k`` overrides the suite's ``robustness_k`` (perturbed copies per activity).
+    """
     cfg = config.load(root)
-    suite_name, activities = config.select_suite(cfg, suite)
+    suite_name, activities = config.select_suite(cfg, suite, robustness_k)
     stages = load_stages()
     names = {s.name for s in stages}
     for sec in cfg.get("stages", {}):
@@ -353,9 +357,9 @@ def _save_hashcache(root: Path, hc: cache.HashCache) -> None:
 def run(root: Path, stages: Sequence[str], *, suite: str | None = None, force: bool = False,
         dry_run: bool = False, jobs: int = 1, executor: str = "local", address: str | None = None,
         verbose: int = 0, log_file: Path | None = None, progress: Any = None,
-        wait_s: float = 0.0) -> RunReport:
+        wait_s: float = 0.0, robustness_k: int | None = None) -> RunReport:
     """Run the stale units of ``stages`` (and their upstream). See the module docstring."""
-    project, params = load_project(root, suite)
+    project, params = load_project(root, suite, robustness_k)
     graph = build_graph(project, params)
     targets = select(graph, stages)
     report = RunReport()

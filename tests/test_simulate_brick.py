@@ -53,6 +53,17 @@ def test_exact_plan_places_brick_within_paper_tolerance(wall_run):
     assert math.isnan(r.t_event_s)
 
 
+def test_yaw_budget_parts_add_up_to_the_signed_yaw_error(wall_run):
+    # grasp + slip + tracking + release = the signed final yaw (small angles about z)
+    for r in wall_run.results[:3]:
+        m = r.metrics
+        parts = [m[f"yaw_{k}_rad"] for k in ("grasp", "slip", "tracking", "release")]
+        assert all(math.isfinite(v) for v in parts), m
+        assert abs(sum(parts)) == pytest.approx(m["yaw_err_rad"], abs=math.radians(0.02))
+        assert m["yaw_at_release_rad"] + m["yaw_release_rad"] == pytest.approx(
+            math.copysign(m["yaw_err_rad"], sum(parts)), abs=1e-9)
+
+
 def test_plan_offset_by_1cm_is_a_failure(wall_run):
     r = wall_run.results[2]
     assert r.status == "failure"

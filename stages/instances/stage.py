@@ -47,13 +47,15 @@ class InstancesStage(Stage):
         units = []
         for act in project.activities:
             name = str(act["name"])
+            spec = {"activity": name, "layout_name": act["layout"],
+                    "layout": dict(layouts.get(act["layout"], {})),
+                    "base": dict(act.get("base", {}))}
+            if act.get("perturb"):  # a robustness copy (stages/instances/perturb.py)
+                spec["perturb"] = dict(act["perturb"])
             units.append(Unit(
                 unit_id=name, deps=(),
                 outs=(f"{OUT_DIR}/{name}.mcap", f"{OUT_DIR}/{name}.rrd"),
-                spec={"activity": name, "layout_name": act["layout"],
-                      "layout": dict(layouts.get(act["layout"], {})),
-                      "base": dict(act.get("base", {}))},
-                recording_id=name))
+                spec=spec, recording_id=name))
         return units
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
@@ -62,6 +64,10 @@ class InstancesStage(Stage):
         spec = unit.spec
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params)
+        if spec.get("perturb"):
+            from stages.instances.perturb import perturb_instances
+
+            acts = perturb_instances(acts, spec["perturb"])
         for idx, reason in acts.unreachable:
             io.log.warning("instance %d unreachable: %s", idx, reason)
         name = spec["activity"]

@@ -18,7 +18,9 @@ PLACEMENT_COLUMNS = (
     "activity", "planner", "kind", "recording", "layout", "row", "column", "instance",
     "i", "j", "k", "plan_status", "plan_failure_kind", "plan_failure_leg", "plan_failure_detail",
     "plan_time_s", "plan_iterations", "mode2_episodes", "sim_status", "pos_err_m",
-    "yaw_err_deg", "tilt_deg", "slip_m", "disturbance_m", "collisions", "cause",
+    "yaw_err_deg", "tilt_deg", "slip_m",
+    "slip_rot_deg", "yaw_grasp_deg", "yaw_slip_deg", "yaw_tracking_deg", "yaw_release_deg",
+    "disturbance_m", "collisions", "cause",
     "fail_timeline", "fail_time", "success",
 )
 
@@ -125,3 +127,25 @@ def totals(t1: pd.DataFrame) -> dict[str, dict[str, Any]]:
             out[f"{unit}_{who}"] = {"ours": ours, "paper": int(sum(int(p) for p in pap)),
                                     "cells": int(len(m))}
     return out
+
+
+def margin_markdown(placements: pd.DataFrame) -> str:
+    """Brick placement margin per planner: |yaw error| median / p95 / max, slip in the
+    fingers (position and rotation, median / max) and the median |part| of the yaw budget
+    (``stages.simulate.metrics.yaw_budget``) over the attempted placements."""
+    b = placements[(placements["kind"] == "brick") & placements["yaw_err_deg"].notna()]
+    if b.empty:
+        return ""
+    lines = ["| planner | placements | yaw median / p95 / max [deg] | slip median / max [mm] | "
+             "slip rot. median / max [deg] | median yaw part [deg]: grasp, slip, tracking, "
+             "release |", "|---|---|---|---|---|---|"]
+    for planner, g in b.groupby("planner", sort=True):
+        yaw = g["yaw_err_deg"].astype(float).abs()
+        slip = 1e3 * g["slip_m"].astype(float)
+        rot = g["slip_rot_deg"].astype(float)
+        parts = ", ".join(f"{g[c].astype(float).abs().median():.2f}" for c in
+                          ("yaw_grasp_deg", "yaw_slip_deg", "yaw_tracking_deg", "yaw_release_deg"))
+        lines.append(f"| {planner} | {len(g)} | {yaw.median():.2f} / {yaw.quantile(0.95):.2f} / "
+                     f"{yaw.max():.2f} | {slip.median():.2f} / {slip.max():.2f} | "
+                     f"{rot.median():.2f} / {rot.max():.2f} | {parts} |")
+    return "\n".join(lines) + "\n"

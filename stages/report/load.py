@@ -27,6 +27,10 @@ def _timings(path: Path) -> dict[int, float]:
         return {}
 
 
+def _deg(v: Any) -> float | None:
+    return None if v is None else float(np.degrees(v))
+
+
 def _plan_cause(failure: Any) -> str:
     if failure is None:
         return ""
@@ -86,6 +90,9 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
             "yaw_err_deg": yaw,
             "tilt_deg": float(np.degrees(m["tilt_rad"])) if "tilt_rad" in m else None,
             "slip_m": m.get("slip_pos_m"),
+            "slip_rot_deg": _deg(m.get("slip_rot_rad")),
+            **{f"yaw_{part}_deg": _deg(m.get(f"yaw_{part}_rad"))
+               for part in ("grasp", "slip", "tracking", "release")},
             "disturbance_m": m.get("max_prev_disp_m"),
             "collisions": m.get("n_collisions", m.get("arm_contacts_wall")),
             "cause": cause, "fail_timeline": tl, "fail_time": tt,

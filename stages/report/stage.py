@@ -15,6 +15,8 @@ from stages.report.params import Params
 FIGURES = ("bricks_per_layout.png", "placement_errors.png", "joint_margins.png", "plan_time.png")
 TABLES = ("table1.md", "table1.csv", "summary.csv", "placements.csv", "placements.parquet",
           "audit.json", "index.html", "report.mcap", "report.rrd")
+#: Written only when the suite has robustness copies (``robustness_k`` > 0).
+ROBUSTNESS = ("robustness.md", "robustness.csv", "robustness.png")
 
 
 class ReportStage(Stage):
@@ -37,12 +39,13 @@ class ReportStage(Stage):
                         deps.append(up[k])
         base = f"outputs/report/{project.suite}"
         spec = {"suite": project.suite, "activities": [dict(a) for a in project.activities]}
+        extra = ROBUSTNESS if any(a.get("perturb") for a in project.activities) else ()
         return [Unit(project.suite, deps=tuple(deps),
-                     outs=tuple(f"{base}/{n}" for n in (*TABLES, *FIGURES)), spec=spec,
+                     outs=tuple(f"{base}/{n}" for n in (*TABLES, *FIGURES, *extra)), spec=spec,
                      recording_id=f"report_{project.suite}")]
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
-        from stages.report import core, figures, html
+        from stages.report import core, figures, html, robustness
         from stages.report.audit import audit_rows
         from stages.report.load import load_placements
 
@@ -53,6 +56,17 @@ class ReportStage(Stage):
         summary = core.activity_summary(df)
         t1 = core.table1(summary)
         md = core.table1_markdown(t1)
+        margin = core.margin_markdown(df)
+        if margin:
+            md += "\n## Placement margin (bricks)\n\n" + margin
+        if any(a.get("perturb") for a in activities):
+            rt = robustness.robustness_table(summary, activities)
+            rob_md = robustness.robustness_markdown(rt)
+            md += "\n## Robustness runs\n\n" + rob_md
+            io.out(f"{base}/robustness.md").write_text(f"# Robustness runs\n\n{rob_md}")
+            rt.to_csv(io.out(f"{base}/robustness.csv"), index=False)
+            robustness.robustness_plot(rt, io.out(f"{base}/robustness.png"))
+            out["robustness.png"] = io.out(f"{base}/robustness.png")
         diffs = list(params.differences)
         md_full = (f"# {params.title}\n\nSuite `{unit.unit_id}`.\n\n## Table I\n\n{md}\n"
                    "## What differs from the paper's setup\n\n"
@@ -69,7 +83,7 @@ class ReportStage(Stage):
                                  params.yaw_tol_deg)
         figures.joint_margins(series, out["joint_margins.png"])
         figures.plan_time(df, out["plan_time.png"])
-        figs = {n: out[n] for n in FIGURES}
+        figs = {n: out[n] for n in (*FIGURES, "robustness.png") if n in out}
         out["index.html"].write_text(html.page(params.title, md, diffs, figs, summary, rows))
         _write_mcap(out["report.mcap"], io.meta, summary, t1, rows)
         _write_rrd(out["report.rrd"], unit.recording_id, summary, rows)

@@ -99,6 +99,65 @@ def grasp_slip(trace: ExecutionTrace) -> tuple[float, float, float]:
     return float(d_pos.max()), float(np.max(d_rot)), float(trace.t_s[held][k])
 
 
+def _signed_yaw(T_ref: Array, T: Array, symmetric: bool) -> float:
+    """Signed yaw [rad] of ``T`` about the z axis of ``T_ref`` (modulo pi if ``symmetric``)."""
+    R = np.asarray(T_ref)[:3, :3].T @ np.asarray(T)[:3, :3]
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0 if symmetric else yaw
+
+
+def yaw_budget(trace: ExecutionTrace, object_id: str, T_world_goal: Array,
+               T_world_final: Array, symmetric: bool = True) -> dict[str, float]:
+    """Split a brick's signed yaw error into where it arose (all about world z, radians).
+
+    * ``yaw_grasp_rad``: the brick turned on the pile while the fingers closed (from the
+      first recorded sample to the grasp reference, ``grip_settle_s`` after closing);
+    * ``yaw_slip_rad``: it turned in the fingers between the grasp reference and the last
+      sample before the release (the slip, expressed about world z);
+    * ``yaw_tracking_rad``: the rest of the yaw at the release, i.e. the hand's own yaw
+      error against the plan (tracking) plus any yaw of the pile brick against its nominal
+      pose (``yaw_at_release - grasp - slip``);
+    * ``yaw_release_rad``: it turned between the last held sample and the settled pose
+      (the opening fingers dragging it, the drop);
+    * ``yaw_at_release_rad``: its signed yaw against the goal at the last held sample.
+
+    The parts add up to the signed final yaw error (small angles about near-vertical axes).
+    NaN when nothing was held.
+
+    Example:
+        >>> import math
+        >>> tr = ExecutionTrace(np.zeros(0), np.zeros((0, 9)), np.zeros((0, 7)), ("b",),
+        ...                     np.zeros((0, 1, 4, 4)), np.zeros((0, 4, 4)),
+        ...                     np.full((4, 4), np.nan), (), (), math.nan, math.nan, 0.0, 0.0,
+        ...                     0.0, 0.0, 0)
+        >>> math.isnan(yaw_budget(tr, "b", np.eye(4), np.eye(4))["yaw_slip_rad"])
+        True
+    """
+    keys = ("yaw_grasp_rad", "yaw_slip_rad", "yaw_tracking_rad", "yaw_release_rad",
+            "yaw_at_release_rad")
+    out = dict.fromkeys(keys, float("nan"))
+    held = ~np.isnan(trace.T_tcp_held[:, 0, 0]) if len(trace.t_s) else np.zeros(0, bool)
+    if not np.any(held) or np.isnan(trace.T_tcp_ref[0, 0]) or object_id not in trace.object_ids:
+        return out
+    col = trace.object_ids.index(object_id)
+    k_ref = int(np.flatnonzero(held)[0])
+    k_rel = int(np.flatnonzero(held)[-1])
+    T_obj0 = trace.T_world_objs[0, col]
+    T_obj_ref = trace.T_world_objs[k_ref, col]
+    T_obj_rel = trace.T_world_objs[k_rel, col]
+    # where the brick would be at the release had it not moved in the fingers
+    T_world_tcp_rel = T_obj_rel @ se3.inv(trace.T_tcp_held[k_rel])
+    T_no_slip = T_world_tcp_rel @ trace.T_tcp_ref
+    at_release = _signed_yaw(T_world_goal, T_obj_rel, symmetric)
+    final = _signed_yaw(T_world_goal, T_world_final, symmetric)
+    grasp_yaw = _signed_yaw(T_obj0, T_obj_ref, symmetric)
+    slip = _signed_yaw(T_no_slip, T_obj_rel, symmetric)
+    out.update(yaw_grasp_rad=grasp_yaw, yaw_slip_rad=slip,
+               yaw_tracking_rad=wrap_angle(at_release - grasp_yaw - slip),
+               yaw_release_rad=wrap_angle(final - at_release), yaw_at_release_rad=at_release)
+    return out
+
+
 def first_slip_time(trace: ExecutionTrace, tol_m: float) -> float:
     """First recorded time the held object drifted more than ``tol_m`` from the grasp
     reference (NaN if never)."""
@@ -196,6 +255,7 @@ def brick_result(
         **e,
         "yaw_err_deg": math.degrees(e["yaw_err_rad"]),
         "slip_pos_m": slip_pos, "slip_rot_rad": slip_rot,
+        **yaw_budget(trace, object_id, T_world_goal, T_world_final, params.brick_yaw_symmetric),
         "max_prev_disp_m": float(d_prev.max()) if len(d_prev) else 0.0,
         "max_prev_rot_rad": float(r_prev.max()) if len(r_prev) else 0.0,
         "disturbed_ids": disturbed,

@@ -7,7 +7,12 @@ for its value in the comment; the code has no other literals. Defaults are docum
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -196,3 +201,31 @@ class Params:
     def dt_s(self) -> float:
         """Control tick [s]."""
         return 1.0 / float(self.physics_hz)
+
+
+#: The friction coefficients a robustness run varies (each by its own factor).
+PERTURBED_FRICTIONS = ("finger_friction", "brick_friction", "tile_friction", "static_friction")
+
+
+def perturbed(params: Params, perturb: Mapping[str, Any] | None) -> Params:
+    """``params`` with each friction of :data:`PERTURBED_FRICTIONS` scaled by its own factor
+    drawn uniformly in ``1 +- perturb["friction_rel"]`` (robustness runs; the poses are
+    perturbed by ``stages.instances.perturb``); unchanged when ``perturb`` is empty.
+
+    The factors come from ``numpy.random.default_rng([seed, 1])`` (the instances stage uses
+    ``seed`` alone), so the same copy gets the same frictions on every run.
+
+    Example:
+        >>> p = perturbed(Params(), {"seed": 3, "friction_rel": 0.2})
+        >>> 0.8 * 0.7 <= p.brick_friction <= 1.2 * 0.7, p.brick_friction != 0.7
+        (True, True)
+        >>> perturbed(Params(), None) == Params()
+        True
+    """
+    if not perturb:
+        return params
+    rel = float(perturb.get("friction_rel", 0.0))
+    f = np.random.default_rng([int(perturb["seed"]), 1]).uniform(
+        1.0 - rel, 1.0 + rel, len(PERTURBED_FRICTIONS))
+    return dataclasses.replace(params, **{k: float(getattr(params, k)) * float(v)
+                                          for k, v in zip(PERTURBED_FRICTIONS, f, strict=True)})

@@ -71,12 +71,14 @@ class SimulateStage(Stage):
         for act in project.activities:
             name = str(act["name"])
             for planner in act.get("planners", ()):
+                spec: dict[str, Any] = {"activity": name, "planner": str(planner)}
+                if act.get("perturb"):  # a robustness copy: its frictions (params.perturbed)
+                    spec["perturb"] = dict(act["perturb"])
                 units.append(Unit(
                     unit_id=f"{name}/{planner}",
                     deps=(f"{INSTANCES_DIR}/{name}.mcap", f"{PLAN_DIR}/{name}/{planner}.mcap"),
                     outs=(f"{OUT_DIR}/{name}/{planner}.mcap", f"{OUT_DIR}/{name}/{planner}.rrd"),
-                    spec={"activity": name, "planner": str(planner)},
-                    recording_id=name))
+                    spec=spec, recording_id=name))
         return units
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
@@ -87,8 +89,10 @@ class SimulateStage(Stage):
         from stages.simulate.activity import simulate_activity
         from stages.simulate.execute import check_trajectory
         from stages.simulate.io import log_rerun, write_simulate_mcap
+        from stages.simulate.params import perturbed
 
         name, planner = unit.spec["activity"], unit.spec["planner"]
+        params = perturbed(params, unit.spec.get("perturb"))
         acts = read_instances(io.dep(f"{INSTANCES_DIR}/{name}.mcap"))
         plan_path = io.dep(f"{PLAN_DIR}/{name}/{planner}.mcap")
         plan = read_plan(plan_path)
