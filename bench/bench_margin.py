@@ -38,8 +38,40 @@ def _sim_params(over: dict):
     return Params(**kw)
 
 
-def run_one(root: Path, unit: str, params) -> list[dict]:
-    """Simulate one ``activity/planner`` from its MCAPs under ``root``; brick records."""
+def stretched(m, factor: float):
+    """A planned motion slowed uniformly by ``factor`` (t -> factor t, qd -> qd / factor)."""
+    from stages.simulate.activity import PlannedMotion
+
+    if factor == 1.0:
+        return m
+    return PlannedMotion(m.index, m.t_s * factor, m.q, None if m.qd is None else m.qd / factor,
+                         tuple((t * factor, a) for t, a in m.gripper))
+
+
+def retimed(plan, plan_over: dict):
+    """The plan with every successful instance re-timed under ``[stages.plan]`` + overrides
+    (the joint paths are the plan's own: only ``timed_trajectory`` runs again)."""
+    import dataclasses
+
+    from pipeline.config import build_params
+    from stages.common.robot import load_panda
+    from stages.plan.params import Params as PlanParams
+    from stages.plan.planner import timed_trajectory
+
+    cfg = tomllib.loads((ROOT / "pipeline.toml").read_text())
+    params = build_params(PlanParams, {**cfg["stages"]["plan"], **plan_over}, "[stages.plan]")
+    panda = load_panda()
+    out = [dataclasses.replace(ip, trajectory=timed_trajectory(ip.legs, panda, params))
+           if ip.status == "success" and ip.trajectory is not None else ip
+           for ip in plan.instances]
+    return dataclasses.replace(plan, instances=out)
+
+
+def run_one(root: Path, unit: str, params, first: int = 0, slow: float = 1.0,
+            plan_over: dict | None = None) -> list[dict]:
+    """Simulate one ``activity/planner`` from its MCAPs under ``root``; brick records.
+
+    ``first`` > 0 simulates only the first placements; ``slow`` stretches every motion."""
     from stages.instances.io import read_instances
     from stages.plan.io import read_plan
     from stages.simulate.activity import simulate_activity
@@ -48,10 +80,15 @@ def run_one(root: Path, unit: str, params) -> list[dict]:
     name, planner = unit.split("/")
     acts = read_instances(root / "outputs" / "instances" / f"{name}.mcap")
     plan = read_plan(root / "outputs" / "plan" / name / f"{planner}.mcap")
+    if plan_over:
+        plan = retimed(plan, plan_over)
     motions, reasons = plan_to_motions(plan, dict(acts.unreachable))
+    motions = {i: stretched(m, slow) for i, m in motions.items() if not first or i < first}
+    insts = acts.instances  # all of them: the pile's lower layers hold up the top bricks
+    reasons = {**reasons, **{i.index: "not simulated (--first)" for i in insts
+                             if i.index not in motions}}
     t0 = time.perf_counter()
-    run = simulate_activity(acts.kind, acts.instances, acts.static_boxes, motions, reasons,
-                            params)
+    run = simulate_activity(acts.kind, insts, acts.static_boxes, motions, reasons, params)
     rows = []
     for r in run.results:
         if r.status == "not_attempted" or r.kind != "brick":
@@ -89,13 +126,19 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [stages.simulate] parameter (TOML value), repeatable")
     ap.add_argument("--verbose", action="store_true", help="one line per placement")
+    ap.add_argument("--plan-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="re-time the plan with this [stages.plan] override (TOML value)")
+    ap.add_argument("--first", type=int, default=0, help="only the first N placements")
+    ap.add_argument("--slow", type=float, default=1.0,
+                    help="stretch every planned motion by this factor (diagnosis)")
     args = ap.parse_args()
     params = _sim_params(tomllib.loads("\n".join(args.set)))
-    if args.set:
-        print(f"# overrides: {args.set}")
+    if args.set or args.plan_set:
+        print(f"# overrides: {args.set} plan: {args.plan_set}")
     everything = []
     for unit in args.units:
-        rows = run_one(args.root, unit, params)
+        rows = run_one(args.root, unit, params, args.first, args.slow,
+                       tomllib.loads("\n".join(args.plan_set)))
         if args.verbose:
             for r in rows:
                 print(f"  {r['index']:3d} {r['status']:8s} yaw {r['yaw_err_deg']:5.2f} = grasp "

@@ -61,3 +61,36 @@ def test_thin_waypoints_keeps_ends_and_drops_repeats():
     Q = np.array([[0.0], [1e-6], [0.5], [0.5 + 1e-7], [1.0], [1.0]])
     out = thin_waypoints(Q, 1e-4)
     np.testing.assert_array_equal(out[:, 0], [0.0, 0.5, 1.0])
+
+
+def test_tool_limits_cap_the_carry_and_leave_other_pieces_alone(panda):
+    from stages.plan.timescale import ToolLimits, tcp_jacobian, tool_twist
+
+    vlim, alim = np.asarray(panda.velocity_limit), np.asarray(panda.accel_limit)
+    Q = _curvy_path(panda)[:60]  # a wrist-turning path without a cusp
+    lim = ToolLimits(ang_vel_radps=1.0, ang_acc_radps2=4.0, lin_vel_mps=0.5, lin_acc_mps2=2.0)
+    J = tcp_jacobian(panda)
+    free = time_scale([Q], vlim, alim)
+    held = time_scale([Q, Q[::-1]], vlim, alim, tool_limits=[lim, None], tool_jacobian=J)
+    tw_free = tool_twist(panda, free.q, free.qd)
+    assert np.linalg.norm(tw_free[:, 3:], axis=1).max() > 2.0  # the free path turns fast
+    first = held.piece == 0
+    tw = tool_twist(panda, held.q[first], held.qd[first])
+    assert np.linalg.norm(tw[:, 3:], axis=1).max() <= 1.0 * 1.02
+    assert np.linalg.norm(tw[:, :3], axis=1).max() <= 0.5 * 1.02
+    acc = np.diff(tw, axis=0)[1:-1] / 0.01  # limits hold at toppra's grid points: ~10 % between
+    assert np.abs(acc[:, 3:]).max() <= 4.0 * 1.15 and np.abs(acc[:, :3]).max() <= 2.0 * 1.15
+    # the second piece (no tool limits) is as fast as the free path reversed
+    assert held.piece_end_s[1] - held.piece_end_s[0] == pytest.approx(free.t_s[-1], abs=0.011)
+    v, a = limit_violation(held.qd, held.qdd, vlim, alim)
+    assert v <= 1.0 and a <= 1.0
+
+
+def test_tcp_jacobian_matches_finite_differences(panda):
+    from stages.plan.timescale import tcp_jacobian
+
+    q = np.asarray(panda.q_neutral) + 0.2
+    dq = np.full(7, 1e-6)
+    T0, T1 = panda.fk(q), panda.fk(q + dq)
+    tw = tcp_jacobian(panda)(q) @ dq
+    np.testing.assert_allclose(tw[:3], T1[:3, 3] - T0[:3, 3], atol=1e-10)

@@ -58,8 +58,8 @@ def test_cli_flag_adds_the_copies_to_the_run() -> None:
     res = CliRunner().invoke(cli, ["--root", str(ROOT), "run", "instances", "--suite", "smoke",
                                    "--robustness-k", "2", "--dry-run"])
     assert res.exit_code == 0, res.output
-    assert "instances:smoke_wall-brick_demo_1~r2" in res.output.replace("/", ":") or \
-        "smoke_wall-brick_demo_1~r2" in res.output
+    assert "would run  instances/smoke_wall-brick_demo_1~r2" in res.output
+    assert "smoke_wall-brick_demo_1~r3" not in res.output
 
 
 def test_instances_are_perturbed_within_the_bounds_and_deterministically() -> None:

@@ -113,6 +113,15 @@ class Params:
             :func:`stages.common.grasp.trailing_edge_of`; or ``"+x"``, ``"-x"``, ``"+y"``,
             ``"-y"``).
         mcap_stride: every n-th trajectory sample goes to the MCAP's foxglove channels.
+        carry_tool_ang_vel_radps: while an object is carried (after the grasp's dwell up to
+            the release): limit on the tool's angular speed [rad/s] (inf = none), so wrist
+            turns do not turn the brick in the fingers
+            (:class:`stages.plan.timescale.ToolLimits`).
+        carry_tool_ang_acc_radps2: ... on its angular acceleration per axis [rad/s^2].
+        carry_tool_lin_vel_mps: ... on the TCP speed [m/s].
+        carry_tool_lin_acc_mps2: ... on the TCP acceleration per axis [m/s^2].
+        place_tool_lin_vel_mps: TCP speed limit on the final approach (the ``place`` leg)
+            [m/s]: the brick comes down slowly onto the wall.
     """
 
     rmrc: RmrcParams = field(default_factory=RmrcParams)
@@ -132,6 +141,11 @@ class Params:
     q_start: tuple[float, ...] | None = None
     tile_trailing_edge: str = "auto"
     mcap_stride: int = 5
+    carry_tool_ang_vel_radps: float = float("inf")
+    carry_tool_ang_acc_radps2: float = float("inf")
+    carry_tool_lin_vel_mps: float = float("inf")
+    carry_tool_lin_acc_mps2: float = float("inf")
+    place_tool_lin_vel_mps: float = float("inf")
 
     def __post_init__(self) -> None:
         if isinstance(self.rmrc, dict):  # filled from TOML

@@ -40,7 +40,13 @@ from stages.plan.model import (
 )
 from stages.plan.params import PLANNERS, Params
 from stages.plan.rmrc import RmrcPlanner, screw_deviation
-from stages.plan.timescale import TimeScalingError, time_scale
+from stages.plan.timescale import (
+    TimeScalingError,
+    ToolLimits,
+    carry_limits,
+    tcp_jacobian,
+    time_scale,
+)
 
 Array = NDArray[np.float64]
 
@@ -275,21 +281,29 @@ def timed_trajectory(legs: list[LegPlan], panda, params: Params) -> TimedTraject
     alim = np.asarray(panda.accel_limit) * params.accel_scale
     pieces: list[Array | float] = []
     piece_leg: list[int] = []
+    tool: list[ToolLimits | None] = []
     events_after: dict[int, str] = {}
     last_carrying = max(i for i, g in enumerate(legs) if g.name.startswith(("guide_", "place"))
                         or g.name == "approach")
+    first_carrying = next((i + 1 for i, g in enumerate(legs) if g.name == "approach"), 0)
+    carry, place = carry_limits(params)
     for i, leg in enumerate(legs):
         mode = leg.mode if len(leg.mode) == len(leg.q) else np.ones(len(leg.q), dtype=np.int8)
+        lim = (place if leg.name == "place" else carry) \
+            if first_carrying <= i <= last_carrying else None
         for a, b in _mode_runs(mode):
             pieces.append(leg.q[a:b + 1])
             piece_leg.append(i)
+            tool.append(lim)
         for event, due in (("close", leg.name == "approach"), ("open", i == last_carrying)):
             if due:
                 events_after[len(pieces) - 1] = event
                 pieces.append(float(params.gripper_dwell_s))
                 piece_leg.append(-1)
+                tool.append(None)
     timed = time_scale(pieces, vlim, alim, sample_dt_s=params.sample_dt_s,
-                       gridpoints=params.toppra_gridpoints)
+                       gridpoints=params.toppra_gridpoints, tool_limits=tool,
+                       tool_jacobian=tcp_jacobian(panda))
     gripper = [(float(timed.piece_end_s[p]), ev) for p, ev in sorted(events_after.items())]
     leg_idx = np.asarray(piece_leg, dtype=np.int64)[timed.piece]
     return TimedTrajectory(timed.t_s, timed.q, timed.qd, timed.qdd, gripper, leg_idx)

@@ -11,6 +11,13 @@ needed, slowed uniformly (``t -> k t`` scales qd by 1/k and qdd by 1/k^2), and i
 is rounded up to whole sample periods, so every output sample is on a uniform grid and
 within the limits.
 
+While an object is carried the tool itself can be limited too (:class:`ToolLimits`: the
+tool's angular and linear speed and acceleration, e.g. to keep wrist turns from shaking a
+brick loose in the fingers): ``time_scale(..., tool_limits=[...], tool_jacobian=J)`` gives
+each piece its own limits (None: joint limits only); they are toppra constraints on the
+tool twist ``V = J(q) q'(s) sdot`` and its derivative ``J q'' sdot^2 + (dJ/ds q') sdot^2 +
+J q' sddot`` at the grid points (acceleration per axis of the world frame).
+
 Example:
     >>> Q = np.linspace(np.zeros(7), np.full(7, 0.5), 20)
     >>> tr = time_scale([Q], np.full(7, 2.0), np.full(7, 10.0), sample_dt_s=0.01)
@@ -29,6 +36,72 @@ Array = NDArray[np.float64]
 
 #: Waypoints closer than this in joint space [rad] are merged before interpolation.
 MIN_WAYPOINT_SPACING_RAD = 1e-4
+
+
+@dataclass(frozen=True)
+class ToolLimits:
+    """Limits on the tool (TCP) motion of one piece; ``inf`` = no limit.
+
+    Attributes:
+        ang_vel_radps: |tool angular velocity| [rad/s].
+        ang_acc_radps2: tool angular acceleration, per world axis [rad/s^2].
+        lin_vel_mps: |TCP speed| [m/s].
+        lin_acc_mps2: TCP acceleration, per world axis [m/s^2].
+    """
+
+    ang_vel_radps: float = float("inf")
+    ang_acc_radps2: float = float("inf")
+    lin_vel_mps: float = float("inf")
+    lin_acc_mps2: float = float("inf")
+
+    def active(self) -> bool:
+        """Whether any limit is finite."""
+        return bool(np.isfinite([self.ang_vel_radps, self.ang_acc_radps2, self.lin_vel_mps,
+                                 self.lin_acc_mps2]).any())
+
+
+def _tool_constraint(limits: ToolLimits, tool_jacobian):
+    """A toppra canonical linear constraint on the tool twist of a path (see module doc)."""
+    from toppra.constraint import LinearConstraint
+
+    class ToolConstraint(LinearConstraint):
+        def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+            q = path(gridpoints, 0)
+            qs = path(gridpoints, 1)
+            qss = path(gridpoints, 2)
+            n = len(gridpoints)
+            V = np.zeros((n, 6))
+            A = np.zeros((n, 6))
+            for k in range(n):
+                Jk = tool_jacobian(q[k])
+                span = float(np.linalg.norm(qs[k]))
+                h = 1e-4 / span if span > 0.0 else 0.0
+                if h > 0.0:
+                    dJ = (tool_jacobian(q[k] + h * qs[k]) - tool_jacobian(q[k] - h * qs[k])) / (
+                        2.0 * h)
+                else:
+                    dJ = np.zeros_like(Jk)
+                V[k] = Jk @ qs[k]
+                A[k] = Jk @ qss[k] + dJ @ qs[k]
+            acc = np.r_[np.full(3, limits.lin_acc_mps2), np.full(3, limits.ang_acc_radps2)]
+            big = 1e6  # finite stand-in for "no limit" (the solver needs finite rows)
+            acc = np.where(np.isfinite(acc), acc, big)
+            F = np.vstack([np.eye(6), -np.eye(6)])
+            g = np.r_[acc, acc]
+            x_max = np.full(n, np.inf)
+            for sl, vmax in ((slice(0, 3), limits.lin_vel_mps),
+                             (slice(3, 6), limits.ang_vel_radps)):
+                if np.isfinite(vmax):
+                    nv = np.linalg.norm(V[:, sl], axis=1)
+                    with np.errstate(divide="ignore"):
+                        x_max = np.minimum(x_max, np.where(nv > 0.0, (vmax / nv) ** 2, np.inf))
+            x_max = np.where(np.isfinite(x_max), x_max, big)
+            xbound = np.c_[np.zeros(n), x_max]
+            return V, A, np.zeros_like(V), F, g, None, xbound
+
+    c = ToolConstraint()
+    c.identical = True
+    return c
 
 
 class TimeScalingError(RuntimeError):
@@ -103,7 +176,8 @@ def thin_waypoints(Q: Array, min_spacing_rad: float = MIN_WAYPOINT_SPACING_RAD) 
     return Q[keep]
 
 
-def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int):
+def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int,
+                 tool: ToolLimits | None = None, tool_jacobian=None):
     """Samples (t from 0, q, qd, qdd) of one rest-to-rest piece."""
     import toppra
     import toppra.algorithm as algo
@@ -117,6 +191,8 @@ def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int)
         constraint.JointVelocityConstraint(np.c_[-vlim, vlim]),
         constraint.JointAccelerationConstraint(np.c_[-alim, alim]),
     ]
+    if tool is not None and tool.active() and tool_jacobian is not None:
+        cons.append(_tool_constraint(tool, tool_jacobian))
     inst = algo.TOPPRA(cons, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     traj = inst.compute_trajectory(0.0, 0.0)
     if traj is None:
@@ -153,6 +229,8 @@ def time_scale(
     *,
     sample_dt_s: float = 0.01,
     gridpoints: int = 400,
+    tool_limits: list[ToolLimits | None] | None = None,
+    tool_jacobian=None,
 ) -> Timed:
     """Time-scale rest-to-rest joint paths one after the other.
 
@@ -163,6 +241,9 @@ def time_scale(
         accel_limit: (n,) |qdd| bound [rad/s^2].
         sample_dt_s: output sample period [s].
         gridpoints: at most this many toppra grid points per piece.
+        tool_limits: per piece (same length as ``pieces``), :class:`ToolLimits` or None.
+        tool_jacobian: ``q -> (6, 7)`` Jacobian of the TCP twist ``[v; w]`` (TCP point,
+            world-aligned axes); needed when any ``tool_limits`` entry is active.
 
     Returns:
         :class:`Timed` samples (a piece without motion contributes one sample at rest).
@@ -197,7 +278,9 @@ def time_scale(
                 qd = np.zeros_like(q)
                 qdd = np.zeros_like(q)
             else:
-                t_loc, q, qd, qdd = _scale_piece(W, vlim, alim, sample_dt_s, gridpoints)
+                tl = tool_limits[i] if tool_limits is not None else None
+                t_loc, q, qd, qdd = _scale_piece(W, vlim, alim, sample_dt_s, gridpoints, tl,
+                                                 tool_jacobian)
         start = 1 if ts else 0  # the first sample repeats the previous piece's last one
         ts.append(np.asarray(t_off + t_loc[start:], dtype=np.float64))
         qs.append(q[start:])
@@ -213,6 +296,37 @@ def time_scale(
         np.concatenate(ts), np.concatenate(qs), np.concatenate(qds), np.concatenate(qdds),
         np.concatenate(pid), np.array(ends),
     )
+
+
+def carry_limits(params) -> tuple[ToolLimits, ToolLimits]:
+    """The tool limits while an object is carried, and on its final approach (the ``place``
+    leg), from the plan parameters (``carry_*`` and ``place_*`` keys of ``[stages.plan]``)."""
+    carry = ToolLimits(params.carry_tool_ang_vel_radps, params.carry_tool_ang_acc_radps2,
+                       params.carry_tool_lin_vel_mps, params.carry_tool_lin_acc_mps2)
+    place = ToolLimits(carry.ang_vel_radps, carry.ang_acc_radps2,
+                       min(carry.lin_vel_mps, params.place_tool_lin_vel_mps),
+                       carry.lin_acc_mps2)
+    return carry, place
+
+
+def tcp_jacobian(panda):
+    """``q -> (6, 7)`` Jacobian of the TCP twist ``[v; w]`` (TCP point, base-aligned axes)
+    of a :class:`stages.common.robot.PandaModel` (from its spatial Jacobian)."""
+
+    def J(q: Array) -> Array:
+        Js = panda.jacobian_spatial(q)
+        p = panda.fk(q)[:3, 3]
+        out = Js.copy()
+        out[:3] = Js[:3] - np.cross(p, Js[3:].T).T  # v_tcp = v_origin + w x p
+        return out
+
+    return J
+
+
+def tool_twist(panda, q: Array, qd: Array) -> Array:
+    """(K, 6) TCP twists ``[v; w]`` of samples (for checks): ``tcp_jacobian(q) @ qd``."""
+    J = tcp_jacobian(panda)
+    return np.stack([J(qk) @ qdk for qk, qdk in zip(q, qd, strict=True)])
 
 
 def limit_violation(

@@ -384,6 +384,11 @@ def execute(
     nan44 = np.full((4, 4), np.nan)
     T_tcp_ref = nan44
     ev_i = 0
+    force_tick = -1
+    gripping = False
+    grip_n = float(p.finger_force_n)
+    if hold == "fingers" and p.finger_grip == "force" and world.fingers_gripping:
+        gripping, force_tick = True, 0  # still gripping from an earlier trajectory
 
     for k in range(n_ticks):
         t_now = t0_sim + (k + 1) * dt
@@ -398,6 +403,10 @@ def execute(
                                              force=float(p.finger_force_n),
                                              maxVelocity=float(p.finger_speed_mps),
                                              physicsClientId=c)
+                # force-controlled grasp (the Franka Hand's grasp action): once the fingers
+                # have closed on the object, each presses with exactly finger_force_n
+                force_tick = (k + max(1, int(round(p.finger_force_after_s / dt)))
+                              if action == "close" and p.finger_grip == "force" else -1)
                 grip_events.append(GripEvent(
                     t_now - dt, action,
                     implicit_detail if implicit_open and ev_i == len(ev_tick) else ""))
@@ -417,6 +426,17 @@ def execute(
                     holding = False
                     t_release = t_now - dt
                 grip_events.append(ev)
+        if k == force_tick:  # the position motors off, a constant closing force on
+            for j in world.finger_joints:
+                pb.setJointMotorControl2(robot, j, pb.VELOCITY_CONTROL, force=0.0,
+                                         physicsClientId=c)
+            gripping = True
+        elif force_tick < 0:
+            gripping = False
+        if gripping:
+            for j in world.finger_joints:
+                pb.setJointMotorControl2(robot, j, pb.TORQUE_CONTROL, force=-grip_n,
+                                         physicsClientId=c)
         set_motors(robot, arm_joints, position_control, targetPositions=q_list[k],
                    targetVelocities=qd_list[k], forces=forces, positionGains=kp,
                    velocityGains=kv, physicsClientId=c)
@@ -452,6 +472,7 @@ def execute(
 
     if vacuum is not None and world.pad is not None:
         pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 1, physicsClientId=c)
+    world.fingers_gripping = bool(gripping)
     return ExecutionTrace(
         t_s=np.asarray(rec_t), q=np.asarray(rec_q), q_target=np.asarray(rec_qt),
         object_ids=tuple(obj_ids),

@@ -37,6 +37,22 @@ class Params:
             the fingers stop on its faces and press with ``finger_force_n``).
         finger_speed_mps: finger joint speed limit [m/s] (URDF velocity 0.2; Franka 0.05 per
             finger would be slower and more realistic, see README).
+        finger_coupling_force_n: force limit [N] of the gear constraint that couples the two
+            fingers (the Franka Hand's fingers are driven by one motor through a mechanism, the
+            URDF's ``<mimic>``): it is the mechanism's strength, not the grip force, which
+            stays ``finger_force_n``. A coupling as weak as the grip lets a carried brick and
+            both fingers swing sideways together in fast wrist turns (the fingers are two
+            force-saturated motors pushing against each other) and the brick turns in the
+            grasp (README, "Physical margin").
+        finger_grip: ``"position"``: the fingers are position motors driven to
+            ``finger_closed_m`` under a ``finger_force_n`` limit (PyBullet's solver then
+            delivers only ~16-22 N of it on a brick: the motor rows do not converge to their
+            limit in 30 iterations, measured); ``"force"``: the Franka Hand's grasp action,
+            closing as a position motor for ``finger_force_after_s``, then each finger
+            pressed with exactly ``finger_force_n`` (torque control) until the release.
+        finger_force_after_s: see ``finger_grip`` [s].
+        finger_coupling_erp: error reduction of that coupling (how fast an asymmetry of the
+            two fingers is corrected, per tick).
         finger_friction: lateral friction coefficient of the finger pads (rubber).
             Bullet multiplies the coefficients of the two bodies in contact: pad on brick =
             finger_friction * brick_friction.
@@ -131,6 +147,10 @@ class Params:
     finger_open_m: float = 0.035
     finger_closed_m: float = 0.0
     finger_speed_mps: float = 0.2
+    finger_coupling_force_n: float = 70.0
+    finger_grip: str = "position"
+    finger_force_after_s: float = 0.1
+    finger_coupling_erp: float = 0.1
     finger_friction: float = 1.2
     finger_spinning_friction: float = 1.0
     brick_mass_kg: float = 0.5
@@ -191,6 +211,9 @@ class Params:
             if float(getattr(self, name)) < 0.0:
                 raise ValueError(
                     f"[stages.simulate] {name} must be >= 0, got {getattr(self, name)}")
+        if self.finger_grip not in ("position", "force"):
+            raise ValueError(f"[stages.simulate] finger_grip must be 'position' or 'force', "
+                             f"got {self.finger_grip!r}")
         if not 0.0 <= self.finger_closed_m < self.finger_open_m <= 0.04:
             raise ValueError(
                 "[stages.simulate] need 0 <= finger_closed_m < finger_open_m <= 0.04 (URDF "

@@ -192,8 +192,8 @@ class SimWorld:
         gear = pb.createConstraint(self.robot, self.finger_joints[0], self.robot,
                                    self.finger_joints[1], pb.JOINT_GEAR, [0, 1, 0], [0, 0, 0],
                                    [0, 0, 0], physicsClientId=c)
-        pb.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=float(params.finger_force_n),
-                            physicsClientId=c)
+        pb.changeConstraint(gear, gearRatio=-1, erp=float(params.finger_coupling_erp),
+                            maxForce=float(params.finger_coupling_force_n), physicsClientId=c)
         self.set_base(spec.T_world_base)
         self.reset_arm(spec.q_init, params.finger_open_m)
 
@@ -206,6 +206,8 @@ class SimWorld:
                 self.spawn(o.id)
 
         self.pad: int | None = None
+        #: the fingers are force-controlled on an object (execute, finger_grip = "force")
+        self.fingers_gripping = False
         self.pad_constraint: int | None = None
         if with_pad:
             self._add_pad(pad_len_m)
