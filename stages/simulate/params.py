@@ -147,10 +147,10 @@ class Params:
     finger_open_m: float = 0.035
     finger_closed_m: float = 0.0
     finger_speed_mps: float = 0.2
-    finger_coupling_force_n: float = 70.0
-    finger_grip: str = "position"
+    finger_coupling_force_n: float = 1000.0
+    finger_grip: str = "force"
     finger_force_after_s: float = 0.1
-    finger_coupling_erp: float = 0.1
+    finger_coupling_erp: float = 0.8
     finger_friction: float = 1.2
     finger_spinning_friction: float = 1.0
     brick_mass_kg: float = 0.5
