@@ -132,3 +132,34 @@ def test_knocking_a_placed_brick_is_a_failure_at_the_first_contact():
     assert r1.t_event_s == pytest.approx(min(contacts))
     assert r1.t_event_s < r1.metrics["t_release_s"]
     assert hits == [] or min(hits) >= r1.t_event_s
+
+
+@pytest.mark.parametrize("grip", ["force", "position"])
+def test_grasp_presses_with_the_hands_rated_force(grip, monkeypatch):
+    # the Franka Hand grasp: each finger presses a carried brick with finger_force_n (70 N);
+    # the former position motors under the same 70 N limit delivered well under half of it
+    from stages.simulate import world as world_mod
+
+    insts = _instances()[:1]
+    t, q, g = brick_pick_place(T_BASE, insts[0].T_world_O1, insts[0].T_world_O2)
+    params = Params(finger_grip=grip)
+    t_carry = g[0][0] + 1.5  # in the middle of the lift (trajectory time = sim time here)
+    seen: list[float] = []
+    step = world_mod.SimWorld.step
+
+    def probe(self):
+        step(self)
+        if abs(self.time_s - t_carry) < 0.5 * params.dt_s:
+            pts = self.pb.getContactPoints(bodyA=self.robot, bodyB=self.bodies["brick_000"],
+                                           physicsClientId=self.cid)
+            seen.extend(sum(p[9] for p in pts if p[3] == j) for j in self.finger_joints)
+
+    monkeypatch.setattr(world_mod.SimWorld, "step", probe)
+    run = simulate_activity("brick", insts, [], {0: PlannedMotion(0, t, q, None, tuple(g))},
+                            {}, params)
+    assert len(seen) == 2
+    if grip == "force":
+        assert seen == pytest.approx([params.finger_force_n] * 2, rel=0.05)
+        assert run.results[0].status == "success", run.results[0].reason
+    else:
+        assert max(seen) < 0.5 * params.finger_force_n
