@@ -114,8 +114,8 @@ class Params:
             ``"-y"``).
         mcap_stride: every n-th trajectory sample goes to the MCAP's foxglove channels.
         carry_tool_ang_vel_radps: while an object is carried (after the grasp's dwell up to
-            the release): limit on the tool's angular speed [rad/s] (inf = none), so wrist
-            turns do not turn the brick in the fingers
+            the release): limit on the tool's angular speed [rad/s] (None / key absent =
+            none), so wrist turns do not turn the brick in the fingers
             (:class:`stages.plan.timescale.ToolLimits`).
         carry_tool_ang_acc_radps2: ... on its angular acceleration per axis [rad/s^2].
         carry_tool_lin_vel_mps: ... on the TCP speed [m/s].
@@ -141,11 +141,11 @@ class Params:
     q_start: tuple[float, ...] | None = None
     tile_trailing_edge: str = "auto"
     mcap_stride: int = 5
-    carry_tool_ang_vel_radps: float = float("inf")
-    carry_tool_ang_acc_radps2: float = float("inf")
-    carry_tool_lin_vel_mps: float = float("inf")
-    carry_tool_lin_acc_mps2: float = float("inf")
-    place_tool_lin_vel_mps: float = float("inf")
+    carry_tool_ang_vel_radps: float | None = None
+    carry_tool_ang_acc_radps2: float | None = None
+    carry_tool_lin_vel_mps: float | None = None
+    carry_tool_lin_acc_mps2: float | None = None
+    place_tool_lin_vel_mps: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.rmrc, dict):  # filled from TOML

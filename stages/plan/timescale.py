@@ -300,11 +300,15 @@ def time_scale(
 
 def carry_limits(params) -> tuple[ToolLimits, ToolLimits]:
     """The tool limits while an object is carried, and on its final approach (the ``place``
-    leg), from the plan parameters (``carry_*`` and ``place_*`` keys of ``[stages.plan]``)."""
-    carry = ToolLimits(params.carry_tool_ang_vel_radps, params.carry_tool_ang_acc_radps2,
-                       params.carry_tool_lin_vel_mps, params.carry_tool_lin_acc_mps2)
+    leg), from the plan parameters (``carry_*`` and ``place_*`` keys of ``[stages.plan]``;
+    None = no limit)."""
+    def lim(v: float | None) -> float:
+        return float("inf") if v is None else float(v)
+
+    carry = ToolLimits(lim(params.carry_tool_ang_vel_radps), lim(params.carry_tool_ang_acc_radps2),
+                       lim(params.carry_tool_lin_vel_mps), lim(params.carry_tool_lin_acc_mps2))
     place = ToolLimits(carry.ang_vel_radps, carry.ang_acc_radps2,
-                       min(carry.lin_vel_mps, params.place_tool_lin_vel_mps),
+                       min(carry.lin_vel_mps, lim(params.place_tool_lin_vel_mps)),
                        carry.lin_acc_mps2)
     return carry, place
 
