@@ -189,7 +189,7 @@ def robustness_plot(rt: pd.DataFrame, path: Path) -> None:
                   fontsize=6)
     ax.set_ylim(-0.05, 1.05)
     ax.set_ylabel("fraction placed / installed")
-    ax.set_title("K perturbed runs (dots), 95 % Wilson interval (bar), deterministic (x); "
+    ax.set_title("K perturbed runs (dots), 95 % Wilson interval (bar), deterministic (x)\n"
                  "S = ScLERP+SEW, B = baseline", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
