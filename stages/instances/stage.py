@@ -91,6 +91,8 @@ class InstancesStage(Stage):
             if params.feasibility:
                 deps = (f"outputs/segment/{act['recording']}.mcap",)
                 spec["plan_params"] = plan_table
+            if act.get("perturb"):  # a robustness copy (stages/instances/perturb.py)
+                spec["perturb"] = dict(act["perturb"])
             units.append(Unit(
                 unit_id=name, deps=deps,
                 outs=(f"{OUT_DIR}/{name}.mcap", f"{OUT_DIR}/{name}.rrd"),
@@ -114,6 +116,10 @@ class InstancesStage(Stage):
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:
             io.log.info("%s: placed automatically: %s", spec["activity"], rec)
+        if spec.get("perturb"):
+            from stages.instances.perturb import perturb_instances
+
+            acts = perturb_instances(acts, spec["perturb"])
         for idx, reason in acts.unreachable:
             io.log.warning("instance %d unreachable: %s", idx, reason)
         if params.feasibility:

@@ -167,6 +167,15 @@ class Params:
             (:func:`stages.plan.repair.set_down_from_above`) [m].
         setdown_height_m: ... from this high above its goal (more than a brick's height, so
             it passes above its neighbours) [m].
+        carry_tool_ang_vel_radps: while an object is carried (after the grasp's dwell up to
+            the release): limit on the tool's angular speed [rad/s] (None / key absent =
+            none), so wrist turns do not turn the brick in the fingers
+            (:class:`stages.plan.timescale.ToolLimits`).
+        carry_tool_ang_acc_radps2: ... on its angular acceleration per axis [rad/s^2].
+        carry_tool_lin_vel_mps: ... on the TCP speed [m/s].
+        carry_tool_lin_acc_mps2: ... on the TCP acceleration per axis [m/s^2].
+        place_tool_lin_vel_mps: TCP speed limit on the final approach (the ``place`` leg)
+            [m/s]: the brick comes down slowly onto the wall.
     """
 
     rmrc: RmrcParams = field(default_factory=RmrcParams)
@@ -201,6 +210,11 @@ class Params:
     reorder_corners: bool = True
     setdown_clearance_m: float = 0.0015
     setdown_height_m: float = 0.06
+    carry_tool_ang_vel_radps: float | None = None
+    carry_tool_ang_acc_radps2: float | None = None
+    carry_tool_lin_vel_mps: float | None = None
+    carry_tool_lin_acc_mps2: float | None = None
+    place_tool_lin_vel_mps: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.rmrc, dict):  # filled from TOML
