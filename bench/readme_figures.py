@@ -60,7 +60,19 @@ def main() -> None:
     ap.add_argument("--suite", default="default")
     ap.add_argument("-j", "--jobs", type=int, default=2)
     ap.add_argument("--write", action="store_true", help="write the block into README.md")
+    ap.add_argument("--from-project", type=Path, default=None,
+                    help="use this already-run project's report (e.g. bench_suite.py --keep DIR)")
+    ap.add_argument("--wall-min", type=float, default=None,
+                    help="with --from-project: the run's wall time [min] to state")
     args = ap.parse_args()
+    if args.from_project is not None:
+        summary = pd.read_csv(args.from_project / "outputs" / "report" / args.suite
+                              / "summary.csv")
+        took = ("" if args.wall_min is None else
+                f" `pipeline run all --suite {args.suite} -j {args.jobs}` from empty outputs "
+                f"took {args.wall_min:.1f} min.")
+        _emit(args, summary, took)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         proj = Path(tmp) / "project"
         proj.mkdir()
@@ -75,12 +87,15 @@ def main() -> None:
         if r.returncode != 0:
             sys.exit(f"the run failed ({r.returncode}):\n{r.stderr[-3000:]}")
         summary = pd.read_csv(proj / "outputs" / "report" / args.suite / "summary.csv")
+    _emit(args, summary, f" `pipeline run all --suite {args.suite} -j {args.jobs}` from empty "
+                         f"outputs took {wall_s / 60:.1f} min.")
+
+
+def _emit(args: argparse.Namespace, summary: pd.DataFrame, took: str) -> None:
     block = "\n".join([
         readme.results_table(summary),
         "",
-        f"Measured {dt.date.today().isoformat()} at commit {commit()} on: {machine()}. "
-        f"`pipeline run all --suite {args.suite} -j {args.jobs}` from empty outputs took "
-        f"{wall_s / 60:.1f} min.",
+        f"Measured {dt.date.today().isoformat()} at commit {commit()} on: {machine()}.{took}",
     ])
     print(block)
     if args.write:
