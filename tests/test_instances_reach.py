@@ -1,7 +1,7 @@
 """The configured layouts are in the Panda's workspace: every pick (O1') and place (O2') grasp
 is reachable with every joint >= eps_in = 0.2 rad inside its limits (real pinocchio IK), and
 the straight transit between the pile's and the goal's guiding poses (one constant screw,
-METHOD.md section 3) keeps away from the base axis, where the elbow (joint 4, which SEW cannot
+docs/method.md section 3) keeps away from the base axis, where the elbow (joint 4, which SEW cannot
 move) folds to its limit; so the count of objects placed measures the planner, not the
 layout."""
 

@@ -8,7 +8,7 @@ import pytest
 from stages.common import panda_assets, se3
 from stages.common.robot import ACCEL_LIMIT_RAD_S2, load_panda
 
-#: METHOD.md section 5's Panda joint limits [rad].
+#: docs/method.md section 5's Panda joint limits [rad].
 LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 

@@ -27,7 +27,7 @@ The arm-plane normal ``n_arm``: two choices, both handled by the same core
   q4 = -0.467 rad), and ``|P z4| >= 0.95`` on the Panda, so the angle is smooth everywhere
   except at ``w_hat = e_t``. Its Jacobian: ``J_psi = dpsi/dW . Jp_W + dpsi/dz4 . Jz4`` with
   ``Jz4[:, j] = w_j x z4`` (j < 4).
-* ``"cross"``: ``n_arm = (W - S) x (E - S)`` (METHOD.md's form):
+* ``"cross"``: ``n_arm = (W - S) x (E - S)`` (docs/method.md's form):
   ``J_psi = dpsi/dE . Jp_E + dpsi/dW . Jp_W``. Undefined when S, E, W are collinear.
 
 The core functions are plain Python/numpy (callable as is) marked ``register_jitable``, so

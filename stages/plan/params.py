@@ -1,6 +1,6 @@
 """Parameters of the plan stage: the ``[stages.plan]`` section of pipeline.toml.
 
-Defaults are METHOD.md section 5's (kinlib's ScLERP + RMRC, the paper's eps_in / eps_out).
+Defaults are docs/method.md section 5's (kinlib's ScLERP + RMRC, the paper's eps_in / eps_out).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ FAILURE_POLICIES = ("stop", "skip")
 class RmrcParams:
     """ScLERP + RMRC (Mode 1) and SEW self-motion (Mode 2) settings for one leg.
 
-    METHOD.md section 5's defaults, except how a step is aimed: by default each step follows
+    docs/method.md section 5's defaults, except how a step is aimed: by default each step follows
     the leg's own screw (``track_screw``) with steps of at most 1 cm / 0.03 rad, which keeps
     the tool within ~0.2 mm and ~0.1 degree of the screw; kinlib's ScLERP-from-the-current-pose
     steps drift by millimetres on long, strongly rotating legs. :meth:`kinlib` gives kinlib's

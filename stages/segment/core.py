@@ -203,7 +203,7 @@ def make_segments(t_s: Array, T_world_obj: Array, ends: NDArray[np.int64],
 def segment_trajectory(t_s: Array, T_world_obj: Array, params: Params,
                        source: str = "<arrays>") -> tuple[list[Segment], NDArray[np.int64],
                                                           dict[str, Any]]:
-    """Segment a pose trajectory into constant screw motions (METHOD.md section 2).
+    """Segment a pose trajectory into constant screw motions (docs/method.md section 2).
 
     Args:
         t_s: (N,) sample times [s], strictly increasing.

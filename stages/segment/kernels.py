@@ -1,6 +1,6 @@
 """Compiled kernels of the constant-screw segmentation (numba; pure functions on arrays).
 
-The method (METHOD.md section 2, kinlib ``getNearestPoseOnScrew`` / ``getScrewSegments``):
+The method (docs/method.md section 2, kinlib ``getNearestPoseOnScrew`` / ``getScrewSegments``):
 
 * ``nearest(G_s, G_e, G_k)``: sample ScLERP(G_s, G_e, t) at ``t = 0, 1/n, ..., 1``, take the
   ``t`` of least cost (position distance, or position + chordal), and when that cost is above

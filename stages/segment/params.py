@@ -1,6 +1,6 @@
 """Parameters of the segment stage: the ``[stages.segment]`` section of ``pipeline.toml``.
 
-Defaults follow ``METHOD.md`` sections 2-3 (Mahalingam et al. 2023 and kinlib where the paper is
+Defaults follow docs/method.md sections 2-3 (Mahalingam et al. 2023 and kinlib where the paper is
 silent). Every threshold of the method is here; the code holds no magic numbers.
 """
 
@@ -26,7 +26,7 @@ class Params:
         max_rot_chordal: largest chordal quaternion distance (``2 sin(angle / 4)``).
         min_dt_step: stagnation threshold: the nearest-point parameter ``t`` of each sample
             must advance by at least this over the previous sample.
-        require_t_increase: True: ``t_k - t_{k-1} >= min_dt_step`` (METHOD.md); False
+        require_t_increase: True: ``t_k - t_{k-1} >= min_dt_step`` (docs/method.md); False
             (default): kinlib's ``|t_k - t_{k-1}| >= min_dt_step``. Noise reverses ``t``
             between close samples, and the strict form then breaks segments everywhere.
         stagnation_at_end: also apply the stagnation test to the end sample ``k = e`` itself
@@ -50,9 +50,9 @@ class Params:
             [chordal] estimated from the recording itself (:mod:`stages.segment.noise`; the
             estimate and the steps are in the artifact's stats). ``"fixed"``: the steps are
             ``prefilter_pos_m`` / ``prefilter_chordal`` whatever the noise.
-        prefilter_pos_m: pre-filter position step [m] (METHOD.md / kinlib: 5 mm); with the
+        prefilter_pos_m: pre-filter position step [m] (docs/method.md / kinlib: 5 mm); with the
             noise rule, the smallest step.
-        prefilter_chordal: pre-filter rotation step (chordal; METHOD.md / kinlib: 0.01); with
+        prefilter_chordal: pre-filter rotation step (chordal; docs/method.md / kinlib: 0.01); with
             the noise rule, the smallest step.
         prefilter_noise_factor: noise rule: the kept spacing in units of the noise. Chosen on
             the synthetic chains of tests/test_segment_core.py only (0, 0.5 and 2 mm noise;

@@ -1,4 +1,4 @@
-"""A kinlib-style greedy segmentation written from METHOD.md section 2 alone (plain numpy).
+"""A kinlib-style greedy segmentation written from docs/method.md section 2 alone (plain numpy).
 
 This is the *reference* the product is compared with on real recordings
 (tests/test_segment_kinlib_reference.py): it shares no code with :mod:`stages.segment.kernels`
@@ -32,7 +32,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class KinlibSettings:
-    """kinlib's thresholds (METHOD.md section 2)."""
+    """kinlib's thresholds (docs/method.md section 2)."""
 
     prefilter_pos_m: float = 0.005
     prefilter_chordal: float = 0.01

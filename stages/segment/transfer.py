@@ -1,4 +1,5 @@
-"""Transfer of guiding poses to a new task instance (METHOD.md section 3): ``G' = O'_j G_rel``."""
+"""Transfer of guiding poses to a new task instance (docs/method.md section 3):
+``G' = O'_j G_rel``."""
 
 from __future__ import annotations
 
