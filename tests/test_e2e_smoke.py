@@ -79,7 +79,10 @@ def test_smoke_suite_end_to_end(project: Path) -> None:
     assert m["pos_err_m"] < 0.01
     t1 = pd.read_csv(rep / "table1.csv")
     assert set(t1["planner"]) == {"sclerp_sew", "sclerp"}
-    assert "Demo 1" in (rep / "table1.md").read_text()
+    t1md = (rep / "table1.md").read_text()
+    assert "Demo 1" in t1md
+    # the per-activity results table is there whether or not the suite has Table I tags
+    assert "## Results per activity" in t1md and "`smoke_wall-brick_demo_1`" in t1md
     html = (rep / "index.html").read_text()
     assert "data:image/png;base64," in html and "Failure audit" in html
     audit = json.loads((rep / "audit.json").read_text())

@@ -51,7 +51,7 @@ class ReportStage(Stage):
                      recording_id=f"report_{project.suite}")]
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
-        from stages.report import core, figures, html, robustness
+        from stages.report import core, figures, html, readme, robustness
         from stages.report.audit import audit_rows
         from stages.report.load import load_placements
 
@@ -62,6 +62,8 @@ class ReportStage(Stage):
         summary = core.activity_summary(df)
         t1 = core.table1(summary)
         md = core.table1_markdown(t1)
+        # every suite's report has a results table, tagged with Table I cells or not
+        md += "\n## Results per activity\n\n" + readme.results_table(summary) + "\n"
         margin = core.margin_markdown(df)
         if margin:
             md += "\n## Placement margin (bricks)\n\n" + margin
