@@ -39,15 +39,9 @@ TOY_TOML = ('[project]\ndefault_suite = "default"\n[stages.toy_a]\nfactor = 2\n'
 @pytest.fixture
 def proj(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A project of the two toy stages with two recordings."""
-    monkeypatch.setenv("PIPELINE_STAGES", TOY)
-    monkeypatch.setenv("TOY_CALLS", str(tmp_path / "calls.txt"))
-    monkeypatch.setenv("PYTHONPATH", str(ROOT))
-    p = tmp_path / "proj"
-    (p / "recordings").mkdir(parents=True)
-    (p / "recordings" / "a.txt").write_text("hello")
-    (p / "recordings" / "b.txt").write_text("world")
-    (p / "pipeline.toml").write_text(TOY_TOML)
-    return p
+    from tests.toy_stages import make_toy_project
+
+    return make_toy_project(tmp_path, monkeypatch, TOY_TOML)
 
 
 def invoke(proj: Path, *args: str):

@@ -23,17 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture
 def proj(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("PIPELINE_STAGES", TOY)
-    monkeypatch.setenv("TOY_CALLS", str(tmp_path / "calls.txt"))
-    monkeypatch.setenv("PYTHONPATH", str(ROOT))
-    p = tmp_path / "proj"
-    (p / "recordings").mkdir(parents=True)
-    (p / "recordings" / "a.txt").write_text("hello")
-    (p / "recordings" / "b.txt").write_text("world")
-    (p / "pipeline.toml").write_text(
+    from tests.toy_stages import make_toy_project
+
+    return make_toy_project(
+        tmp_path, monkeypatch,
         '[project]\ndefault_suite = "default"\n[stages.toy_a]\nfactor = 2\n'
         '[suites.default]\nactivities = []\n')
-    return p
 
 
 def calls(proj: Path) -> list[str]:

@@ -82,3 +82,21 @@ class ToyB(Stage):
             w.json("/joined", {"text": params.sep.join(texts)}, 0, "toy.Joined")
         Path(io.out(unit.outs[0]))  # noqa: B018
         return {"n": len(texts)}
+
+
+#: The registry entries of the two toy stages (``PIPELINE_STAGES``).
+TOY_ENTRIES = "tests.toy_stages:ToyA,tests.toy_stages:ToyB"
+
+
+def make_toy_project(tmp_path: Path, monkeypatch, toml_text: str) -> Path:
+    """A project of the two toy stages with recordings ``a`` and ``b`` under ``tmp_path``:
+    the registry, the spy file (``TOY_CALLS``) and ``PYTHONPATH`` set for this test."""
+    monkeypatch.setenv("PIPELINE_STAGES", TOY_ENTRIES)
+    monkeypatch.setenv("TOY_CALLS", str(tmp_path / "calls.txt"))
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
+    p = tmp_path / "proj"
+    (p / "recordings").mkdir(parents=True)
+    (p / "recordings" / "a.txt").write_text("hello")
+    (p / "recordings" / "b.txt").write_text("world")
+    (p / "pipeline.toml").write_text(toml_text)
+    return p
