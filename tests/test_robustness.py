@@ -132,21 +132,47 @@ def test_wilson_interval_matches_the_formula_and_covers() -> None:
     assert 0.92 <= cover <= 0.98
 
 
-def test_report_table_per_cell_and_totals() -> None:
+def _rows(values: dict[str, tuple[int, int]]) -> list[dict]:
+    return [{"activity": name, "planner": pl, "kind": "brick", "instances": 21,
+             "placed_before_first_failure": v, "all_succeeded": v == 21}
+            for name, (ours, base) in values.items()
+            for pl, v in (("sclerp_sew", ours), ("sclerp", base))]
+
+
+def _acts(k: int) -> list[dict]:
     acts = [{"name": "w", "planners": ["sclerp_sew", "sclerp"]}]
-    acts += [{"name": f"w~r{k}", "planners": ["sclerp_sew", "sclerp"],
-              "perturb": {"of": "w", "k": k, "table": {"row": "Demo 1", "column": "Layout 1"}}}
-             for k in (1, 2, 3)]
-    rows = []
-    for name, ours, base in (("w", 20, 10), ("w~r1", 21, 9), ("w~r2", 19, 12), ("w~r3", 20, 3)):
-        for pl, v in (("sclerp_sew", ours), ("sclerp", base)):
-            rows.append({"activity": name, "planner": pl, "kind": "brick", "instances": 21,
-                         "placed_before_first_failure": v, "all_succeeded": v == 21})
-    rt = robustness_table(pd.DataFrame(rows), acts)
+    return acts + [{"name": f"w~r{i}", "planners": ["sclerp_sew", "sclerp"],
+                    "perturb": {"of": "w", "k": i, "table": {"row": "Demo 1",
+                                                             "column": "Layout 1"}}}
+                   for i in range(1, k + 1)]
+
+
+def test_report_table_per_cell_and_totals() -> None:
+    rt = robustness_table(pd.DataFrame(_rows({"w": (20, 10), "w~r1": (21, 9), "w~r2": (19, 11),
+                                              "w~r3": (20, 10)})), _acts(3))
     assert len(rt) == 2
     ours = rt[rt["planner"] == "sclerp_sew"].iloc[0]
     assert ours["values"] == [21.0, 19.0, 20.0] and ours["deterministic"] == 20.0
+    assert ours["runs"] == [1, 2, 3]
     assert ours["rate"] == pytest.approx(60 / 63)
-    assert ours["lo"] < 20 / 21 < ours["hi"] and ours["det_inside"]
+    # Student-t over the 3 runs: mean 20, s = 1, t(0.975, 2) = 4.303
+    assert ours["lo_count"] == pytest.approx(20 - 4.302652729 / math.sqrt(3), abs=1e-6)
+    assert ours["hi_count"] == 21.0  # 20 + 2.48, clipped to the wall's 21 bricks
+    assert ours["det_inside"]
     md = robustness_markdown(rt)
     assert "Demo 1 / Layout 1" in md and "do not overlap" in md
+    assert "paired by run (K = 3): +10.0" in md
+
+
+def test_run_to_run_spread_widens_the_wall_interval() -> None:
+    """Bricks of one run are not independent trials: a wall that places 21 or 3 bricks per
+    run has a wide interval (the run is the unit), so a deterministic 15 is inside it, and
+    two planners whose runs overlap are not declared different."""
+    rt = robustness_table(pd.DataFrame(_rows({"w": (15, 12), "w~r1": (21, 12), "w~r2": (3, 12),
+                                              "w~r3": (21, 12), "w~r4": (3, 12),
+                                              "w~r5": (21, 12)})), _acts(5))
+    ours = rt[rt["planner"] == "sclerp_sew"].iloc[0]
+    assert ours["lo_count"] < 5 and ours["hi_count"] == 21 and ours["det_inside"]
+    base = rt[rt["planner"] == "sclerp"].iloc[0]  # no spread: a zero-width interval
+    assert base["lo_count"] == base["hi_count"] == 12 and base["det_inside"]
+    assert "**overlap**" in robustness_markdown(rt)

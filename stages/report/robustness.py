@@ -3,17 +3,24 @@
 A suite run with ``robustness_k = K`` (``pipeline run --robustness-k K``) holds, next to each
 activity ``a``, K perturbed copies ``a~r1 .. a~rK`` (``pipeline.config.robustness_copies``;
 their ``perturb`` table names ``a`` and its Table I cell). For each cell and planner this
-module gives the deterministic value, the K values, and the success rate over the K runs
-with a 95 % **Wilson score interval**:
+module gives the deterministic value, the K values, and a 95 % interval over the K runs:
 
-* walls: the rate is bricks placed before the first failure over the bricks of the layout,
-  pooled over the K runs (``n = K x instances``); the interval is scaled to bricks;
-* ceilings: the rate is activities with every tile installed over the K runs (``n = K``).
+* walls: the value of a run is the bricks placed before the first failure; the interval is
+  the **Student-t interval of the mean over the K runs** (``mean +- t(0.975, K-1) s / sqrt(K)``,
+  clipped to 0 .. the layout's bricks). The run is the independent unit: within a run the
+  placements are not independent trials (one failure ends the count; the bricks of a wall
+  share the pile, the frictions and the goal offset of their copy), so a binomial interval
+  pooled over bricks (``K x instances`` trials) would be far too narrow. The arc wall of the
+  default suite at K = 5 (14, 16, 16, 6, 6 bricks, deterministic 15) shows it: pooled Wilson
+  9.6 - 13.5 bricks, t interval 5.2 - 18.0.
+* ceilings: the value of a run is 1 when every tile is installed, else 0; the runs are
+  independent Bernoulli trials, so the interval is the **Wilson score interval** with ``n = K``.
 
-The pooled Wilson interval treats the placements as independent trials; they are not (a
-failure ends the count), so it is narrower than the run-to-run spread would suggest when K is
-small: the K values are shown next to it, and the plot shows their distribution. Totals pool
-every cell of a kind and planner the same way.
+Totals: per run ``r`` the sum over the cells of a kind and planner of copy ``r``'s values
+(every cell's copy ``r`` is one draw of the site), and the t interval over those K totals.
+Both planners of copy ``r`` see the same perturbation, so the report also gives the paired
+difference (ScLERP+SEW minus baseline) per run with its t interval: the comparison the
+robustness runs are for. With K = 1 no interval is given (0 .. all).
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from stages.report import paper
 #: z of the two-sided 95 % interval.
 Z95 = 1.959963984540054
 COLUMNS = ("row", "column", "planner", "kind", "activity", "instances", "deterministic",
-           "k", "values", "rate", "lo", "hi", "lo_count", "hi_count", "det_inside")
+           "k", "values", "runs", "rate", "lo", "hi", "lo_count", "hi_count", "det_inside")
 
 
 def wilson(successes: float, n: int, z: float = Z95) -> tuple[float, float]:
@@ -51,6 +58,29 @@ def wilson(successes: float, n: int, z: float = Z95) -> tuple[float, float]:
     return max(0.0, mid - half), min(1.0, mid + half)
 
 
+def t_interval(values: Sequence[float], lo_bound: float = -math.inf,
+               hi_bound: float = math.inf, level: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean of ``values`` (independent runs), clipped to the bounds.
+
+    Fewer than two values give the bounds (nothing is known about the spread).
+
+    Example:
+        >>> [round(v, 2) for v in t_interval([14, 16, 16, 6, 6], 0, 21)]
+        [5.17, 18.03]
+        >>> t_interval([3.0], 0, 21)
+        (0, 21)
+    """
+    from scipy import stats
+
+    v = [float(x) for x in values]
+    if len(v) < 2:
+        return lo_bound, hi_bound
+    m = sum(v) / len(v)
+    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
+    half = float(stats.t.ppf(0.5 + level / 2.0, len(v) - 1)) * sd / math.sqrt(len(v))
+    return max(lo_bound, m - half), min(hi_bound, m + half)
+
+
 def _value(s: pd.Series) -> float:
     return float(s["placed_before_first_failure"]) if s["kind"] == "brick" else \
         float(bool(s["all_succeeded"]))
@@ -69,10 +99,12 @@ def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, An
     """
     copies: dict[str, list[str]] = {}
     cell: dict[str, Mapping[str, Any]] = {}
+    kof: dict[str, int] = {}
     for a in activities:
         p = a.get("perturb")
         if p:
             copies.setdefault(str(p["of"]), []).append(str(a["name"]))
+            kof[str(a["name"])] = int(p.get("k", len(copies[str(p["of"])])))
             cell[str(p["of"])] = p.get("table") or {}
     rows: list[dict[str, Any]] = []
     by = {(r["activity"], r["planner"]): r for _, r in summary.iterrows()}
@@ -80,40 +112,72 @@ def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, An
         planners = sorted({pl for (act, pl) in by if act == base})
         for pl in planners:
             det = by[(base, pl)]
-            runs = [by[(n, pl)] for n in names if (n, pl) in by]
+            have = [n for n in names if (n, pl) in by]
+            runs = [by[(n, pl)] for n in have]
+            run_k = [int(kof[n]) for n in have]
             kind = str(det["kind"])
             n_inst = int(det["instances"]) if kind == "brick" else 1
             vals = [_value(r) for r in runs]
-            n = len(vals) * n_inst
-            lo, hi = wilson(sum(vals), n)
             d = _value(det)
+            if kind == "brick":
+                lo_c, hi_c = t_interval(vals, 0.0, float(n_inst))
+                lo, hi = lo_c / n_inst, hi_c / n_inst
+            else:
+                lo, hi = wilson(sum(vals), len(vals))
+                lo_c, hi_c = lo, hi
             rows.append({
                 "row": cell[base].get("row"), "column": cell[base].get("column"),
                 "planner": pl, "kind": kind, "activity": base, "instances": n_inst,
-                "deterministic": d, "k": len(vals), "values": vals,
-                "rate": sum(vals) / n if n else float("nan"), "lo": lo, "hi": hi,
-                "lo_count": lo * n_inst, "hi_count": hi * n_inst,
+                "deterministic": d, "k": len(vals), "values": vals, "runs": run_k,
+                "rate": sum(vals) / (len(vals) * n_inst) if vals else float("nan"),
+                "lo": lo, "hi": hi, "lo_count": lo_c, "hi_count": hi_c,
                 "det_inside": bool(lo - 1e-12 <= d / n_inst <= hi + 1e-12),
             })
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
+def _run_totals(g: pd.DataFrame) -> dict[int, float]:
+    """Per run index ``k``: the sum of the cells' values of copy ``k`` (only runs that every
+    cell of ``g`` has, so the totals compare like with like)."""
+    per = [dict(zip(r["runs"], r["values"], strict=True)) for _, r in g.iterrows()]
+    common = set(per[0]) if per else set()
+    for d in per[1:]:
+        common &= set(d)
+    return {k: float(sum(d[k] for d in per)) for k in sorted(common)}
+
+
 def robustness_totals(rt: pd.DataFrame) -> pd.DataFrame:
-    """Per kind and planner: deterministic total, mean total over the runs, pooled interval
-    scaled to the total, and whether the deterministic total is inside."""
+    """Per kind and planner: deterministic total, the K run totals, their mean and t interval
+    (see the module docstring), and whether the deterministic total is inside."""
     out: list[dict[str, Any]] = []
     for (kind, pl), g in rt.groupby(["kind", "planner"], sort=True):
         n_tot = int(g["instances"].sum())
-        succ = float(sum(sum(v) for v in g["values"]))
-        n = int(sum(len(v) * i for v, i in zip(g["values"], g["instances"], strict=True)))
-        lo, hi = wilson(succ, n)
+        tots = _run_totals(g)
+        vals = list(tots.values())
+        lo, hi = t_interval(vals, 0.0, float(n_tot))
         det = float(g["deterministic"].sum())
         out.append({"kind": kind, "planner": pl, "cells": len(g), "out_of": n_tot,
-                    "deterministic": det, "mean": succ / n * n_tot if n else float("nan"),
-                    "lo": lo * n_tot, "hi": hi * n_tot,
-                    "det_inside": bool(lo * n_tot - 1e-9 <= det <= hi * n_tot + 1e-9)})
+                    "deterministic": det, "totals": vals, "runs": list(tots),
+                    "mean": sum(vals) / len(vals) if vals else float("nan"),
+                    "lo": lo, "hi": hi,
+                    "det_inside": bool(lo - 1e-9 <= det <= hi + 1e-9)})
     return pd.DataFrame(out, columns=["kind", "planner", "cells", "out_of", "deterministic",
-                                      "mean", "lo", "hi", "det_inside"])
+                                      "totals", "runs", "mean", "lo", "hi", "det_inside"])
+
+
+def paired_difference(tot: pd.DataFrame, kind: str) -> tuple[float, float, float, int] | None:
+    """ScLERP+SEW minus baseline total, paired by run: (mean, lo, hi, K) or None."""
+    a = tot[(tot["kind"] == kind) & (tot["planner"] == paper.OURS)]
+    b = tot[(tot["kind"] == kind) & (tot["planner"] == paper.BASELINE)]
+    if a.empty or b.empty:
+        return None
+    da = dict(zip(a.iloc[0]["runs"], a.iloc[0]["totals"], strict=True))
+    db = dict(zip(b.iloc[0]["runs"], b.iloc[0]["totals"], strict=True))
+    diff = [da[k] - db[k] for k in sorted(set(da) & set(db))]
+    if not diff:
+        return None
+    lo, hi = t_interval(diff)
+    return sum(diff) / len(diff), lo, hi, len(diff)
 
 
 def _separated(tot: pd.DataFrame, kind: str) -> bool | None:
@@ -132,8 +196,10 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
     k = sorted(set(rt["k"]))
     lines = [f"K = {', '.join(str(v) for v in k)} seeded perturbations per activity "
              "(pile poses, frictions, goal pose, 1-ULP input noise; "
-             "`pipeline.config.ROBUSTNESS_DEFAULTS`). 95 % Wilson score interval, pooled "
-             "over the runs (stages/report/robustness.py).", "",
+             "`pipeline.config.ROBUSTNESS_DEFAULTS`). 95 % intervals over the K runs: walls "
+             "Student-t of the mean bricks, ceilings Wilson of the share of runs with every "
+             "tile installed, totals Student-t of the per-run totals "
+             "(stages/report/robustness.py says why).", "",
              "| cell | planner | deterministic | K runs | rate | 95 % interval | inside |",
              "|---|---|---|---|---|---|---|"]
     for _, r in rt.sort_values(["kind", "column", "row", "planner"]).iterrows():
@@ -162,6 +228,11 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
             lines.append("")
             lines.append(f"{unit}: the ScLERP+SEW and baseline total intervals "
                          f"{'do not overlap' if sep else '**overlap**'}.")
+        pd_ = paired_difference(tot, kind)
+        if pd_ is not None and pd_[3] >= 2:
+            m, lo, hi, k = pd_
+            lines.append(f"{unit}: ScLERP+SEW minus baseline, paired by run (K = {k}): "
+                         f"{m:+.1f} (95 % t interval {lo:+.1f} .. {hi:+.1f}).")
     return "\n".join(lines) + "\n"
 
 
@@ -189,7 +260,8 @@ def robustness_plot(rt: pd.DataFrame, path: Path) -> None:
                   fontsize=6)
     ax.set_ylim(-0.05, 1.05)
     ax.set_ylabel("fraction placed / installed")
-    ax.set_title("K perturbed runs (dots), 95 % Wilson interval (bar), deterministic (x)\n"
+    ax.set_title("K perturbed runs (dots), 95 % interval (bar; walls t, ceilings Wilson), "
+                 "deterministic (x)\n"
                  "S = ScLERP+SEW, B = baseline", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
