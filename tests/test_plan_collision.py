@@ -22,7 +22,14 @@ from stages.common.collision import (
 from stages.common.grasp import T_obj_tcp
 from stages.common.robot import Q_NEUTRAL, load_panda
 from stages.plan.params import Params
-from stages.plan.planner import LegChecks, PlanTask, Scene, make_leg_planner, plan_instance
+from stages.plan.planner import (
+    LegChecks,
+    PlanTask,
+    Scene,
+    make_leg_planner,
+    plan_instance,
+    scene_objects,
+)
 from stages.plan.transit import plan_transit
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,6 +54,26 @@ def test_checker_names_both_bodies_and_allows_what_it_is_told():
     assert CollisionChecker(geo, np.eye(4), [], ground_z_m=0.0).first_hit(Q_NEUTRAL) is None
     raised = CollisionChecker(geo, np.eye(4), [], ground_z_m=float(T_tcp[2, 3]))
     assert raised.first_hit(Q_NEUTRAL)[1] == GROUND
+
+
+def test_a_refilled_magazine_holds_one_tile_even_with_placement_noise():
+    """Magazine tiles share the station; a robustness copy moves each by its own few mm. The
+    tile being picked is the only one there (no 'pad rod hits tile 1 (at its source)'), while
+    pile bricks side by side or stacked stay separate obstacles."""
+    tile = (0.302, 0.302, 0.014)
+    rng = np.random.default_rng(3)
+    station = se3.trans(0.3, 0.5, 0.55)
+    tasks = [PlanTask(i, np.eye(4), station @ se3.trans(*rng.uniform(-0.003, 0.003, 2), 0.0)
+                      @ se3.rot_z(float(rng.uniform(-0.0175, 0.0175))), se3.trans(0.0, 0.0, 1.0),
+                      np.zeros((0, 4, 4))) for i in range(3)]
+    objs = scene_objects(tasks, 0, [], "tile", tile)
+    assert objs.waiting == () and objs.placed == ()
+    objs = scene_objects(tasks, 1, [True], "tile", tile)
+    assert [i for i, _ in objs.placed] == [0] and objs.waiting == ()
+    pile = [PlanTask(i, np.eye(4), se3.trans(0.4, 0.1 * (i % 2), 0.0254 + 0.0508 * (i // 2)),
+                     se3.trans(0.5, 0.0, 0.0254), np.zeros((0, 4, 4))) for i in range(4)]
+    objs = scene_objects(pile, 0, [], "brick", BRICK)
+    assert sorted(i for i, _ in objs.waiting) == [1, 2, 3]
 
 
 def test_densify_bounds_tool_and_joint_steps():

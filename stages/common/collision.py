@@ -468,6 +468,27 @@ def same_place(T_a: Array, T_b: Array, tol_m: float = 1e-3) -> bool:
     return bool(np.linalg.norm(np.asarray(T_a)[:3, 3] - np.asarray(T_b)[:3, 3]) < tol_m)
 
 
+def same_slot(T_a: Array, T_b: Array, size_m: Sequence[float]) -> bool:
+    """True when two objects of size ``size_m`` at ``T_a`` and ``T_b`` cannot both be there:
+    ``T_b``'s centre lies within half the object's size of ``T_a``'s along each of ``T_a``'s
+    axes (the boxes would interpenetrate by more than half their size). Sources in one slot
+    are served one after the other (a magazine refilled, a pile slot re-stocked), so only one
+    of them is ever present; a pile's neighbours (one length plus a gap apart) or the brick
+    below (one height) are other slots. Robust to a few mm of placement noise (robustness
+    runs move every source by its own offset), unlike a centre-distance tolerance.
+
+    Example:
+        >>> import numpy as np
+        >>> same_slot(np.eye(4), se3.trans(0.004, -0.003, 0.0), (0.302, 0.302, 0.014))
+        True
+        >>> same_slot(np.eye(4), se3.trans(0.0, 0.0, 0.0508), (0.1016, 0.0508, 0.0508))
+        False
+    """
+    A = np.asarray(T_a, dtype=float)
+    d = A[:3, :3].T @ (np.asarray(T_b, dtype=float)[:3, 3] - A[:3, 3])
+    return bool(np.all(np.abs(d) < 0.5 * np.asarray(size_m, dtype=float)))
+
+
 @dataclass(frozen=True, eq=False)
 class SceneObjects:
     """What lies around the robot while it works on one instance (world frame).
@@ -498,4 +519,4 @@ class SceneObjects:
 
 __all__ = ["GROUND", "Body", "CheckStats", "CollisionChecker", "Hit", "Part", "RobotGeometry",
            "SceneObjects", "arm_joint_poses", "densify", "held_part", "robot_geometry",
-           "same_place", "tile_tool_parts"]
+           "same_place", "same_slot", "tile_tool_parts"]

@@ -40,7 +40,7 @@ from stages.common.collision import (
     SceneObjects,
     held_part,
     robot_geometry,
-    same_place,
+    same_slot,
 )
 from stages.plan.model import (
     ActivityPlan,
@@ -163,7 +163,7 @@ def scene_objects(tasks: Sequence[PlanTask], k: int, done: Sequence[bool], kind:
                   ) -> SceneObjects:
     """What lies around while ``tasks[k]`` is worked on: the objects of the earlier
     successful instances at their goals, every other object at its source (one per source
-    slot, none in the slot being picked from)."""
+    slot, none in the slot being picked from: :func:`stages.common.collision.same_slot`)."""
     placed = tuple((t.index, np.asarray(t.T_world_O2)) for t, ok in zip(tasks[:k], done[:k],
                                                                           strict=True) if ok)
     here = np.asarray(tasks[k].T_world_O1)
@@ -171,7 +171,7 @@ def scene_objects(tasks: Sequence[PlanTask], k: int, done: Sequence[bool], kind:
     rest = [t for t, ok in zip(tasks[:k], done[:k], strict=True) if not ok] + list(tasks[k + 1:])
     for t in rest:
         T = np.asarray(t.T_world_O1)
-        if same_place(T, here) or any(same_place(T, w) for _, w in waiting):
+        if same_slot(here, T, size_m) or any(same_slot(w, T, size_m) for _, w in waiting):
             continue
         waiting.append((t.index, T))
     return SceneObjects(tuple(static), placed, tuple(waiting), size_m, kind)

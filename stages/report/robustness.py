@@ -16,8 +16,11 @@ module gives the deterministic value, the K values, and a 95 % interval over the
 * ceilings: the value of a run is 1 when every tile is installed, else 0; the runs are
   independent Bernoulli trials, so the interval is the **Wilson score interval** with ``n = K``.
 
-Totals: per run ``r`` the sum over the cells of a kind and planner of copy ``r``'s values
-(every cell's copy ``r`` is one draw of the site), and the t interval over those K totals.
+Totals: walls, per run ``r`` the sum over the cells of a planner of copy ``r``'s bricks (each
+copy of each activity has its own seed, so the K totals are independent draws), and the t
+interval over those K totals; ceilings, the Wilson interval of the share installed pooled
+over cells and runs (every (cell, run) is its own independent 0 / 1 trial), scaled to the
+cells.
 Both planners of copy ``r`` see the same perturbation, so the report also gives the paired
 difference (ScLERP+SEW minus baseline) per run with its t interval: the comparison the
 robustness runs are for. With K = 1 no interval is given (0 .. all).
@@ -147,14 +150,17 @@ def _run_totals(g: pd.DataFrame) -> dict[int, float]:
 
 
 def robustness_totals(rt: pd.DataFrame) -> pd.DataFrame:
-    """Per kind and planner: deterministic total, the K run totals, their mean and t interval
-    (see the module docstring), and whether the deterministic total is inside."""
+    """Per kind and planner: deterministic total, the K run totals, their mean and 95 %
+    interval (see the module docstring), and whether the deterministic total is inside."""
     out: list[dict[str, Any]] = []
     for (kind, pl), g in rt.groupby(["kind", "planner"], sort=True):
         n_tot = int(g["instances"].sum())
         tots = _run_totals(g)
         vals = list(tots.values())
-        lo, hi = t_interval(vals, 0.0, float(n_tot))
+        if kind == "brick":
+            lo, hi = t_interval(vals, 0.0, float(n_tot))
+        else:
+            lo, hi = (n_tot * x for x in wilson(sum(vals), len(vals) * n_tot))
         det = float(g["deterministic"].sum())
         out.append({"kind": kind, "planner": pl, "cells": len(g), "out_of": n_tot,
                     "deterministic": det, "totals": vals, "runs": list(tots),
@@ -198,7 +204,8 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
              "(pile poses, frictions, goal pose, 1-ULP input noise; "
              "`pipeline.config.ROBUSTNESS_DEFAULTS`). 95 % intervals over the K runs: walls "
              "Student-t of the mean bricks, ceilings Wilson of the share of runs with every "
-             "tile installed, totals Student-t of the per-run totals "
+             "tile installed; totals: walls Student-t of the per-run totals, ceilings Wilson "
+             "pooled over cells and runs "
              "(stages/report/robustness.py says why).", "",
              "| cell | planner | deterministic | K runs | rate | 95 % interval | inside |",
              "|---|---|---|---|---|---|---|"]
