@@ -36,6 +36,7 @@ from pipeline.errors import (
     no_space_message,
     os_fault,
 )
+from pipeline.progress import UnitProgressFile
 from pipeline.registry import load_stages
 from pipeline.stage import Project, Stage, Unit, UnitIO
 
@@ -334,7 +335,8 @@ def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,
     stage = next(s for s in load_stages() if s.name == stage_name)
     nid = f"{stage_name}/{unit.unit_id}"
     tmp = {rel: _tmp_name(project.root, rel) for rel in unit.outs}
-    io = UnitIO(project, unit, meta, tmp, logs.unit_logger(stage_name, unit.unit_id))
+    io = UnitIO(project, unit, meta, tmp, logs.unit_logger(stage_name, unit.unit_id),
+                progress_factory=UnitProgressFile(project.root, nid))
     t0 = time.perf_counter()
     try:
         for p in tmp.values():
@@ -598,10 +600,11 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
             meta = {"stage": node.stage.name, "unit": node.unit.unit_id,
                     "params": json.dumps(config.params_dict(node.params), sort_keys=True,
                                          default=str)}
+            # before submit: the in-process executor runs the unit inside submit
+            _notify(progress, "started", nid)
             fut = ex.submit(run_unit_work, node.stage.name, node.unit, node.params,
                             graph.project, meta, str(log_file) if log_file else None, verbose)
             running[fut] = (nid, parts)
-            _notify(progress, "started", nid)
             launched = True
         if not running:
             if pending and not launched:

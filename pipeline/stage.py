@@ -55,14 +55,20 @@ class Project:
 
 
 class Progress:
-    """A progress handle; ``advance()`` once per unit of work (not in inner loops)."""
+    """A progress handle: ``advance()`` once per unit of work (not in inner loops),
+    ``note(text)`` for a short state shown beside the count (e.g. ``"sim 42.1 s"``)."""
 
-    def __init__(self, callback: Any = None) -> None:
+    def __init__(self, callback: Any = None, note: Any = None) -> None:
         self._callback = callback
+        self._note = note
 
     def advance(self, n: int = 1) -> None:
         if self._callback is not None:
             self._callback(n)
+
+    def note(self, text: str) -> None:
+        if self._note is not None:
+            self._note(text)
 
 
 class UnitIO:
@@ -106,7 +112,8 @@ class UnitIO:
 
     @contextlib.contextmanager
     def progress(self, total: int, description: str) -> Iterator[Progress]:
-        """A progress bar for long work inside a unit (off without a terminal)."""
+        """Progress of long work inside a unit, shown in the run's live view and its
+        no-terminal log (:mod:`pipeline.progress`); a no-op when the runner gives none."""
         if self._progress_factory is None:
             yield Progress()
         else:

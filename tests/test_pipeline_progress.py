@@ -5,11 +5,22 @@ from __future__ import annotations
 
 import io
 import json
+import re
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from rich.console import Console
 
-from pipeline.progress import RunProgress, expected_durations
+from pipeline.progress import (
+    RunProgress,
+    UnitProgressFile,
+    expected_durations,
+    progress_path,
+    progress_text,
+    read_unit_progress,
+)
+from pipeline.stage import Stage, Unit
 
 
 def _manifest(root: Path, node: str, duration_s: float) -> None:
@@ -76,3 +87,87 @@ def test_only_as_many_units_run_as_there_are_workers(tmp_path: Path) -> None:
     assert list(prog.running) == ["a/1", "a/2"] and prog.waiting == ["a/3"]
     prog.finished("a/1", True, 1.0)
     assert list(prog.running) == ["a/2", "a/3"] and prog.waiting == []
+
+
+# -- a unit's own progress, from the stage (io.progress) to the driver's view
+@dataclass(frozen=True)
+class StepsParams:
+    steps: int = 3
+    sleep_s: float = 0.15
+
+
+class StepsStage(Stage):
+    """A real stage (registered through PIPELINE_STAGES) that reports its own progress."""
+
+    name = "steps"
+    params_cls = StepsParams
+    code = ("tests.test_pipeline_progress",)
+
+    def units(self, project, params):
+        return [Unit(p.stem, deps=(f"recordings/{p.name}",), outs=(f"outputs/steps/{p.stem}.txt",))
+                for p in sorted((project.root / "recordings").glob("*.txt"))]
+
+    def run(self, unit, params, io):
+        with io.progress(params.steps, "steps done") as bar:
+            for i in range(params.steps):
+                time.sleep(params.sleep_s)
+                bar.note(f"step {i + 1}")
+                bar.advance()
+        io.out(unit.outs[0]).write_text(io.dep(unit.deps[0]).read_text())
+        return {}
+
+
+def test_unit_progress_file_round_trip_and_leftovers(tmp_path: Path) -> None:
+    writer = UnitProgressFile(tmp_path, "plan/wall/sclerp", min_interval_s=0.0)
+    with writer(21, "instances planned") as bar:
+        for _ in range(7):
+            bar.advance()
+        bar.note("instance 8")
+        rec = read_unit_progress(tmp_path, "plan/wall/sclerp")
+    assert rec == {"what": "instances planned", "done": 7, "total": 21, "note": "instance 8"}
+    assert progress_text(rec) == "7/21 instances planned, instance 8"
+    assert progress_path(tmp_path, "plan/wall/sclerp").name.endswith(".tmp-progress.json")
+    # a killed run's file is not taken for the progress of a unit started later
+    assert read_unit_progress(tmp_path, "plan/wall/sclerp", since_wall=time.time() + 60) is None
+    assert read_unit_progress(tmp_path, "plan/other") is None
+
+
+def test_running_units_show_their_own_progress_without_a_terminal(
+        tmp_path: Path, monkeypatch) -> None:
+    from pipeline import runner
+
+    monkeypatch.setenv("PIPELINE_STAGES", "tests.test_pipeline_progress:StepsStage")
+    root = tmp_path / "proj"
+    (root / "recordings").mkdir(parents=True)
+    (root / "recordings" / "a.txt").write_text("a")
+    (root / "pipeline.toml").write_text(
+        '[project]\ndefault_suite = "default"\n[stages.steps]\nsteps = 4\nsleep_s = 0.3\n'
+        '[suites.default]\nactivities = []\n')
+    buf = io.StringIO()
+    prog = RunProgress(Console(file=buf, force_terminal=False, width=200), root,
+                       heartbeat_s=0.25)
+    with prog:
+        rep = runner.run(root, ["all"], progress=prog)
+    assert [r.ok for r in rep.ran] == [True]
+    text = buf.getvalue()
+    beats = re.findall(r"\[0/1\] running steps/a: [^\n]*", text)
+    assert beats, text
+    assert any(re.search(r", [1-4]/4 steps done, step [1-4]$", b) for b in beats), beats
+    assert "[1/1] ok     steps/a" in text
+    assert not list((root / "outputs").rglob("*.tmp-*"))  # the driver removed the file
+
+
+def test_live_table_shows_unit_progress_and_extrapolates_eta(tmp_path: Path) -> None:
+    _manifest(tmp_path, "plan/a", 10.0)
+    clock = _Clock()
+    prog = RunProgress(Console(file=io.StringIO()), tmp_path, jobs=1, clock=clock)
+    prog.plan(["plan/a"])
+    prog.add(1)
+    prog.started("plan/a")
+    with UnitProgressFile(tmp_path, "plan/a", min_interval_s=0.0)(4, "instances planned") as b:
+        b.advance()
+    clock.t = 20.0  # over its earlier 10 s, 1 of 4 done: 3 x 20 s to go
+    assert prog.eta_s() == 60.0
+    out = io.StringIO()
+    Console(file=out, width=120).print(prog.render())
+    assert "running plan/a: 20 s of about 10 s, 1/4 instances planned" in out.getvalue()

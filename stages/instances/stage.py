@@ -56,7 +56,7 @@ def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: Un
     options = FeasibilityOptions(symmetry=params.symmetry,
                                  prefer_margin_gain_rad=params.symmetry_margin_gain_rad)
     gap_h = float(spec["layout"].get("gap_h_m", 0.0))
-    with io.progress(len(acts.instances), f"feasibility {spec['activity']}") as prog:
+    with io.progress(len(acts.instances), "instances checked") as prog:
         return assess_instances(load_panda(), acts, seg, plan_params, options, gap_h,
                                 params.support_min_overlap_m, params.support_tol_m, prog)
 

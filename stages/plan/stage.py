@@ -137,7 +137,7 @@ class PlanStage(Stage):
         T_obj_tcp = grasp_for(acts.kind, size, seg, params)
         tasks = build_tasks(seg, acts)
         scene = scene_for(acts, T_obj_tcp, size)
-        with io.progress(len(tasks), f"plan {unit.unit_id}") as prog:
+        with io.progress(len(tasks), "instances planned") as prog:
             skip = {i: (v.leg, v.reason) for i, v in acts.infeasible().items()}
             plan = plan_activity(panda, spec["activity"], spec["planner"], acts.kind, size,
                                  T_obj_tcp, tasks, params, progress=prog, scene=scene,

@@ -105,8 +105,10 @@ class SimulateStage(Stage):
                 check_trajectory(m.t_s, m.q, m.qd, m.gripper)
             except ValueError as exc:
                 raise InputError(plan_path, f"instance {i} trajectory", str(exc)) from None
-        with io.progress(len(acts.instances), f"simulate {unit.unit_id}") as bar:
+        with io.progress(len(acts.instances), "placements simulated") as bar:
             def on_result(r: Any) -> None:
+                if r.t_end_s is not None:
+                    bar.note(f"sim {r.t_end_s:.1f} s")
                 bar.advance()
                 if r.status == "failure":
                     io.log.warning("instance %d failed at %.2f s: %s", r.index, r.t_event_s,
