@@ -83,16 +83,16 @@ def rrd_files(root: Path, unit: str | None, suite: str | None = None) -> list[Pa
     return files
 
 
-def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.0) -> Path:
-    """A blueprint file that shows ``timeline`` with the window around ``at_s`` selected and
-    looping, so the viewer opens at the moment something went wrong."""
+#: Timelines of an activity/planner unit's own recording: the stage that writes it.
+FOCUS_STAGES = {"plan_step": "plan", "sim_time": "simulate"}
+
+
+def focus_time_panel(timeline: str, at_s: float, window_s: float = 2.0) -> object:
+    """A time panel on ``timeline`` with the window around ``at_s`` selected, looping and
+    playing (the viewer's cursor runs inside the selection: it opens at the moment)."""
     import rerun.blueprint as rrb
     from rerun.encodings import AbsoluteTimeRange
 
-    from pipeline.artifacts import RERUN_APP_ID
-
-    out = root / "outputs" / "view" / f"focus_{timeline}_{at_s:.3f}.rbl"
-    out.parent.mkdir(parents=True, exist_ok=True)
     is_seq = timeline.endswith("step") or timeline == "instance"
     if is_seq and timeline != "instance":
         window_s = 50.0  # steps, not seconds: a few dozen planner rows around the moment
@@ -100,10 +100,82 @@ def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.
     # sequence timelines count steps; duration timelines are integer nanoseconds
     rng = (AbsoluteTimeRange(min=int(lo), max=int(hi) + 1) if is_seq else
            AbsoluteTimeRange(min=int(lo * 1e9), max=int(hi * 1e9)))
-    bp = rrb.Blueprint(rrb.TimePanel(timeline=timeline, time_selection=rng,  # type: ignore[arg-type]
-                                     loop_mode="selection", play_state="playing"))
-    bp.save(RERUN_APP_ID, str(out))
+    return rrb.TimePanel(timeline=timeline, time_selection=rng,  # type: ignore[arg-type]
+                         loop_mode="selection", play_state="playing")
+
+
+def _scene_points(root: Path, activity: str) -> list[object] | None:
+    """What the stage views frame: every instance's source, goal and base, and the arm's
+    reach above each base (from the instances output; None when it cannot be read)."""
+    import numpy as np
+
+    from stages.instances.io import read_instances
+
+    try:
+        acts = read_instances(root / "outputs" / "instances" / f"{activity}.mcap")
+    except Exception:  # noqa: BLE001 - the camera then falls back to Rerun's own
+        return None
+    up = np.array([0.0, 0.0, 0.9])
+    pts = [np.asarray(T)[:3, 3] + dz for i in acts.instances
+           for T, dz in ((i.T_world_O1, 0.0), (i.T_world_O2, 0.0), (i.T_world_base, 0.0),
+                         (i.T_world_base, up))]
+    return pts or None
+
+
+def stage_blueprint(root: Path, stage: str, activity: str, planner: str) -> object:
+    """The default layout of the ``stage`` (plan / simulate) recording of activity/planner."""
+    pts = _scene_points(root, activity)
+    if stage == "plan":
+        from stages.plan.stage import blueprint
+    else:
+        from stages.simulate.io import blueprint
+    return blueprint(planner, pts)
+
+
+def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.0,
+                    layout: object = None) -> Path:
+    """A blueprint file that opens at ``at_s`` on ``timeline`` (:func:`focus_time_panel`).
+
+    ``layout`` is the recording's own blueprint (:func:`stage_blueprint`), kept whole with
+    only its time panel replaced: a blueprint file loaded with the recordings becomes the
+    viewer's active blueprint, and one holding only a time panel would hand the layout to
+    Rerun's automatic one. None: only the time panel (recordings without a known layout).
+    """
+    import rerun.blueprint as rrb
+
+    from pipeline.artifacts import RERUN_APP_ID
+
+    out = root / "outputs" / "view" / f"focus_{timeline}_{at_s:.3f}.rbl"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    panel = focus_time_panel(timeline, at_s, window_s)
+    if layout is None:
+        bp = rrb.Blueprint(panel)  # type: ignore[arg-type]
+    else:
+        bp = layout  # type: ignore[assignment]
+        bp.time_panel = panel  # type: ignore[attr-defined]
+    bp.save(RERUN_APP_ID, str(out))  # type: ignore[attr-defined]
     return out
+
+
+def focus_files(root: Path, unit: str | None, timeline: str, at_s: float,
+                suite: str | None = None) -> list[Path]:
+    """The files that open ``unit`` at ``at_s`` on ``timeline``.
+
+    For an ``activity/planner`` unit and its own timelines (:data:`FOCUS_STAGES`: plan
+    failures on ``plan_step``, simulation failures on ``sim_time``) that is the one stage
+    recording carrying the timeline, with its layout and the focused time panel; the other
+    recordings of the chain would add their robots on other timelines to the same view.
+    Any other unit or timeline: every recording of the chain and a focused time panel.
+    """
+    stage = FOCUS_STAGES.get(timeline)
+    files = rrd_files(root, unit, suite)
+    if stage is not None and unit is not None and unit.count("/") == 1:
+        activity, planner = unit.split("/")
+        own = root / "outputs" / stage / activity / f"{planner}.rrd"
+        if own in files:
+            layout = stage_blueprint(root, stage, activity, planner)
+            return [own, focus_blueprint(root, timeline, at_s, layout=layout)]
+    return [*files, focus_blueprint(root, timeline, at_s)]
 
 
 def command(root: Path, unit: str | None, web: bool, timeline: str | None = None,
@@ -115,9 +187,10 @@ def command(root: Path, unit: str | None, web: bool, timeline: str | None = None
     ``open_browser``, which uses ``--web-viewer``).
     """
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    files = [str(f) for f in rrd_files(root, unit, suite)]
     if timeline is not None and at is not None:
-        files.append(str(focus_blueprint(root, timeline, at)))
+        files = [str(f) for f in focus_files(root, unit, timeline, at, suite)]
+    else:
+        files = [str(f) for f in rrd_files(root, unit, suite)]
     if web:
         return [exe, "--web-viewer" if open_browser else "--serve-web", "--bind", "127.0.0.1",
                 *files]

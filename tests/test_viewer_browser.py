@@ -9,12 +9,17 @@ blueprint (what ``pipeline view`` shows):
 * the wall activity's simulate recording: in its 3D view (dark background, 3/4 of the
   width) the robot's meshes (white / grey shading) and the bricks (brick red) cover a share
   of the view;
+* the same activity's plan recording opened as ``pipeline view ACTIVITY/PLANNER --timeline
+  plan_step --at S`` opens it (the command ``pipeline audit`` prints), at a step in the middle
+  of the first carry: the stage's layout (its dark 3D view on the left 3/4: the blueprint
+  file did not hand the layout to Rerun's automatic one), the robot, and the carried brick
+  in brick red (the plan view draws the pile's sources orange and translucent and the goals
+  as green ghosts, so brick red there is the carried brick: the viewer opened at the step);
 * the demonstration's segment recording: its 3D view shows the path and the object.
 
-The plan recording draws its robot and boxes with the same helpers (stages.common.scene) and
-is left out: each robot's meshes cost the viewer one to several minutes on 2 busy cores.
-Slow; skipped with the reason when chromium or playwright is absent (``.ci/run`` installs
-chromium).
+Each robot's meshes cost the viewer up to a few minutes on 2 busy cores, so only one
+simulate and one plan recording are opened. Slow; skipped with the reason when chromium or
+playwright is absent (``.ci/run`` installs chromium).
 """
 
 from __future__ import annotations
@@ -150,6 +155,27 @@ def _wait_drawn(page, needs: dict[str, float], deadline_s: float, out_png: Path
     return shares
 
 
+def _plan_at_carry(proj: Path, tmp_path: Path) -> list[Path]:
+    """What ``pipeline view ACTIVITY/PLANNER --timeline plan_step --at S`` opens, for S the
+    middle of the first carry (a guide leg longer than the focus window of 50 steps), the
+    recording optimized for loading."""
+    from pipeline import view
+    from stages.plan.io import read_plan
+
+    plan = read_plan(proj / f"outputs/plan/{ACTIVITY}/{PLANNER}.mcap")
+    step, at = 0, None
+    for ip in plan.instances:  # the plan .rrd's one plan_step counter over every leg's rows
+        for leg in ip.legs:
+            if at is None and leg.name.startswith("guide") and len(leg.q) >= 60:
+                at = step + len(leg.q) // 2
+            step += len(leg.q)
+    assert at is not None, "the smoke wall's plan has no carry"
+    cmd = view.command(proj, f"{ACTIVITY}/{PLANNER}", False, "plan_step", float(at))
+    rrd, rbl = (Path(f) for f in cmd[1:])
+    assert rrd == proj / f"outputs/plan/{ACTIVITY}/{PLANNER}.rrd" and rbl.suffix == ".rbl"
+    return [_optimize(rrd, tmp_path / "plan.rrd"), rbl]
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(2400)
 def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
@@ -169,6 +195,7 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
     home = tmp_path / "home"
     home.mkdir()
     sim_opt = _optimize(sim, tmp_path / "sim.rrd")
+    plan_files = _plan_at_carry(proj, tmp_path)
 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
@@ -187,10 +214,11 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
             assert dims["imgs"] and all(w > 0 for w in dims["imgs"]), dims
             assert dims["captions"] == len(dims["imgs"]), dims
 
-            for rrd, needs in ((sim_opt, {"drawn": MIN_DRAWN, "robot": MIN_ROBOT,
-                                          "brick": MIN_BRICK}),
-                               (seg, {"drawn": MIN_DRAWN})):
-                viewer = Viewer([rrd], home)
+            robot_and_brick = {"drawn": MIN_DRAWN, "robot": MIN_ROBOT, "brick": MIN_BRICK}
+            for files, needs in (([sim_opt], robot_and_brick), (plan_files, robot_and_brick),
+                                 ([seg], {"drawn": MIN_DRAWN})):
+                rrd = files[0]
+                viewer = Viewer(files, home)
                 png = tmp_path / f"{rrd.stem}.png"
                 try:
                     page.goto(viewer.url)
