@@ -61,7 +61,10 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
         step_end[ip.index] = step - 1
     # the plan's order is the build order (a plan repair may have changed the instances')
     by_index = {int(ti.index): ti for ti in inst.instances}
+    stopped_at: int | None = None  # the failure that stopped the plan (failure_policy stop)
     for order, ip in enumerate(plan.instances):
+        if stopped_at is None and ip.status == "failed":
+            stopped_at = int(ip.index)
         ti = by_index.get(int(ip.index))
         if ti is None:
             continue
@@ -70,7 +73,10 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
         m = r.metrics if r is not None else {}
         sim_status = r.status if r is not None else "not_attempted"
         if ip.status != "success":
-            cause = _plan_cause(ip.failure) or f"not planned ({ip.status})"
+            cause = _plan_cause(ip.failure) or (
+                f"not planned: the planner stopped at instance {stopped_at}"
+                if stopped_at is not None and ip.status == "not_planned"
+                else f"not planned ({ip.status})")
             tl, tt = "plan_step", float(max(step_end.get(ip.index, 0), 0))
         elif r is not None and r.status != "success":
             cause = f"sim: {r.reason}"
