@@ -87,9 +87,16 @@ def rrd_files(root: Path, unit: str | None, suite: str | None = None) -> list[Pa
 FOCUS_STAGES = {"plan_step": "plan", "sim_time": "simulate"}
 
 
-def focus_time_panel(timeline: str, at_s: float, window_s: float = 2.0) -> object:
-    """A time panel on ``timeline`` with the window around ``at_s`` selected, looping and
-    playing (the viewer's cursor runs inside the selection: it opens at the moment)."""
+def focus_time_panel(timeline: str, at_s: float, window_s: float = 2.0,
+                     at_end: bool = False) -> object:
+    """A time panel on ``timeline`` with the window around ``at_s`` selected.
+
+    ``at_end`` (``at_s`` is the recording's last time on ``timeline``): "following", which
+    puts the cursor on the last time, i.e. at the moment. Otherwise the selection loops while
+    playing: rerun 0.41 has no time-cursor field in a blueprint, ignores a ``#when=`` fragment
+    on the proxy URL and its web viewer refuses ``ViewerClient.set_time``, so the cursor
+    starts at the timeline's start and loops in the selection once it gets there.
+    """
     import rerun.blueprint as rrb
     from rerun.encodings import AbsoluteTimeRange
 
@@ -100,6 +107,9 @@ def focus_time_panel(timeline: str, at_s: float, window_s: float = 2.0) -> objec
     # sequence timelines count steps; duration timelines are integer nanoseconds
     rng = (AbsoluteTimeRange(min=int(lo), max=int(hi) + 1) if is_seq else
            AbsoluteTimeRange(min=int(lo * 1e9), max=int(hi * 1e9)))
+    if at_end:
+        return rrb.TimePanel(timeline=timeline, time_selection=rng,  # type: ignore[arg-type]
+                             play_state="following")
     return rrb.TimePanel(timeline=timeline, time_selection=rng,  # type: ignore[arg-type]
                          loop_mode="selection", play_state="playing")
 
@@ -132,8 +142,20 @@ def stage_blueprint(root: Path, stage: str, activity: str, planner: str) -> obje
     return blueprint(planner, pts)
 
 
+def plan_last_step(root: Path, activity: str, planner: str) -> int | None:
+    """The last ``plan_step`` of the plan recording (every planned row of every leg on one
+    counter, as the plan stage logs it), or None when the plan cannot be read."""
+    from stages.plan.io import read_plan
+
+    try:
+        plan = read_plan(root / "outputs" / "plan" / activity / f"{planner}.mcap")
+    except Exception:  # noqa: BLE001 - then the focus loops instead of following
+        return None
+    return sum(len(leg.q) for ip in plan.instances for leg in ip.legs) - 1
+
+
 def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.0,
-                    layout: object = None) -> Path:
+                    layout: object = None, at_end: bool = False) -> Path:
     """A blueprint file that opens at ``at_s`` on ``timeline`` (:func:`focus_time_panel`).
 
     ``layout`` is the recording's own blueprint (:func:`stage_blueprint`), kept whole with
@@ -147,7 +169,7 @@ def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.
 
     out = root / "outputs" / "view" / f"focus_{timeline}_{at_s:.3f}.rbl"
     out.parent.mkdir(parents=True, exist_ok=True)
-    panel = focus_time_panel(timeline, at_s, window_s)
+    panel = focus_time_panel(timeline, at_s, window_s, at_end)
     if layout is None:
         bp = rrb.Blueprint(panel)  # type: ignore[arg-type]
     else:
@@ -174,7 +196,10 @@ def focus_files(root: Path, unit: str | None, timeline: str, at_s: float,
         own = root / "outputs" / stage / activity / f"{planner}.rrd"
         if own in files:
             layout = stage_blueprint(root, stage, activity, planner)
-            return [own, focus_blueprint(root, timeline, at_s, layout=layout)]
+            # a plan stopped by its failure ends there (failure_policy "stop")
+            last = plan_last_step(root, activity, planner) if stage == "plan" else None
+            at_end = last is not None and round(at_s) >= last
+            return [own, focus_blueprint(root, timeline, at_s, layout=layout, at_end=at_end)]
     return [*files, focus_blueprint(root, timeline, at_s)]
 
 

@@ -6,7 +6,7 @@ timeline (``plan_step``: the plan's, ``sim_time``: the simulation's), that recor
 failure's own event at the row's time on that timeline, and the blueprint file opened with it
 is the stage's whole layout (a 3D view and the event log) with the time panel on that
 timeline and a selection around the time (a blueprint of only a time panel would hand the
-layout to Rerun's automatic one).
+layout to Rerun's automatic one), following to the end when the plan stopped there.
 """
 
 from __future__ import annotations
@@ -85,6 +85,11 @@ def test_audit_view_commands_open_the_failure_on_its_timeline(smoke_reference: P
         assert panel["TimePanelBlueprint:timeline"] == [timeline]
         (sel,) = panel["TimePanelBlueprint:time_selection"]
         assert _as_int(sel["min"]) <= t_at <= _as_int(sel["max"])
+        # a plan stopped by its failure ends there: the view follows to the end (the cursor
+        # at the failure); otherwise the selection loops while playing
+        stopped = timeline == "plan_step" and t_at >= view.plan_last_step(
+            root, r["activity"], r["planner"])
+        assert panel["TimePanelBlueprint:play_state"] == [3 if stopped else 2], panel
         classes = {row.get("ViewBlueprint:class_identifier", [None])[0]
                    for path, rs in bp.items() if path.startswith("/view/") for row in rs
                    if row.get("ViewBlueprint:class_identifier")}

@@ -9,22 +9,27 @@ blueprint (what ``pipeline view`` shows):
 * the wall activity's simulate recording: in its 3D view (dark background, 3/4 of the
   width) the robot's meshes (white / grey shading) and the bricks (brick red) cover a share
   of the view;
-* the same activity's plan recording opened as ``pipeline view ACTIVITY/PLANNER --timeline
-  plan_step --at S`` opens it (the command ``pipeline audit`` prints), at a step in the middle
-  of the first carry: the stage's layout (its dark 3D view on the left 3/4: the blueprint
-  file did not hand the layout to Rerun's automatic one), the robot, and the carried brick
-  in brick red (the plan view draws the pile's sources orange and translucent and the goals
-  as green ghosts, so brick red there is the carried brick: the viewer opened at the step);
+* the plan recording of the suite's first planner failure, opened as its ``pipeline audit``
+  command does (``pipeline view ACTIVITY/PLANNER --timeline plan_step --at S``): the stage's
+  layout (its dark 3D view on the left 3/4: the blueprint file did not hand the layout to
+  Rerun's automatic one) and the robot; the plan stopped there, so the view follows to the
+  last step, the failure; a failure while carrying has the carried object logged (not
+  cleared) at that step (read back from the .rrd: on screen a tile is as white as the
+  robot's meshes);
 * the demonstration's segment recording: its 3D view shows the path and the object.
 
 Each robot's meshes cost the viewer up to a few minutes on 2 busy cores, so only one
-simulate and one plan recording are opened. Slow; skipped with the reason when chromium or
-playwright is absent (``.ci/run`` installs chromium).
+simulate and one plan recording are opened. Seen while writing it: the time cursor of a
+looping selection starts at the timeline's start (rerun 0.41's blueprint has no cursor
+field, the web viewer ignores ``#when=`` on the proxy URL and refuses
+``ViewerClient.set_time``), so only "following" puts it at a moment: the end. Slow; skipped
+with the reason when chromium or playwright is absent (``.ci/run`` installs chromium).
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import socket
 import subprocess
@@ -155,25 +160,43 @@ def _wait_drawn(page, needs: dict[str, float], deadline_s: float, out_png: Path
     return shares
 
 
-def _plan_at_carry(proj: Path, tmp_path: Path) -> list[Path]:
-    """What ``pipeline view ACTIVITY/PLANNER --timeline plan_step --at S`` opens, for S the
-    middle of the first carry (a guide leg longer than the focus window of 50 steps), the
-    recording optimized for loading."""
-    from pipeline import view
-    from stages.plan.io import read_plan
+def _carried_at(rrd: Path, entity: str, step: int) -> bool:
+    """Whether the carried object (``entity``, logged at grasp, cleared at release) is
+    drawn at ``step`` of ``plan_step``: its last row at or before the step is not a Clear."""
+    from rerun.chunk import RrdReader
 
-    plan = read_plan(proj / f"outputs/plan/{ACTIVITY}/{PLANNER}.mcap")
-    step, at = 0, None
-    for ip in plan.instances:  # the plan .rrd's one plan_step counter over every leg's rows
-        for leg in ip.legs:
-            if at is None and leg.name.startswith("guide") and len(leg.q) >= 60:
-                at = step + len(leg.q) // 2
-            step += len(leg.q)
-    assert at is not None, "the smoke wall's plan has no carry"
-    cmd = view.command(proj, f"{ACTIVITY}/{PLANNER}", False, "plan_step", float(at))
+    rows = []
+    for chunk in RrdReader(rrd).store().stream():
+        if str(chunk.entity_path) == entity:
+            for row in chunk.to_record_batch().to_pylist():
+                t = row.get("plan_step")
+                if t is not None and int(t) <= step:
+                    cleared = any(k.startswith("Clear:") and v is not None
+                                  for k, v in row.items())
+                    rows.append((int(t), cleared))
+    return bool(rows) and not max(rows)[1]
+
+
+def _plan_failure_view(proj: Path, tmp_path: Path) -> tuple[list[Path], str]:
+    """What the first planner failure's ``pipeline audit`` command opens (``pipeline view
+    ACTIVITY/PLANNER --timeline plan_step --at S``), the recording optimized for loading;
+    and the planner. A plan stopped by its failure ends there, so the view follows to its
+    last step: the cursor is at the failure."""
+    from pipeline import view
+    from stages.report.audit import audit
+
+    rows = [r for r in audit(proj, "smoke") if "--timeline plan_step" in r["view"]
+            and r["plan_status"] == "failed"]
+    assert rows, "the smoke suite has no planner failure (its baseline tile used to stop)"
+    r = rows[0]
+    words = shlex.split(r["view"])
+    at = float(words[words.index("--at") + 1])
+    cmd = view.command(proj, words[2], False, "plan_step", at)
     rrd, rbl = (Path(f) for f in cmd[1:])
-    assert rrd == proj / f"outputs/plan/{ACTIVITY}/{PLANNER}.rrd" and rbl.suffix == ".rbl"
-    return [_optimize(rrd, tmp_path / "plan.rrd"), rbl]
+    assert rrd == proj / f"outputs/plan/{r['activity']}/{r['planner']}.rrd" and rbl.suffix == ".rbl"
+    if r["leg"] and str(r["leg"]).startswith("guide"):  # failed while carrying: still held
+        assert _carried_at(rrd, f"/{r['planner']}/plan/tcp/carried", round(at)), r
+    return [_optimize(rrd, tmp_path / "plan.rrd"), rbl], r["planner"]
 
 
 @pytest.mark.slow
@@ -195,7 +218,7 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
     home = tmp_path / "home"
     home.mkdir()
     sim_opt = _optimize(sim, tmp_path / "sim.rrd")
-    plan_files = _plan_at_carry(proj, tmp_path)
+    plan_files, _ = _plan_failure_view(proj, tmp_path)
 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
@@ -215,7 +238,8 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
             assert dims["captions"] == len(dims["imgs"]), dims
 
             robot_and_brick = {"drawn": MIN_DRAWN, "robot": MIN_ROBOT, "brick": MIN_BRICK}
-            for files, needs in (([sim_opt], robot_and_brick), (plan_files, robot_and_brick),
+            for files, needs in (([sim_opt], robot_and_brick),
+                                 (plan_files, {"drawn": MIN_DRAWN, "robot": MIN_ROBOT}),
                                  ([seg], {"drawn": MIN_DRAWN})):
                 rrd = files[0]
                 viewer = Viewer(files, home)

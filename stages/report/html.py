@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,30 +25,46 @@ img{max-width:100%;border:1px solid #eee}
 """
 
 
-def _md_table_to_html(md: str) -> str:
+def _inline(text: str) -> str:
+    """Escape ``text`` and render Markdown's inline ```code``` and ``*emphasis*``."""
     out = []
-    rows = [ln for ln in md.splitlines() if ln.startswith("|")]
+    for k, part in enumerate(re.split(r"`([^`]*)`", text)):
+        if k % 2:
+            out.append(f"<code>{html.escape(part)}</code>")
+        else:
+            out.append(re.sub(r"(?<![\w*])\*([^*\s][^*]*?)\*(?![\w*])", r"<em>\1</em>",
+                              html.escape(part)))
+    return "".join(out)
+
+
+def _md_table_to_html(md: str) -> str:
+    """The Markdown the report writes (``#`` headings, pipe tables, paragraphs, inline code
+    and emphasis) as HTML; a ``#`` heading is an ``h2`` like ``##`` (the page has its ``h1``)."""
+    out = []
     in_table = False
     for ln in md.splitlines():
         if ln.startswith("|"):
-            cells = [c.strip() for c in ln.strip("|").split("|")]
-            if all(set(c) <= set("-") for c in cells):
+            cells = [c.strip() for c in ln.strip().strip("|").split("|")]
+            if all(set(c) <= set("-: ") and c for c in cells):
                 continue
+            tag = "th" if not in_table else "td"
             if not in_table:
                 out.append("<table>")
                 in_table = True
-                out.append("<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cells) + "</tr>")
-            else:
-                out.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
-        else:
-            if in_table:
-                out.append("</table>")
-                in_table = False
-            if ln.strip():
-                out.append(f"<p>{html.escape(ln)}</p>")
+            out.append("<tr>" + "".join(f"<{tag}>{_inline(c)}</{tag}>" for c in cells)
+                       + "</tr>")
+            continue
+        if in_table:
+            out.append("</table>")
+            in_table = False
+        m = re.match(r"(#{1,6})\s+(.*)", ln)
+        if m:
+            level = max(2, len(m.group(1)))
+            out.append(f"<h{level}>{_inline(m.group(2).strip())}</h{level}>")
+        elif ln.strip():
+            out.append(f"<p>{_inline(ln)}</p>")
     if in_table:
         out.append("</table>")
-    del rows
     return "\n".join(out)
 
 
