@@ -606,6 +606,8 @@ def _execute(graph: Graph, targets: list[str], params: Mapping[str, Any],
                             graph.project, meta, str(log_file) if log_file else None, verbose)
             running[fut] = (nid, parts)
             launched = True
+            if isinstance(ex, InlineExecutor):
+                break  # it ran inside submit: settle (and report) it before the next starts
         if not running:
             if pending and not launched:
                 raise RuntimeError(f"cannot schedule {pending}: dependency cycle?")

@@ -171,3 +171,37 @@ def test_live_table_shows_unit_progress_and_extrapolates_eta(tmp_path: Path) -> 
     out = io.StringIO()
     Console(file=out, width=120).print(prog.render())
     assert "running plan/a: 20 s of about 10 s, 1/4 instances planned" in out.getvalue()
+
+
+def test_in_process_units_are_reported_one_by_one(tmp_path: Path, monkeypatch) -> None:
+    """-j 1 runs units inside the executor's submit: each is settled (its line printed)
+    before the next starts, so the view never shows a finished unit as running."""
+    from pipeline import runner
+
+    monkeypatch.setenv("PIPELINE_STAGES", "tests.test_pipeline_progress:StepsStage")
+    root = tmp_path / "proj"
+    (root / "recordings").mkdir(parents=True)
+    for n in ("a", "b", "c"):
+        (root / "recordings" / f"{n}.txt").write_text(n)
+    (root / "pipeline.toml").write_text(
+        '[project]\ndefault_suite = "default"\n[stages.steps]\nsteps = 1\nsleep_s = 0.0\n'
+        '[suites.default]\nactivities = []\n')
+    seen: list[tuple[str, str, list[str]]] = []
+
+    class Spy:
+        def add(self, total):
+            return lambda n=1: None
+
+        def started(self, nid):
+            seen.append(("started", nid, list(running)))
+            running.append(nid)
+
+        def finished(self, nid, ok, duration_s):
+            running.remove(nid)
+            seen.append(("finished", nid, list(running)))
+
+    running: list[str] = []
+    runner.run(root, ["all"], progress=Spy())
+    assert [(e, n) for e, n, _ in seen] == [
+        (e, f"steps/{n}") for n in "abc" for e in ("started", "finished")]
+    assert all(not others for e, _, others in seen if e == "started")
