@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
 from rich.console import Console
 
 from pipeline.progress import (
@@ -132,11 +133,13 @@ def test_unit_progress_file_round_trip_and_leftovers(tmp_path: Path) -> None:
     assert read_unit_progress(tmp_path, "plan/other") is None
 
 
+@pytest.mark.parametrize("jobs", [1, 2])  # in-process, and a spawned worker process
 def test_running_units_show_their_own_progress_without_a_terminal(
-        tmp_path: Path, monkeypatch) -> None:
+        tmp_path: Path, monkeypatch, jobs: int) -> None:
     from pipeline import runner
 
     monkeypatch.setenv("PIPELINE_STAGES", "tests.test_pipeline_progress:StepsStage")
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
     root = tmp_path / "proj"
     (root / "recordings").mkdir(parents=True)
     (root / "recordings" / "a.txt").write_text("a")
@@ -144,10 +147,10 @@ def test_running_units_show_their_own_progress_without_a_terminal(
         '[project]\ndefault_suite = "default"\n[stages.steps]\nsteps = 4\nsleep_s = 0.3\n'
         '[suites.default]\nactivities = []\n')
     buf = io.StringIO()
-    prog = RunProgress(Console(file=buf, force_terminal=False, width=200), root,
+    prog = RunProgress(Console(file=buf, force_terminal=False, width=200), root, jobs=jobs,
                        heartbeat_s=0.25)
     with prog:
-        rep = runner.run(root, ["all"], progress=prog)
+        rep = runner.run(root, ["all"], progress=prog, jobs=jobs)
     assert [r.ok for r in rep.ran] == [True]
     text = buf.getvalue()
     beats = re.findall(r"\[0/1\] running steps/a: [^\n]*", text)
