@@ -9,17 +9,27 @@ blueprint (what ``pipeline view`` shows):
 * the wall activity's simulate recording: in its 3D view (dark background, 3/4 of the
   width) the robot's meshes (white / grey shading) and the bricks (brick red) cover a share
   of the view;
+* the plan recording of the suite's first planner failure, opened as its ``pipeline audit``
+  command does (``pipeline view ACTIVITY/PLANNER --timeline plan_step --at S``): the stage's
+  layout (its dark 3D view on the left 3/4: the blueprint file did not hand the layout to
+  Rerun's automatic one) and the robot; the plan stopped there, so the view follows to the
+  last step, the failure; a failure while carrying has the carried object logged (not
+  cleared) at that step (read back from the .rrd: on screen a tile is as white as the
+  robot's meshes);
 * the demonstration's segment recording: its 3D view shows the path and the object.
 
-The plan recording draws its robot and boxes with the same helpers (stages.common.scene) and
-is left out: each robot's meshes cost the viewer one to several minutes on 2 busy cores.
-Slow; skipped with the reason when chromium or playwright is absent (``.ci/run`` installs
-chromium).
+Each robot's meshes cost the viewer up to a few minutes on 2 busy cores, so only one
+simulate and one plan recording are opened. Seen while writing it: the time cursor of a
+looping selection starts at the timeline's start (rerun 0.41's blueprint has no cursor
+field, the web viewer ignores ``#when=`` on the proxy URL and refuses
+``ViewerClient.set_time``), so only "following" puts it at a moment: the end. Slow; skipped
+with the reason when chromium or playwright is absent (``.ci/run`` installs chromium).
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import socket
 import subprocess
@@ -150,6 +160,45 @@ def _wait_drawn(page, needs: dict[str, float], deadline_s: float, out_png: Path
     return shares
 
 
+def _carried_at(rrd: Path, entity: str, step: int) -> bool:
+    """Whether the carried object (``entity``, logged at grasp, cleared at release) is
+    drawn at ``step`` of ``plan_step``: its last row at or before the step is not a Clear."""
+    from rerun.chunk import RrdReader
+
+    rows = []
+    for chunk in RrdReader(rrd).store().stream():
+        if str(chunk.entity_path) == entity:
+            for row in chunk.to_record_batch().to_pylist():
+                t = row.get("plan_step")
+                if t is not None and int(t) <= step:
+                    cleared = any(k.startswith("Clear:") and v is not None
+                                  for k, v in row.items())
+                    rows.append((int(t), cleared))
+    return bool(rows) and not max(rows)[1]
+
+
+def _plan_failure_view(proj: Path, tmp_path: Path) -> tuple[list[Path], str]:
+    """What the first planner failure's ``pipeline audit`` command opens (``pipeline view
+    ACTIVITY/PLANNER --timeline plan_step --at S``), the recording optimized for loading;
+    and the planner. A plan stopped by its failure ends there, so the view follows to its
+    last step: the cursor is at the failure."""
+    from pipeline import view
+    from stages.report.audit import audit
+
+    rows = [r for r in audit(proj, "smoke") if "--timeline plan_step" in r["view"]
+            and r["plan_status"] == "failed"]
+    assert rows, "the smoke suite has no planner failure (its baseline tile used to stop)"
+    r = rows[0]
+    words = shlex.split(r["view"])
+    at = float(words[words.index("--at") + 1])
+    cmd = view.command(proj, words[2], False, "plan_step", at)
+    rrd, rbl = (Path(f) for f in cmd[1:])
+    assert rrd == proj / f"outputs/plan/{r['activity']}/{r['planner']}.rrd" and rbl.suffix == ".rbl"
+    if r["leg"] and str(r["leg"]).startswith("guide"):  # failed while carrying: still held
+        assert _carried_at(rrd, f"/{r['planner']}/plan/tcp/carried", round(at)), r
+    return [_optimize(rrd, tmp_path / "plan.rrd"), rbl], r["planner"]
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(2400)
 def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
@@ -169,6 +218,7 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
     home = tmp_path / "home"
     home.mkdir()
     sim_opt = _optimize(sim, tmp_path / "sim.rrd")
+    plan_files, _ = _plan_failure_view(proj, tmp_path)
 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
@@ -187,10 +237,12 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
             assert dims["imgs"] and all(w > 0 for w in dims["imgs"]), dims
             assert dims["captions"] == len(dims["imgs"]), dims
 
-            for rrd, needs in ((sim_opt, {"drawn": MIN_DRAWN, "robot": MIN_ROBOT,
-                                          "brick": MIN_BRICK}),
-                               (seg, {"drawn": MIN_DRAWN})):
-                viewer = Viewer([rrd], home)
+            robot_and_brick = {"drawn": MIN_DRAWN, "robot": MIN_ROBOT, "brick": MIN_BRICK}
+            for files, needs in (([sim_opt], robot_and_brick),
+                                 (plan_files, {"drawn": MIN_DRAWN, "robot": MIN_ROBOT}),
+                                 ([seg], {"drawn": MIN_DRAWN})):
+                rrd = files[0]
+                viewer = Viewer(files, home)
                 png = tmp_path / f"{rrd.stem}.png"
                 try:
                     page.goto(viewer.url)
