@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -182,15 +182,6 @@ class McapWriter:
         self._writer.attach(log_time=int(log_time_ns), create_time=int(log_time_ns), name=name,
                             media_type=media_type, data=data)
 
-    def pose(self, topic: str, log_time_ns: int, frame_id: str, T: np.ndarray) -> None:
-        """A ``foxglove.PoseInFrame``: pose ``T`` of something in frame ``frame_id``."""
-        from foxglove.messages import PoseInFrame
-
-        from stages.common.scene import pose_msg, timestamp
-
-        msg = PoseInFrame(timestamp=timestamp(log_time_ns), frame_id=frame_id, pose=pose_msg(T))
-        self.message(topic, "PoseInFrameChannel", msg, log_time_ns)
-
     def poses(self, topic: str, log_time_ns: np.ndarray, frame_id: str, position_m: np.ndarray,
               quat_wxyz: np.ndarray) -> None:
         """Many ``foxglove.PoseInFrame`` messages at once, one per row (no per-row maths).
@@ -215,35 +206,6 @@ class McapWriter:
                 frame_id=frame_id,
                 pose=Pose(position=Vector3(x=x, y=y, z=z),
                           orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))), log_time=t)
-
-    def frame_transforms(self, topic: str, log_time_ns: int,
-                         transforms: Sequence[tuple[str, str, np.ndarray]]) -> None:
-        """A ``foxglove.FrameTransforms`` of ``(parent_frame, child_frame, T_parent_child)``."""
-        from stages.common.scene import frame_transforms_msg
-
-        self.message(topic, "FrameTransformsChannel",
-                     frame_transforms_msg(log_time_ns, transforms), log_time_ns)
-
-    def boxes(self, topic: str, log_time_ns: int, frame_id: str,
-              boxes: Sequence[Mapping[str, Any]]) -> None:
-        """A ``foxglove.SceneUpdate`` with one entity per box (see
-        :func:`stages.common.scene.scene_update_msg`)."""
-        from stages.common.scene import scene_update_msg
-
-        self.message(topic, "SceneUpdateChannel", scene_update_msg(log_time_ns, frame_id, boxes),
-                     log_time_ns)
-
-    def joint_states(self, topic: str, log_time_ns: int, names: Sequence[str],
-                     positions: Sequence[float]) -> None:
-        """A ``foxglove.JointStates`` message (positions in rad or m)."""
-        from foxglove.messages import JointState, JointStates
-
-        from stages.common.scene import timestamp
-
-        js = [JointState(name=n, position=float(p)) for n, p in zip(names, positions, strict=True)]
-        self.message(topic, "JointStatesChannel",
-                     JointStates(timestamp=timestamp(log_time_ns), joints=js), log_time_ns)
-
 
 def _meta_str(v: Any) -> str:
     return v if isinstance(v, str) else dumps_canonical(v).decode()

@@ -201,9 +201,9 @@ def _run_summary(root: Path, suite: str | None, rep: Any, elapsed_s: float, log:
     lines.append(f"{sum(r.ok for r in rep.ran)} ran, {len(rep.failed)} failed, "
                  f"{len(rep.skipped_fresh)} up to date in {elapsed_s:.1f} s; log {log}")
     try:
-        from pipeline import runner
+        from pipeline.project import load_project
 
-        name = runner.load_project(root, suite)[0].suite
+        name = load_project(root, suite)[0].suite
     except Exception:  # noqa: BLE001 - the summary must not fail the run
         return "\n".join(lines)
     report = root / "outputs" / "report" / name / "index.html"
@@ -224,9 +224,10 @@ def _run_summary(root: Path, suite: str | None, rep: Any, elapsed_s: float, log:
 def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
     """Every unit: up to date or stale, and why."""
     from pipeline import runner
+    from pipeline.project import load_project
 
     root = obj.root
-    project, params = runner.load_project(root, suite)
+    project, params = load_project(root, suite)
     graph = runner.build_graph(project, params)
     st = runner.evaluate(graph, list(graph.nodes), runner._load_hashcache(root))
     if as_json:
@@ -294,45 +295,6 @@ def show_cmd(obj: _Ctx, path: Path, as_json: bool) -> None:
         click.echo(show.render(info))
 
 
-@cli.command("ingest", short_help="Check (and convert) one recording folder, anywhere on disk.",
-             epilog="Examples: `pipeline ingest ~/takes/brick_01 --init` (draft its "
-                    "recording.toml), then `pipeline ingest ~/takes/brick_01 --out b.mcap`.")
-@click.argument("path", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Also convert: write the canonical MCAP here.")
-@click.option("--init", "init", is_flag=True,
-              help="Draft PATH/recording.toml from the stream file (guesses commented).")
-@click.option("--json", "as_json", is_flag=True, help="The validation report as JSON.")
-@click.pass_obj
-def ingest_cmd(obj: _Ctx, path: Path, out: Path | None, init: bool, as_json: bool) -> None:
-    """Check (and with --out, convert) one recording folder, anywhere on disk.
-
-    Uses the project's pipeline.toml [stages.ingest] (found from --root or the current folder;
-    built-in defaults when there is none).
-    """
-    from pipeline.errors import ConfigError
-    from stages.ingest.stage import check_recording, init_recording, project_params
-
-    try:
-        root: Path | None = obj.root
-    except ConfigError:
-        root = None                      # no project: the built-in defaults
-    params, where = project_params(root)
-    if init:
-        text = init_recording(path, params)
-        click.echo(text)
-        click.echo(f"written {Path(path) / 'recording.toml'}; check it with "
-                   f"`pipeline ingest {path}`", err=True)
-        return
-    report = check_recording(path, out, params)
-    report["params"] = where
-    if as_json:
-        click.echo(json.dumps(report.to_dict() if hasattr(report, "to_dict") else report,
-                              indent=1, default=str))
-    else:
-        click.echo(str(report))
-
-
 @cli.command("view", short_help="Open a unit's Rerun recordings (all stages of its chain).",
              epilog="Examples: `pipeline view brick_demo_1` (a recording); `pipeline view "
                     "wall_l1-brick_demo_1 --timeline sim_time --at 12.5`; `--web` for a browser.")
@@ -366,63 +328,19 @@ def view_cmd(obj: _Ctx, unit: str | None, suite: str | None, web: bool, open_bro
     sys.exit(view.launch(cmd, obj.root))
 
 
-@cli.command("audit", short_help="Failed placements grouped by cause, with how to see each.")
-@click.option("--suite", default=None,
-              help="Experiment suite from pipeline.toml (default: project.default_suite).")
-@click.option("--all", "show_all", is_flag=True,
-              help="Every failed placement on its own line (default: one line per cause).")
-@click.option("--json", "as_json", is_flag=True, help="Every row as JSON.")
-@click.pass_obj
-def audit_cmd(obj: _Ctx, suite: str | None, show_all: bool, as_json: bool) -> None:
-    """Failed or skipped placements, grouped by cause, with the command to see each.
+def _add_registered_commands() -> None:
+    """Commands that stages bring (:data:`pipeline.registry.COMMANDS`): ``pipeline`` knows
+    none of them by name. Their modules are small click shells (heavy imports inside)."""
+    import importlib
 
-    Reads the report's audit.json when it is current (fast), else the plan and simulate
-    outputs. Example: `pipeline audit --suite paper --all`.
-    """
-    from stages.report.audit import audit, group_rows
+    from pipeline.registry import COMMANDS
 
-    rows = audit(obj.root, suite)
-    if as_json:
-        click.echo(json.dumps(rows, indent=1, default=str))
-        return
-    if show_all:
-        for r in rows:
-            click.echo(f"{r['activity']}/{r['planner']} #{r['instance']} "
-                       f"{r.get('leg') or '-'}: {r['cause']}\n    {r['view']}")
-    else:
-        for g in group_rows(rows):
-            f = g["first"]
-            acts = ", ".join(g["activities"][:3]) + (
-                f" and {len(g['activities']) - 3} more" if len(g["activities"]) > 3 else "")
-            click.echo(f"{g['count']:4d} x {g['cause']}  ({acts})\n"
-                       f"       first: {f['activity']}/{f['planner']} #{f['instance']}: "
-                       f"{f['cause']}\n       see it: {f['view']}")
-    click.echo(f"{len(rows)} failed or skipped placements"
-               + ("" if show_all or not rows else "; every row: pipeline audit --all"))
+    for entry in COMMANDS:
+        mod_name, attr = entry.split(":")
+        cli.add_command(getattr(importlib.import_module(mod_name), attr))
 
 
-@cli.command("record", short_help="Record a demonstration in VR from the browser (WebXR).",
-             epilog="Examples: `pipeline record` (brick, the default suite's first wall); "
-                    "`pipeline record --task tile`; `pipeline record --layout wall_l1_straight_x "
-                    "--name my_take`; open the printed URL with `&emulate=quest` without a "
-                    "headset; `--lan` for a headset on the network (docs/record.md).")
-@click.option("--activity", default=None, help="Scene from this activity (any suite).")
-@click.option("--layout", default=None, help="Scene from this layout (fixed base at the origin).")
-@click.option("--task", type=click.Choice(["brick", "tile"]), default=None,
-              help="Task kind (default brick): the default suite's first activity of it.")
-@click.option("--name", default=None, help="Folder name of the first saved take in recordings/.")
-@click.option("--port", type=int, default=8765, show_default=True, help="TCP port (0: any).")
-@click.option("--lan", is_flag=True,
-              help="Listen on the network with HTTPS (self-signed) instead of 127.0.0.1 only.")
-@click.pass_obj
-def record_cmd(obj: _Ctx, activity: str | None, layout: str | None, task: str | None,
-               name: str | None, port: int, lan: bool) -> None:
-    """Serve the WebXR recording page for one task scene until Ctrl-C; print its URL."""
-    from stages.record.server import run_cli
-
-    if activity and layout:
-        raise click.UsageError("give --activity or --layout, not both")
-    run_cli(obj.root, activity, layout, task, name, port, lan)
+_add_registered_commands()
 
 
 def main() -> None:

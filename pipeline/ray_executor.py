@@ -46,8 +46,8 @@ import ray.exceptions
 
 from pipeline import cache, logs
 from pipeline.errors import PipelineError
+from pipeline.executors import Executor, UnitResult, run_unit_work, tmp_name
 from pipeline.registry import ENV_OVERRIDE, load_stages
-from pipeline.runner import Executor, UnitResult, _tmp_name, run_unit_work
 
 log = logging.getLogger("pipeline.ray")
 
@@ -543,7 +543,7 @@ class RayExecutor(Executor):
         written: dict[str, str] = {}
         try:
             for rel, data in outs.items():
-                tmp = _tmp_name(job.root, rel)
+                tmp = tmp_name(job.root, rel)
                 tmp.parent.mkdir(parents=True, exist_ok=True)
                 tmp.write_bytes(data)
                 written[rel] = str(tmp)

@@ -1,4 +1,5 @@
-"""The stage registry: adding a stage is one package under ``stages/`` and one line here.
+"""The stage registry: adding a stage is one package under ``stages/`` and one line here
+(one more in :data:`COMMANDS` when it brings a command of its own).
 
 Entries are ``"module:Class"`` strings, imported on first use so ``pipeline --help`` stays
 instant (stage shells keep heavy imports inside their functions).
@@ -20,6 +21,15 @@ STAGES: tuple[str, ...] = (
     "stages.plan.stage:PlanStage",
     "stages.simulate.stage:SimulateStage",
     "stages.report.stage:ReportStage",
+)
+
+
+#: Commands that stages bring to the ``pipeline`` CLI (``"module:click_command"``): the
+#: pipeline package names no stage; these modules are small click shells.
+COMMANDS: tuple[str, ...] = (
+    "stages.ingest.cli:ingest_cmd",
+    "stages.report.cli:audit_cmd",
+    "stages.record.cli:record_cmd",
 )
 
 

@@ -17,12 +17,9 @@ import fcntl
 import json
 import logging
 import os
-import signal
-import sys
 import time
-import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,14 +33,23 @@ from pipeline.errors import (
     no_space_message,
     os_fault,
 )
+from pipeline.executors import (
+    TMP_MARK,
+    Executor,
+    InlineExecutor,
+    ProcessExecutor,
+    UnitResult,
+    discard_temporaries,
+    run_unit_work,
+)
+from pipeline.project import load_project
 from pipeline.registry import load_stages
-from pipeline.stage import Project, Stage, Unit, UnitIO
+from pipeline.stage import Project, Stage, Unit
 
 log = logging.getLogger("pipeline.runner")
 
 LOCK_NAME = ".pipeline.lock"
 HASHCACHE_NAME = ".hashcache.json"
-TMP_MARK = ".tmp-"
 
 
 # ----------------------------------------------------------------------------- graph
@@ -82,30 +88,6 @@ class Graph:
             seen.add(n)
             stack.extend(self.upstream_of(n))
         return [n for n in self.nodes if n in seen]
-
-
-def load_project(root: Path, suite: str | None = None, robustness_k: int | None = None
-                 ) -> tuple[Project, dict[str, Any]]:
-    """Parse the config and build each stage's Params (unknown stage sections are errors).
-
-    ``robustness_k`` overrides the suite's ``robustness_k`` (perturbed copies per activity).
-    """
-    cfg = config.load(root)
-    suite_name, activities = config.select_suite(cfg, suite, robustness_k)
-    stages = load_stages()
-    names = {s.name for s in stages}
-    for sec in cfg.get("stages", {}):
-        if sec not in names:
-            raise ConfigError(f"{root / config.CONFIG_NAME}: [stages.{sec}] is not a stage; "
-                              f"stages: {sorted(names)}")
-    params = {
-        s.name: config.build_params(s.params_cls, cfg.get("stages", {}).get(s.name),
-                                    f"{config.CONFIG_NAME}: [stages.{s.name}]")
-        for s in stages
-    }
-    config.check_recordings(root, suite_name, activities)
-    project = Project(root=root, config=cfg, suite=suite_name, activities=activities)
-    return project, params
 
 
 def build_graph(project: Project, params: Mapping[str, Any]) -> Graph:
@@ -303,158 +285,6 @@ def clean_temporaries(root: Path) -> int:
 
 
 # ----------------------------------------------------------------------------- execution
-@dataclass
-class UnitResult:
-    node_id: str
-    ok: bool
-    summary: dict[str, Any] = field(default_factory=dict)
-    error: str = ""
-    user_error: bool = False
-    duration_s: float = 0.0
-    tmp: dict[str, str] = field(default_factory=dict)
-    #: An environment fault ("nospace", "os"; "" for none): the run stops scheduling units.
-    fault: str = ""
-    fault_path: str = ""
-    #: Bytes the unit had written when it failed.
-    written: int = 0
-
-
-def _tmp_name(root: Path, rel: str) -> Path:
-    final = root / rel
-    # keep the suffix last: some writers pick the format from it (matplotlib, pandas)
-    return final.with_name(f"{final.stem}{TMP_MARK}{os.getpid()}{final.suffix}")
-
-
-def run_unit_work(stage_name: str, unit: Unit, params: Any, project: Project,
-                  meta: Mapping[str, str], log_file: str | None, verbose: int) -> UnitResult:
-    """Run one unit's stage code, writing temporaries. Runs in a worker or in-process."""
-    if log_file is not None and not logging.getLogger("stages").handlers:
-        with contextlib.suppress(OSError):  # no log file: the failure is still reported
-            logs.setup(Path(log_file), verbose)
-    stage = next(s for s in load_stages() if s.name == stage_name)
-    nid = f"{stage_name}/{unit.unit_id}"
-    tmp = {rel: _tmp_name(project.root, rel) for rel in unit.outs}
-    io = UnitIO(project, unit, meta, tmp, logs.unit_logger(stage_name, unit.unit_id))
-    t0 = time.perf_counter()
-    try:
-        for p in tmp.values():
-            p.parent.mkdir(parents=True, exist_ok=True)
-        summary = dict(stage.run(unit, params, io) or {})
-        missing = [rel for rel, p in tmp.items() if not p.exists()]
-        if missing:
-            raise RuntimeError(f"stage {stage_name} did not write declared outputs {missing}")
-        return UnitResult(nid, True, summary, duration_s=time.perf_counter() - t0,
-                          tmp={k: str(v) for k, v in tmp.items()})
-    except PipelineError as exc:
-        _discard(tmp)
-        io.log.error("%s", exc)
-        return UnitResult(nid, False, error=str(exc), user_error=True,
-                          duration_s=time.perf_counter() - t0)
-    except Exception as exc:  # noqa: BLE001 - a bug in a stage: report, keep the others going
-        fault = _environment_fault(exc, tmp)
-        written = _written(tmp)
-        _discard(tmp)
-        if fault is not None:
-            kind, path, msg = fault
-            io.log.error("%s", msg, extra={logs.REPORTED: True})
-            return UnitResult(nid, False, error=msg, duration_s=time.perf_counter() - t0,
-                              fault=kind, fault_path=path, written=written)
-        io.log.error("unit failed: %s", exc, exc_info=True)
-        return UnitResult(nid, False, error=f"{type(exc).__name__}: {exc}",
-                          duration_s=time.perf_counter() - t0,
-                          summary={"traceback": traceback.format_exc()})
-
-
-#: errno values that are the machine's fault, not the stage's.
-_ENV_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
-#: Free space below which a failed write is taken for a full disk (writers in other languages,
-#: e.g. the MCAP writer's thread, report it in their own words).
-LOW_SPACE_BYTES = 1 << 20
-
-
-def _written(tmp: Mapping[str, Path]) -> int:
-    n = 0
-    for p in tmp.values():
-        with contextlib.suppress(OSError):
-            n += p.stat().st_size
-    return n
-
-
-def _environment_fault(exc: BaseException, tmp: Mapping[str, Path]
-                       ) -> tuple[str, str, str] | None:
-    """``(kind, path, one-line message)`` when a unit failed because of the machine."""
-    from pipeline.errors import free_bytes
-
-    if isinstance(exc, OSError) and exc.errno in _ENV_ERRNOS:
-        path = exc.filename or (str(next(iter(tmp.values())).parent) if tmp else "?")
-        kind = "nospace" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "os"
-        return kind, str(path), str(os_fault(exc, path))
-    for d in sorted({p.parent for p in tmp.values()}):
-        free = free_bytes(d)
-        if free is not None and free < LOW_SPACE_BYTES:
-            return "nospace", str(d), no_space_message(d)
-    return None
-
-
-def _discard(tmp: Mapping[str, Path]) -> None:
-    for p in tmp.values():
-        with contextlib.suppress(OSError):
-            p.unlink()
-
-
-class Executor:
-    """Runs unit work; ``submit`` returns a Future. Local in-process or a process pool."""
-
-    def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
-        raise NotImplementedError
-
-    def shutdown(self) -> None:
-        pass
-
-
-class InlineExecutor(Executor):
-    def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
-        f: Future = Future()
-        try:
-            f.set_result(fn(*args))
-        except BaseException as exc:  # noqa: BLE001
-            f.set_exception(exc)
-        return f
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """Make this process die (SIGKILL) when its parent does: ``PR_SET_PDEATHSIG`` via
-    ``prctl`` (Linux), then exit at once if the parent is already gone (the race between
-    ``fork`` and ``prctl``). Elsewhere a no-op. Workers call it first thing."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        with contextlib.suppress(OSError, AttributeError):
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:
-        os._exit(1)
-
-
-class ProcessExecutor(Executor):
-    """A process pool whose workers die with the driver (:func:`die_with_parent`): a killed
-    ``pipeline run`` leaves no worker computing and writing temporaries behind."""
-
-    def __init__(self, jobs: int) -> None:
-        import multiprocessing as mp
-
-        self._pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                                         initializer=die_with_parent,
-                                         initargs=(os.getpid(),))
-
-    def submit(self, fn: Callable[..., UnitResult], *args: Any) -> Future:
-        return self._pool.submit(fn, *args)
-
-    def shutdown(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-
 def make_executor(kind: str, jobs: int, address: str | None = None) -> Executor:
     if kind == "local":
         return InlineExecutor() if jobs <= 1 else ProcessExecutor(jobs)
@@ -672,5 +502,5 @@ def _commit(graph: Graph, node: Node, parts: cache.KeyParts, res: UnitResult,
         current = mpath
         cache.write_json_atomic(mpath, manifest)
     except OSError as exc:
-        _discard({k: Path(v) for k, v in res.tmp.items()})
+        discard_temporaries({k: Path(v) for k, v in res.tmp.items()})
         raise os_fault(exc, exc.filename or current, needed_bytes=needed) from None

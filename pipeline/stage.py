@@ -146,6 +146,11 @@ class Stage:
         """Do the work of one unit; return a small JSON-able summary."""
         raise NotImplementedError
 
+    def viewer_env(self) -> Mapping[str, str]:
+        """Environment variables the Rerun viewer needs to show this stage's recordings
+        (e.g. where robot meshes are); cheap, no heavy imports. Default: none."""
+        return {}
+
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
         """Optional stage-specific table for ``pipeline show`` (None = generic summary only)."""
         return None

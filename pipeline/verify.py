@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import cache
-from pipeline.runner import TMP_MARK
+from pipeline.executors import TMP_MARK
 
 
 def verify(root: Path) -> tuple[list[dict[str, Any]], int]:

@@ -170,10 +170,11 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
         The exit code for the command (130 after Ctrl-C).
     """
     env = viewer_env(root) if root is not None else dict(os.environ)
-    try:
-        from stages.common.panda_assets import ros_package_path
+    try:  # what the stages' recordings need (e.g. robot meshes), from the stages themselves
+        from pipeline.registry import load_stages
 
-        env["ROS_PACKAGE_PATH"] = ros_package_path()
+        for st in load_stages():
+            env.update(st.viewer_env())
     except Exception:  # noqa: BLE001 - meshes are optional for viewing
         pass
     try:

@@ -120,11 +120,11 @@ def _poses(n: int = 20) -> np.ndarray:
 
 
 def test_mcap_pose_in_frame_written_by_foxglove_sdk(tmp_path: Path) -> None:
-    from pipeline.artifacts import McapWriter
+    from stages.common.scene import SceneWriter
 
     f = tmp_path / "p.mcap"
     T = _poses()
-    with McapWriter(f) as w:
+    with SceneWriter(f) as w:
         for k in range(len(T)):
             w.pose("/tracked/brick", 5_000_000_000 + k * 11_111_111, "world", T[k])
         w.json("/other", {"a": 1}, 0, "other")

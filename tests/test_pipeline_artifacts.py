@@ -7,14 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.artifacts import McapReader, McapWriter, dumps_canonical, open_rrd, to_jsonable
+from pipeline.artifacts import McapReader, dumps_canonical, open_rrd, to_jsonable
 from pipeline.errors import InputError
 from stages.common import se3
+from stages.common.scene import SceneWriter
 
 
 def _write(path: Path) -> None:
     T = se3.make_T(se3.exp_so3(np.array([0.1, -0.2, 0.3])), np.array([1.0, 2.0, 3.0]))
-    with McapWriter(path, meta={"stage": "t", "params": {"a": 1.5}}) as w:
+    with SceneWriter(path, meta={"stage": "t", "params": {"a": 1.5}}) as w:
         for i in range(5):
             t_ns = i * 10_000_000
             w.json("/rec", {"i": i, "arr": np.arange(3.0) * i, "h": np.inf}, t_ns, "t.Rec",

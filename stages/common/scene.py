@@ -6,7 +6,8 @@
 * :func:`ns` / :func:`ns_array`: seconds -> integer nanoseconds (MCAP log times, Foxglove
   timestamps, Rerun duration columns).
 * Foxglove message builders (:func:`pose_msg`, :func:`frame_transforms_msg`,
-  :func:`scene_update_msg`, :func:`timestamp`) that ``pipeline.artifacts.McapWriter`` logs.
+  :func:`scene_update_msg`, :func:`timestamp`) and :class:`SceneWriter`, the generic
+  ``pipeline.artifacts.McapWriter`` with pose / transform / box / joint-state channels.
 * Foxglove robot (:func:`write_robot_description`): :func:`robot_description_urdf` (the
   Panda URDF with its meshes embedded so Foxglove resolves them without a ROS workspace),
   :func:`robot_model_scene` (one mesh per link in its frame) and :func:`robot_tf_messages`
@@ -24,7 +25,7 @@ import base64
 import functools
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.artifacts import McapWriter as _McapWriter
 from stages.common import se3
 
 Array = NDArray[np.float64]
@@ -368,6 +370,40 @@ def robot_model_scene(log_time_ns: int = 0) -> Any:
             ents.append(SceneEntity(timestamp=ts, frame_id=link.get("name"),
                                     id=f"panda/{link.get('name')}", models=prims))
     return SceneUpdate(entities=ents)
+
+
+class SceneWriter(_McapWriter):
+    """``pipeline.artifacts.McapWriter`` plus the scene's Foxglove messages: poses in frames,
+    frame transforms, boxes and joint states (the generic writer knows no robotics)."""
+
+    def pose(self, topic: str, log_time_ns: int, frame_id: str, T: np.ndarray) -> None:
+        """A ``foxglove.PoseInFrame``: pose ``T`` of something in frame ``frame_id``."""
+        from foxglove.messages import PoseInFrame
+
+        msg = PoseInFrame(timestamp=timestamp(log_time_ns), frame_id=frame_id, pose=pose_msg(T))
+        self.message(topic, "PoseInFrameChannel", msg, log_time_ns)
+
+    def frame_transforms(self, topic: str, log_time_ns: int,
+                         transforms: Sequence[tuple[str, str, np.ndarray]]) -> None:
+        """A ``foxglove.FrameTransforms`` of ``(parent_frame, child_frame, T_parent_child)``."""
+        self.message(topic, "FrameTransformsChannel",
+                     frame_transforms_msg(log_time_ns, transforms), log_time_ns)
+
+    def boxes(self, topic: str, log_time_ns: int, frame_id: str,
+              boxes: Sequence[Mapping[str, Any]]) -> None:
+        """A ``foxglove.SceneUpdate`` with one entity per box (see
+        :func:`scene_update_msg`)."""
+        self.message(topic, "SceneUpdateChannel", scene_update_msg(log_time_ns, frame_id, boxes),
+                     log_time_ns)
+
+    def joint_states(self, topic: str, log_time_ns: int, names: Sequence[str],
+                     positions: Sequence[float]) -> None:
+        """A ``foxglove.JointStates`` message (positions in rad or m)."""
+        from foxglove.messages import JointState, JointStates
+
+        js = [JointState(name=n, position=float(p)) for n, p in zip(names, positions, strict=True)]
+        self.message(topic, "JointStatesChannel",
+                     JointStates(timestamp=timestamp(log_time_ns), joints=js), log_time_ns)
 
 
 #: Topics of the robot on every MCAP that shows it.

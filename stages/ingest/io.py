@@ -163,9 +163,9 @@ def write_ingest_mcap(path: str | Path, demo: Demonstration, quat_wxyz: np.ndarr
         frame_grid: the demo frame's cells (for the scene).
         pose_stride: write every n-th sample as a PoseInFrame.
     """
-    from pipeline.artifacts import McapWriter
+    from stages.common.scene import SceneWriter
 
-    with McapWriter(path, meta=meta) as w:
+    with SceneWriter(path, meta=meta) as w:
         w.json(DEMO_TOPIC, demonstration_record(demo, quat_wxyz), 0, "ingest.Demonstration",
                DEMO_SCHEMA)
         w.json(REPORT_TOPIC, {**report, **extras}, 0, "ingest.Report", REPORT_SCHEMA)

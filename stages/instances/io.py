@@ -146,11 +146,11 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         extra: JSON-able context stored in the all-in-one message (layout and base tables).
         meta: the ``pipeline`` metadata record.
     """
-    from pipeline.artifacts import McapWriter
+    from stages.common.scene import SceneWriter
 
     reasons = dict(acts.unreachable)
     verdicts = {v.index: v for v in acts.verdicts}
-    with McapWriter(path, meta=meta) as w:
+    with SceneWriter(path, meta=meta) as w:
         w.metadata("instances", {"kind": acts.kind, "layout": acts.layout,
                                  "count": str(len(acts.instances)),
                                  "unreachable": str(len(acts.unreachable)),

@@ -63,14 +63,14 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, joint_name
         joint_names: the 7 arm joint names.
         stride: write every ``stride``-th trajectory sample to the foxglove channels.
     """
-    from pipeline.artifacts import McapWriter
     from stages.common import scene
+    from stages.common.scene import SceneWriter
 
     offsets = instance_offsets_s(plan)
     # fingers: open, or closed on the object's width while a brick is held
     closed = min(0.04, max(0.0, float(plan.object_size_m[1]) / 2.0)) \
         if plan.kind == "brick" else 0.04
-    with McapWriter(path, meta=meta) as w:
+    with SceneWriter(path, meta=meta) as w:
         w.json(TOPIC_ACTIVITY, plan.header_dict(), 0, "plan.Activity")
         scene.write_robot_description(w)
         for p, t0 in zip(plan.instances, offsets, strict=True):

@@ -93,6 +93,12 @@ class PlanStage(Stage):
     params_cls = Params
     upstream = ("segment", "instances")
 
+    def viewer_env(self) -> dict[str, str]:
+        """Where Rerun's URDF loader finds the Panda meshes the plan (and simulate) views log."""
+        from stages.common.panda_assets import ros_package_path
+
+        return {"ROS_PACKAGE_PATH": ros_package_path()}
+
     def units(self, project: Project, params: Params) -> list[Unit]:
         units = []
         for act in project.activities:

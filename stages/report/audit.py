@@ -78,12 +78,12 @@ def _report_audit(root: Path, suite: str, activities: list[dict[str, Any]]
 def audit(root: Path, suite: str | None = None) -> list[dict[str, Any]]:
     """Audit rows of a suite: the report's ``audit.json`` when it is current (fast), else
     recomputed from the plan and simulate outputs."""
-    from pipeline import runner
     from pipeline.errors import PipelineError
+    from pipeline.project import load_project
     from stages.report.load import load_placements
     from stages.report.paths import unit_paths
 
-    project, _ = runner.load_project(root, suite)
+    project, _ = load_project(root, suite)
     rows = _report_audit(root, project.suite, list(project.activities))
     if rows is not None:
         return rows

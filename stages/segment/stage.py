@@ -40,11 +40,11 @@ _ROI_RGB = {"O1": (60, 180, 75), "O2": (230, 25, 75)}
 def write_segment_mcap(path: Path, seg: Any, t_s: np.ndarray, meta: Mapping[str, Any] | None
                        ) -> None:
     """Write the segment MCAP (layout in :mod:`stages.segment.io`)."""
-    from pipeline.artifacts import McapWriter
+    from stages.common.scene import SceneWriter
     from stages.segment import io as sio
 
     radius = {r.object_id: r.radius_m for r in seg.rois}
-    with McapWriter(path, meta=meta) as w:
+    with SceneWriter(path, meta=meta) as w:
         w.json(sio.TOPIC_SEGMENTATION, sio.segmentation_record(seg), 0,
                "segment.Segmentation", sio.SEGMENTATION_SCHEMA)
         w.frame_transforms("/tf", 0, [(WORLD_FRAME, j, T) for j, T in seg.T_world_objects.items()])

@@ -103,10 +103,10 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         meta: the runner's ``io.meta``.
         params: the stage parameters as a dict (metadata).
     """
-    from pipeline.artifacts import McapWriter
     from stages.common import scene
+    from stages.common.scene import SceneWriter
 
-    with McapWriter(path, meta=meta) as w:
+    with SceneWriter(path, meta=meta) as w:
         scene.write_robot_description(w)
         n_ok = sum(r.status == "success" for r in run.results)
         w.metadata("simulate", {
