@@ -277,6 +277,35 @@ def verify_cmd(obj: _Ctx, as_json: bool) -> None:
         sys.exit(1)
 
 
+@cli.command("params", short_help="Every effective stage parameter, its source, unit and doc.",
+             epilog="Examples: `pipeline params plan`; `pipeline params --changed`; "
+                    "`pipeline params simulate --json`.")
+@click.argument("stage", required=False)
+@click.option("--suite", default=None,
+              help="Suite whose activity overrides to show (default: project.default_suite).")
+@click.option("--changed", is_flag=True, help="Only values not at their default.")
+@click.option("--json", "as_json", is_flag=True, help="Every row as JSON.")
+@click.pass_obj
+def params_cmd(obj: _Ctx, stage: str | None, suite: str | None, changed: bool,
+               as_json: bool) -> None:
+    """Every effective parameter of STAGE (default: all stages): value, source (default /
+    pipeline.toml / suite), unit and documentation. The stage's Params dataclass is the one
+    source of defaults; pipeline.toml holds only what the project changes."""
+    from pipeline.project import effective_params, load_project
+
+    project, params = load_project(obj.root, suite)
+    rows = effective_params(project, params, stage)
+    if changed:
+        rows = [r for r in rows if r["source"] != "default"]
+    if as_json:
+        click.echo(json.dumps(rows, indent=1, default=str))
+        return
+    for r in rows:
+        unit = f" [{r['unit']}]" if r["unit"] else ""
+        click.echo(f"{r['stage']}.{r['key']} = {r['value']!r}{unit}  ({r['source']})\n"
+                   f"    {r['doc']}")
+
+
 @cli.command("show", short_help="A readable summary of any artifact the project writes.",
              epilog="Examples: `pipeline show outputs/simulate/<activity>/sclerp_sew.mcap`; "
                     "`pipeline show outputs/report/default/summary.csv`.")

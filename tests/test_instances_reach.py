@@ -13,11 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline import config
 from stages.common import grasp, se3
 from stages.common.robot import load_panda
 from stages.instances.base import Q_HAND_UP, panda_reach
 from stages.instances.core import build_instances
 from stages.instances.params import Params, parse_base, parse_layout
+from stages.instances.stage import joint_margin_rad
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "pipeline.toml"
@@ -48,8 +50,9 @@ def test_hand_up_seed_points_up_with_margin():
 @pytest.mark.slow
 def test_configured_layouts_are_reachable_with_margin():
     cfg = tomllib.loads(CONFIG.read_text())
-    params = Params(ik_restarts=cfg["stages"]["instances"]["ik_restarts"])
-    reach = panda_reach(load_panda(), params.joint_margin_rad, params.ik_restarts)
+    params = config.build_params(Params, cfg["stages"].get("instances"), "instances")
+    reach = panda_reach(load_panda(), joint_margin_rad(cfg["stages"].get("plan")),
+                        params.ik_restarts)
     bad = []
     for name, table in cfg["layouts"].items():
         if name.startswith("example_"):

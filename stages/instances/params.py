@@ -62,7 +62,6 @@ class Params:
         support_min_overlap_m: footprint overlap a brick needs with one below [m].
         support_tol_m: vertical tolerance of "resting on" [m].
         level_tol_rad: tilt allowed for a bottom face to count as parallel to the ground.
-        joint_margin_rad: the paper's inner joint-limit margin eps_in for reachability [rad].
         ik_restarts: random IK restarts per reachability query (after the seeded starts).
         plinth_min_height_m: course-1 bricks / piles higher than this stand on boxes [m].
         feasibility: check every instance before planning with the plan stage's own
@@ -81,7 +80,6 @@ class Params:
     support_min_overlap_m: float = 0.01
     support_tol_m: float = 1e-6
     level_tol_rad: float = 1e-9
-    joint_margin_rad: float = 0.2
     ik_restarts: int = 24
     plinth_min_height_m: float = 1e-3
     feasibility: bool = True
@@ -94,7 +92,7 @@ class Params:
             if len(v) != 3 or min(v) <= 0:
                 raise ValueError(f"{name} must be 3 positive lengths, got {v}")
         for name in ("overlap_tol_m", "support_min_overlap_m", "support_tol_m",
-                     "level_tol_rad", "joint_margin_rad", "plinth_min_height_m"):
+                     "level_tol_rad", "plinth_min_height_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative, got {getattr(self, name)}")
 

@@ -28,10 +28,21 @@ def carry_direction(segmentation: Any) -> Any:
     return (se3.inv(np.asarray(T["O1"])) @ np.asarray(T["O2"]))[:2, 3]
 
 
+def joint_margin_rad(plan_table: Mapping[str, Any] | None = None) -> float:
+    """The joint margin reachability is judged with: the planner's inner bound eps_in,
+    ``[stages.plan.rmrc] eps_in_rad`` (``plan_table``: the ``[stages.plan]`` table; None: the
+    defaults), the project's one joint-margin parameter."""
+    from pipeline.config import build_params
+    from stages.plan.params import Params as PlanParams
+
+    return float(build_params(PlanParams, plan_table, "[stages.plan]").rmrc.eps_in_rad)
+
+
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
                       base: Mapping[str, Any] | None, params: Params,
-                      carry_dir_obj: Any = None) -> Any:
-    """Parse the tables and build the activity's instances (the robot is loaded for ``auto``)."""
+                      carry_dir_obj: Any = None, margin_rad: float | None = None) -> Any:
+    """Parse the tables and build the activity's instances (the robot is loaded for ``auto``,
+    its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
 
@@ -41,7 +52,8 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
     if base_spec.policy == "auto":
         from stages.common.robot import load_panda
 
-        reach = panda_reach(load_panda(), params.joint_margin_rad, params.ik_restarts)
+        margin = joint_margin_rad() if margin_rad is None else margin_rad
+        reach = panda_reach(load_panda(), margin, params.ik_restarts)
     return build_instances(spec, base_spec, params, reach, carry_dir_obj)
 
 
@@ -81,12 +93,14 @@ class InstancesStage(Stage):
     def units(self, project: Project, params: Params) -> list[Unit]:
         layouts = project.config.get("layouts", {})
         plan_table = dict(project.config.get("stages", {}).get("plan", {}))
+        margin = joint_margin_rad(plan_table)
         units = []
         for act in project.activities:
             name = str(act["name"])
             spec: dict[str, Any] = {"activity": name, "layout_name": act["layout"],
                                     "layout": dict(layouts.get(act["layout"], {})),
-                                    "base": dict(act.get("base", {}))}
+                                    "base": dict(act.get("base", {})),
+                                    "joint_margin_rad": margin}
             deps: tuple[str, ...] = ()
             if params.feasibility:
                 deps = (f"outputs/segment/{act['recording']}.mcap",)
@@ -111,7 +125,8 @@ class InstancesStage(Stage):
             seg = read_segmentation(io.dep(unit.deps[0]))
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params,
-                                 None if seg is None else carry_direction(seg))
+                                 None if seg is None else carry_direction(seg),
+                                 spec["joint_margin_rad"])
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:

@@ -93,14 +93,15 @@ def build_scene(cfg: Mapping[str, Any], activity: str | None = None, layout: str
     """
     from pipeline.config import build_params
     from stages.instances.params import Params
-    from stages.instances.stage import build_from_tables
+    from stages.instances.stage import build_from_tables, joint_margin_rad
 
     name, layout_name, base = find_activity(cfg, activity, layout, task)
     if task is not None and cfg["layouts"][layout_name].get("kind") != task:
         raise ConfigError(f"layout {layout_name!r} is a {cfg['layouts'][layout_name].get('kind')}"
                           f" layout, not {task!r}")
     params = build_params(Params, cfg.get("stages", {}).get("instances"), "[stages.instances]")
-    acts = build_from_tables(name, layout_name, cfg["layouts"][layout_name], base, params)
+    acts = build_from_tables(name, layout_name, cfg["layouts"][layout_name], base, params,
+                             margin_rad=joint_margin_rad(cfg.get("stages", {}).get("plan")))
     first = acts.instances[0]
     size = [float(v) for v in first.object_size_m]
     boxes = [_box(b.id, b.T_world_box, b.size_m, b.role) | {"solid": b.role in SOLID_ROLES}
