@@ -270,6 +270,207 @@ class _ContactScan:
         return seen
 
 
+@dataclass(frozen=True)
+class _Schedule:
+    """The control ticks of one execution.
+
+    Attributes:
+        n_ticks: control ticks to simulate (the trajectory, then holding its last target).
+        q_tgt: (n_ticks, 7) joint position targets [rad], interpolated at the tick times.
+        qd_tgt: (n_ticks, 7) joint velocity targets [rad/s] (0 after the trajectory's end).
+        ev_tick: ``(tick, action)`` of each gripper event: the first tick whose trajectory
+            time reaches it.
+        implicit_open: the last event is the ``open`` added because the trajectory ended
+            with the gripper closed.
+    """
+
+    n_ticks: int
+    q_tgt: Array
+    qd_tgt: Array
+    ev_tick: list[tuple[int, str]]
+    implicit_open: bool
+
+
+#: Detail of the ``open`` event :func:`_schedule` adds at the end of a trajectory.
+IMPLICIT_OPEN_DETAIL = "the trajectory ended with the gripper closed: released at its end"
+
+
+def _schedule(t_s: Array, q: Array, qd: Array, gripper: Sequence[tuple[float, str]],
+              dt: float, t0_sim: float, hold_until_s: float,
+              settle_after_release_s: float) -> _Schedule:
+    """How long to simulate, the targets of every tick and the tick of every gripper event."""
+    n_traj = int(math.ceil((t_s[-1] - t_s[0]) / dt - 1e-9))
+    events = sorted(((float(te), a) for te, a in gripper), key=lambda e: e[0])
+    implicit_open = bool(events) and events[-1][1] == "close"
+    if implicit_open:  # never leave an object attached to the robot after its trajectory
+        events.append((float(t_s[-1]), "open"))
+    release_traj = [te for te, a in events if a == "open"]
+    end_sim = t0_sim + n_traj * dt
+    if release_traj:
+        end_sim = max(end_sim, t0_sim + (release_traj[-1] - t_s[0]) + settle_after_release_s)
+    if np.isfinite(hold_until_s):
+        end_sim = max(end_sim, float(hold_until_s))
+    n_ticks = max(n_traj, int(math.ceil((end_sim - t0_sim) / dt - 1e-9)))
+
+    tau = t_s[0] + dt * np.arange(1, n_ticks + 1)
+    tau_c = np.minimum(tau, t_s[-1])
+    q_tgt = np.stack([np.interp(tau_c, t_s, q[:, j]) for j in range(7)], axis=1)
+    qd_tgt = np.stack([np.interp(tau_c, t_s, qd[:, j]) for j in range(7)], axis=1)
+    qd_tgt[tau > t_s[-1]] = 0.0
+    ev_tick = [(max(0, int(math.ceil((te - t_s[0]) / dt - 1e-9)) - 1), a) for te, a in events]
+    return _Schedule(n_ticks, q_tgt, qd_tgt, ev_tick, implicit_open)
+
+
+class _Hand:
+    """The gripper through one execution: the fingers (brick) or the vacuum pad (tile), the
+    force-controlled grasp, and from when the object counts as held (its reference pose in
+    the grasp, ``grip_settle_s`` after the grasp)."""
+
+    def __init__(self, world: SimWorld, hold: str, handled: str | None, T_tcp_pad: Array,
+                 schedule: _Schedule) -> None:
+        p = world.params
+        self.world, self.p, self.pb, self.c, self.dt = world, p, world.pb, world.cid, p.dt_s
+        self.hold, self.handled = hold, handled
+        self.held_body = world.bodies[handled] if handled is not None else None
+        self.ev_tick, self.implicit_open = schedule.ev_tick, schedule.implicit_open
+        self.vacuum = (_Vacuum(world, handled, T_tcp_pad)
+                       if (hold == "vacuum" and handled) else None)
+        if self.vacuum is not None and world.pad is not None:
+            self.pb.setCollisionFilterPair(world.pad, self.held_body, -1, -1, 0,
+                                           physicsClientId=self.c)
+        self.events: list[GripEvent] = []
+        self.t_release = float("nan")
+        self.t_grip_ref = float("nan")
+        self.T_tcp_ref = np.full((4, 4), np.nan)
+        self.holding = False
+        self.grip_ref_tick = -1
+        self.ev_i = 0
+        self.force_tick = -1
+        self.gripping = False
+        self.grip_n = float(p.finger_force_n)
+        if hold == "fingers" and p.finger_grip == "force" and world.fingers_gripping:
+            self.gripping, self.force_tick = True, 0  # still gripping from an earlier trajectory
+
+    def fire(self, k: int, t_now: float) -> None:
+        """The gripper events due at tick ``k`` (sim time ``t_now`` at its end)."""
+        while self.ev_i < len(self.ev_tick) and self.ev_tick[self.ev_i][0] <= k:
+            action = self.ev_tick[self.ev_i][1]
+            self.ev_i += 1
+            detail = (IMPLICIT_OPEN_DETAIL if self.implicit_open
+                      and self.ev_i == len(self.ev_tick) else "")
+            if self.hold == "fingers":
+                self._fingers(k, t_now - self.dt, action, detail)
+            elif self.vacuum is not None:
+                self._vacuum(k, t_now - self.dt, action, detail)
+
+    def _fingers(self, k: int, t: float, action: str, detail: str) -> None:
+        p, pb = self.p, self.pb
+        target = p.finger_closed_m if action == "close" else p.finger_open_m
+        for j in self.world.finger_joints:
+            pb.setJointMotorControl2(self.world.robot, j, pb.POSITION_CONTROL,
+                                     targetPosition=float(target), force=float(p.finger_force_n),
+                                     maxVelocity=float(p.finger_speed_mps), physicsClientId=self.c)
+        # force-controlled grasp (the Franka Hand's grasp action): once the fingers have
+        # closed on the object, each presses with exactly finger_force_n
+        self.force_tick = (k + max(1, int(round(p.finger_force_after_s / self.dt)))
+                           if action == "close" and p.finger_grip == "force" else -1)
+        self.events.append(GripEvent(t, action, detail))
+        if action == "close":
+            self.grip_ref_tick = k + int(round(p.grip_settle_s / self.dt))
+        else:
+            self.holding = False
+            self.t_release = t
+
+    def _vacuum(self, k: int, t: float, action: str, detail: str) -> None:
+        assert self.vacuum is not None
+        if action == "close":
+            ev = self.vacuum.on(t)
+            if ev.action == "vacuum_on":
+                self.grip_ref_tick = k + int(round(self.p.grip_settle_s / self.dt))
+        else:
+            ev = self.vacuum.off(t, detail=detail)
+            self.holding = False
+            self.t_release = t
+        self.events.append(ev)
+
+    def drive_fingers(self, k: int) -> None:
+        """Before the step: switch the fingers to a constant closing force when due."""
+        pb, robot, c = self.pb, self.world.robot, self.c
+        if k == self.force_tick:  # the position motors off, a constant closing force on
+            for j in self.world.finger_joints:
+                pb.setJointMotorControl2(robot, j, pb.VELOCITY_CONTROL, force=0.0,
+                                         physicsClientId=c)
+            self.gripping = True
+        elif self.force_tick < 0:
+            self.gripping = False
+        if self.gripping:
+            for j in self.world.finger_joints:
+                pb.setJointMotorControl2(robot, j, pb.TORQUE_CONTROL, force=-self.grip_n,
+                                         physicsClientId=c)
+
+    def after_step(self, k: int, t_now: float) -> None:
+        """After the step: a pad over its limits breaks; the grasp's reference pose."""
+        if self.vacuum is not None:
+            ev = self.vacuum.check(t_now)
+            if ev is not None:
+                self.events.append(ev)
+                self.holding = False
+        if k == self.grip_ref_tick and self.held_body is not None:
+            w = self.world
+            self.T_tcp_ref = se3.inv(w.T_world_tcp()) @ w.T_world_obj(self.handled)
+            self.t_grip_ref = t_now
+            self.holding = True
+
+    def finish(self) -> None:
+        """After the last tick: the pad collides with the object again; the force grasp
+        carries over to the next trajectory."""
+        if self.vacuum is not None and self.world.pad is not None:
+            self.pb.setCollisionFilterPair(self.world.pad, self.held_body, -1, -1, 1,
+                                           physicsClientId=self.c)
+        self.world.fingers_gripping = bool(self.gripping)
+
+
+class _Recorder:
+    """Joint states, targets, object poses and the held object in the grasp, at the record
+    ticks (raw PyBullet rows; converted in one batch by :meth:`arrays`)."""
+
+    def __init__(self, world: SimWorld, handled: str | None) -> None:
+        self.world, self.pb, self.c = world, world.pb, world.cid
+        self.obj_ids = world.object_ids()
+        self.bodies = [world.bodies[o] for o in self.obj_ids]
+        self.held_body = world.bodies[handled] if handled is not None else None
+        self.t: list[float] = []
+        self.q: list[Array] = []
+        self.qt: list[Array] = []
+        self.T: list[list[float]] = []
+        self.held: list[list[float] | None] = []  # TCP and object position + quat_xyzw, or None
+
+    def __call__(self, t_now: float, q_target: Array, holding: bool) -> None:
+        get_base_pose, c = self.pb.getBasePositionAndOrientation, self.c
+        self.t.append(t_now)
+        self.q.append(self.world.joint_positions())
+        self.qt.append(q_target)
+        self.T.append([v for b in self.bodies for part in get_base_pose(b, physicsClientId=c)
+                       for v in part])
+        if holding and self.held_body is not None:
+            s_tcp = self.pb.getLinkState(self.world.robot, self.world.tcp_link,
+                                         computeForwardKinematics=1, physicsClientId=c)
+            self.held.append([*s_tcp[4], *s_tcp[5], *(v for part in get_base_pose(
+                self.held_body, physicsClientId=c) for v in part)])
+        else:
+            self.held.append(None)
+
+    def arrays(self) -> dict[str, object]:
+        """The recorded series as :class:`ExecutionTrace` fields."""
+        n = len(self.t)
+        return dict(
+            t_s=np.asarray(self.t), q=np.asarray(self.q), q_target=np.asarray(self.qt),
+            object_ids=tuple(self.obj_ids),
+            T_world_objs=_poses_from_pq(np.asarray(self.T, dtype=float).reshape(
+                n, len(self.obj_ids), 7)),
+            T_tcp_held=_tcp_held(self.held))
+
+
 def execute(
     world: SimWorld,
     t_s: Array,
@@ -284,6 +485,10 @@ def execute(
     T_tcp_pad: Array | None = None,
 ) -> ExecutionTrace:
     """Track one trajectory in the world, then hold its last target and settle.
+
+    The ticks are planned first (:func:`_schedule`); each tick fires the gripper events due
+    (:class:`_Hand`), commands the arm's position motors, steps, then checks the pad and
+    the grasp, scans contacts, puts resting objects to sleep and records (:class:`_Recorder`).
 
     Args:
         world: the simulated world (advanced in place; its sim time goes on).
@@ -321,135 +526,38 @@ def execute(
         jump = 0.0
 
     t0_sim = world.time_s
-    n_traj = int(math.ceil((t_s[-1] - t_s[0]) / dt - 1e-9))
-    events = sorted(((float(te), a) for te, a in gripper), key=lambda e: e[0])
-    implicit_open = bool(events) and events[-1][1] == "close"
-    if implicit_open:  # never leave an object attached to the robot after its trajectory
-        events.append((float(t_s[-1]), "open"))
-    release_traj = [te for te, a in events if a == "open"]
-    end_sim = t0_sim + n_traj * dt
-    if release_traj:
-        end_sim = max(end_sim, t0_sim + (release_traj[-1] - t_s[0]) + settle_after_release_s)
-    if np.isfinite(hold_until_s):
-        end_sim = max(end_sim, float(hold_until_s))
-    n_ticks = max(n_traj, int(math.ceil((end_sim - t0_sim) / dt - 1e-9)))
-
-    tau = t_s[0] + dt * np.arange(1, n_ticks + 1)
-    tau_c = np.minimum(tau, t_s[-1])
-    q_tgt = np.stack([np.interp(tau_c, t_s, q[:, j]) for j in range(7)], axis=1)
-    qd_tgt = np.stack([np.interp(tau_c, t_s, qd[:, j]) for j in range(7)], axis=1)
-    qd_tgt[tau > t_s[-1]] = 0.0
-    # tick at which each event fires: the first tick whose trajectory time reaches it
-    ev_tick = [(max(0, int(math.ceil((te - t_s[0]) / dt - 1e-9)) - 1), a) for te, a in events]
-    implicit_detail = "the trajectory ended with the gripper closed: released at its end"
-
+    sched = _schedule(t_s, q, qd, gripper, dt, t0_sim, hold_until_s, settle_after_release_s)
+    n_ticks, q_tgt = sched.n_ticks, sched.q_tgt
+    hand = _Hand(world, hold, handled, grasp.T_tcp_pad() if T_tcp_pad is None else T_tcp_pad,
+                 sched)
+    record = _Recorder(world, handled)
+    scan_contacts = _ContactScan(world, handled)
+    contacts = _ContactLog()
 
     forces = world.effort_limits.tolist()
     kp = [float(p.position_gain)] * 7
     kv = [float(p.velocity_gain)] * 7
     record_every = max(1, int(round(p.physics_hz / p.record_hz)))
-    obj_ids = world.object_ids()
-    bodies = [world.bodies[o] for o in obj_ids]
-    held_body = world.bodies[handled] if handled is not None else None
-    if T_tcp_pad is None:
-        T_tcp_pad = grasp.T_tcp_pad()
-    vacuum = _Vacuum(world, handled, T_tcp_pad) if (hold == "vacuum" and handled) else None
-    if vacuum is not None and world.pad is not None:
-        pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 0, physicsClientId=c)
-
-    q_list, qd_list = q_tgt.tolist(), qd_tgt.tolist()
-    scan_contacts = _ContactScan(world, handled)
+    q_list, qd_list = q_tgt.tolist(), sched.qd_tgt.tolist()
     check_every = int(p.contact_check_every)
     robot, arm_joints, position_control = world.robot, world.arm_joints, pb.POSITION_CONTROL
     set_motors, step = pb.setJointMotorControlArray, world.step
-    get_base_pose, get_link_state, tcp_link = (pb.getBasePositionAndOrientation,
-                                               pb.getLinkState, world.tcp_link)
     # resting objects are put to sleep during the motion too (not only after a placement):
     # those at rest at two consecutive checks; never the handled one (sleeping it before the
     # grasp made the grasp worse: wall yaw error +0.14 deg on average, see README)
     sleep_every = (max(1, int(round(p.sleep_check_s / dt)))
                    if p.enable_sleeping and p.sleep_check_s > 0.0 else 0)
     resting_before: set[str] = set()
-    grip_events: list[GripEvent] = []
-    contacts = _ContactLog()
-    rec_t: list[float] = []
-    rec_q: list[Array] = []
-    rec_qt: list[Array] = []
-    rec_T: list[Array] = []
-    rec_held: list[list[float] | None] = []  # TCP and object position + quat_xyzw, or None
-    t_release = float("nan")
-    t_grip_ref = float("nan")
-    grip_ref_tick = -1
-    holding = False
-    nan44 = np.full((4, 4), np.nan)
-    T_tcp_ref = nan44
-    ev_i = 0
-    force_tick = -1
-    gripping = False
-    grip_n = float(p.finger_force_n)
-    if hold == "fingers" and p.finger_grip == "force" and world.fingers_gripping:
-        gripping, force_tick = True, 0  # still gripping from an earlier trajectory
 
     for k in range(n_ticks):
         t_now = t0_sim + (k + 1) * dt
-        while ev_i < len(ev_tick) and ev_tick[ev_i][0] <= k:
-            action = ev_tick[ev_i][1]
-            ev_i += 1
-            if hold == "fingers":
-                target = p.finger_closed_m if action == "close" else p.finger_open_m
-                for j in world.finger_joints:
-                    pb.setJointMotorControl2(world.robot, j, pb.POSITION_CONTROL,
-                                             targetPosition=float(target),
-                                             force=float(p.finger_force_n),
-                                             maxVelocity=float(p.finger_speed_mps),
-                                             physicsClientId=c)
-                # force-controlled grasp (the Franka Hand's grasp action): once the fingers
-                # have closed on the object, each presses with exactly finger_force_n
-                force_tick = (k + max(1, int(round(p.finger_force_after_s / dt)))
-                              if action == "close" and p.finger_grip == "force" else -1)
-                grip_events.append(GripEvent(
-                    t_now - dt, action,
-                    implicit_detail if implicit_open and ev_i == len(ev_tick) else ""))
-                if action == "close":
-                    grip_ref_tick = k + int(round(p.grip_settle_s / dt))
-                else:
-                    holding = False
-                    t_release = t_now - dt
-            elif vacuum is not None:
-                if action == "close":
-                    ev = vacuum.on(t_now - dt)
-                    if ev.action == "vacuum_on":
-                        grip_ref_tick = k + int(round(p.grip_settle_s / dt))
-                else:
-                    ev = vacuum.off(t_now - dt, detail=implicit_detail
-                                    if implicit_open and ev_i == len(ev_tick) else "")
-                    holding = False
-                    t_release = t_now - dt
-                grip_events.append(ev)
-        if k == force_tick:  # the position motors off, a constant closing force on
-            for j in world.finger_joints:
-                pb.setJointMotorControl2(robot, j, pb.VELOCITY_CONTROL, force=0.0,
-                                         physicsClientId=c)
-            gripping = True
-        elif force_tick < 0:
-            gripping = False
-        if gripping:
-            for j in world.finger_joints:
-                pb.setJointMotorControl2(robot, j, pb.TORQUE_CONTROL, force=-grip_n,
-                                         physicsClientId=c)
+        hand.fire(k, t_now)
+        hand.drive_fingers(k)
         set_motors(robot, arm_joints, position_control, targetPositions=q_list[k],
                    targetVelocities=qd_list[k], forces=forces, positionGains=kp,
                    velocityGains=kv, physicsClientId=c)
         step()
-        if vacuum is not None:
-            ev = vacuum.check(t_now)
-            if ev is not None:
-                grip_events.append(ev)
-                holding = False
-        if k == grip_ref_tick and held_body is not None:
-            T_tcp_ref = se3.inv(world.T_world_tcp()) @ world.T_world_obj(handled)
-            t_grip_ref = t_now
-            holding = True
+        hand.after_step(k, t_now)
         if (k + 1) % check_every == 0 or k == n_ticks - 1:
             contacts.update(t_now, scan_contacts())
         if sleep_every and (k + 1) % sleep_every == 0:
@@ -457,30 +565,13 @@ def execute(
             world.sleep_objects(o for o in resting if o in resting_before)
             resting_before = set(resting)
         if (k + 1) % record_every == 0 or k == n_ticks - 1:
-            rec_t.append(t_now)
-            rec_q.append(world.joint_positions())
-            rec_qt.append(q_tgt[k])
-            rec_T.append([v for b in bodies for part in get_base_pose(b, physicsClientId=c)
-                          for v in part])
-            if holding and held_body is not None:  # raw; converted in one batch below
-                s_tcp = get_link_state(robot, tcp_link, computeForwardKinematics=1,
-                                       physicsClientId=c)
-                rec_held.append([*s_tcp[4], *s_tcp[5], *(v for part in get_base_pose(
-                    held_body, physicsClientId=c) for v in part)])
-            else:
-                rec_held.append(None)
+            record(t_now, q_tgt[k], hand.holding)
 
-    if vacuum is not None and world.pad is not None:
-        pb.setCollisionFilterPair(world.pad, held_body, -1, -1, 1, physicsClientId=c)
-    world.fingers_gripping = bool(gripping)
+    hand.finish()
     return ExecutionTrace(
-        t_s=np.asarray(rec_t), q=np.asarray(rec_q), q_target=np.asarray(rec_qt),
-        object_ids=tuple(obj_ids),
-        T_world_objs=_poses_from_pq(np.asarray(rec_T, dtype=float).reshape(
-            len(rec_t), len(obj_ids), 7)),
-        T_tcp_held=_tcp_held(rec_held), T_tcp_ref=T_tcp_ref,
-        contacts=contacts.finish(), grip_events=tuple(grip_events),
-        t_release_s=t_release, t_grip_ref_s=t_grip_ref, t_end_s=world.time_s,
+        **record.arrays(), T_tcp_ref=hand.T_tcp_ref,
+        contacts=contacts.finish(), grip_events=tuple(hand.events),
+        t_release_s=hand.t_release, t_grip_ref_s=hand.t_grip_ref, t_end_s=world.time_s,
         reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0,
         cpu_time_s=time.process_time() - cpu0, n_steps=n_ticks,
     )
