@@ -227,12 +227,22 @@ def test_ceiling_1x2_and_2x2_hand_values(cfg):
                                                         [0.40 - c, c, 0.86]], atol=1e-12)
 
 
-def test_all_configured_layouts_pass_the_checks(cfg):
+def test_all_configured_layouts_pass_the_checks():
+    """Every layout of the project's pipeline.toml (not the reference copy the other tests
+    read) has goals that pass the level / overlap / support checks (InputError otherwise)."""
+    from pipeline.config import build_params
     from stages.instances.core import check_goals
 
-    for name, table in cfg["layouts"].items():
-        spec = parse_layout(name, table, Params())
-        check_goals(spec, goals_of(spec), Params())
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pipeline.toml").read_text())
+    params = build_params(Params, project["stages"].get("instances"), "[stages.instances]")
+    checked = {}
+    for name, table in project["layouts"].items():
+        spec = parse_layout(name, table, params)
+        goals = goals_of(spec)
+        check_goals(spec, goals, params)
+        checked[name] = len(goals.T_world_obj)
+    assert len(checked) >= 10 and min(checked.values()) >= 1, checked
+    assert {"wall_l1_straight_x", "wall_long_36", "ceiling_2x2"} <= set(checked)
 
 
 def test_rack_back_ends_leaves_no_overhanging_end_brick():

@@ -69,6 +69,9 @@ def test_self_motion_keeps_the_tool_and_changes_only_psi(panda):
     dq = np.linalg.solve(Ja, np.r_[np.zeros(6), step])
     q1 = q + dq
     assert se3.position_distance(panda.fk(q1), T0) < 1e-7
+    assert se3.angle_distance(panda.fk(q1), T0) < 1e-7
+    # and the step is a real motion of the joints (not a vanishing one)
+    assert np.linalg.norm(dq) > step
     assert sew.sew_angle(panda, q1)[0] - psi0 == pytest.approx(step, rel=1e-3)
     # the wrist point W (joint-7 origin) is fixed by the tool pose, so it does not move
     W0 = panda.joint_poses(q)[6, :3, 3]

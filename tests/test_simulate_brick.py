@@ -127,11 +127,16 @@ def test_knocking_a_placed_brick_is_a_failure_at_the_first_contact():
     assert r1.metrics["disturbed_ids"] == ["brick_000"]
     assert r1.metrics["max_prev_disp_m"] > 0.0075
     # the moment it went wrong is the first touch of brick 0, before the release
-    hits = [c["t_start_s"] for c in r1.metrics["arm_contacts"] if c["body_b"] == "brick_000"]
-    contacts = [c.t_start_s for c in run.traces[1][0].contacts if c.body_b == "brick_000"]
-    assert r1.t_event_s == pytest.approx(min(contacts))
+    touches = sorted((c for c in run.traces[1][0].contacts if c.body_b == "brick_000"),
+                     key=lambda c: c.t_start_s)
+    assert touches, "the carried brick never touched brick 0"
+    assert r1.t_event_s == pytest.approx(touches[0].t_start_s)
     assert r1.t_event_s < r1.metrics["t_release_s"]
-    assert hits == [] or min(hits) >= r1.t_event_s
+    # what touched it first is the carrying hand or the carried brick (the path runs through
+    # brick 0's place): the failure is the carry's, not a later event's
+    assert touches[0].body_a in ("robot", "brick_001"), touches[0]
+    hits = [c["t_start_s"] for c in r1.metrics["arm_contacts"] if c["body_b"] == "brick_000"]
+    assert all(t >= r1.t_event_s for t in hits)
 
 
 @pytest.mark.parametrize("grip", ["force", "position"])
