@@ -237,9 +237,8 @@ def import_closure(roots: Iterable[str], packages: Iterable[str] = PROJECT_PACKA
     return dict(sorted(files.items()))
 
 
-def code_hashes(modules: Iterable[str], root: Path | None = None) -> dict[str, str]:
+def code_hashes(modules: Iterable[str]) -> dict[str, str]:
     """sha256 of each project source file ``modules`` run (:func:`import_closure`)."""
-    del root
     return {k: sha256_file(f) for k, f in import_closure(modules).items()}
 
 

@@ -42,10 +42,6 @@ class ProjectBusyError(PipelineError):
     """Another ``pipeline run`` holds the project lock."""
 
 
-class UnitFailedError(PipelineError):
-    """One or more units failed; their errors were reported individually."""
-
-
 #: Exit code for environment faults (read-only or full disk, permission denied).
 EXIT_ENVIRONMENT = 1
 

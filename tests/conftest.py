@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_REAL = ROOT.parent / "shared" / "data" / "real"
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -58,14 +57,6 @@ def smoke_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     proj = copy_project(tmp_path_factory.mktemp("smoke_ref") / "project")
     run_suite_subprocess(proj, "smoke")
     return proj
-
-
-@pytest.fixture
-def real_data() -> Path:
-    """``../shared/data/real`` (tests using it skip when it is absent)."""
-    if not SHARED_REAL.is_dir():
-        pytest.skip("../shared/data/real is not present")
-    return SHARED_REAL
 
 
 # Property tests: in CI, a fixed seed and no example database, so every run draws the same

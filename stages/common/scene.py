@@ -58,6 +58,10 @@ class Box:
     size_m: tuple[float, float, float]
     role: str
 
+    def __post_init__(self) -> None:
+        if self.role not in BOX_ROLES:
+            raise ValueError(f"box {self.id!r}: role {self.role!r} is not one of {BOX_ROLES}")
+
 
 # ------------------------------------------------------------------------------ time
 NS_PER_S = 1_000_000_000

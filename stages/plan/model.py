@@ -62,6 +62,10 @@ class Failure:
     T_base_tcp: Array
     message: str
 
+    def __post_init__(self) -> None:
+        if self.kind not in FAILURE_KINDS:
+            raise ValueError(f"failure kind {self.kind!r} is not one of {FAILURE_KINDS}")
+
     def to_dict(self) -> dict[str, Any]:
         return dict(instance=self.instance, leg=self.leg, kind=self.kind,
                     joints=list(self.joints), q=_list(self.q), T_base_tcp=_list(self.T_base_tcp),
@@ -214,6 +218,11 @@ class InstancePlan:
     failure: Failure | None = None
     T_world_base: Array = field(default_factory=lambda: np.eye(4))
     q_start: Array = field(default_factory=lambda: np.full(7, np.nan))
+
+    def __post_init__(self) -> None:
+        if self.status not in INSTANCE_STATUSES:
+            raise ValueError(f"instance {self.index}: status {self.status!r} is not one of "
+                             f"{INSTANCE_STATUSES}")
 
     @property
     def q_end(self) -> Array:
