@@ -14,11 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
+from stages.common.task import TASK_KINDS  # the kinds a recording can demonstrate
 
 Array = NDArray[np.float64]
-
-#: Task kinds a recording can demonstrate.
-TASK_KINDS = ("brick", "tile")
 
 
 @dataclass(frozen=True, eq=False)

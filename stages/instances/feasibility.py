@@ -136,12 +136,9 @@ def symmetry_turns(kind: str, object_size_m: Sequence[float]) -> tuple[tuple[flo
         >>> [len(t) for t in symmetry_turns("tile", (0.302, 0.302, 0.014))]
         [1, 4]
     """
-    if kind == "tile":
-        l, b = float(object_size_m[0]), float(object_size_m[1])
-        square = abs(l - b) <= 1e-6 * max(l, b)
-        place = (0.0, np.pi / 2, np.pi, 3 * np.pi / 2) if square else (0.0, np.pi)
-        return (0.0,), place
-    return (0.0,), (0.0, np.pi)
+    from stages.common.task import task_kind
+
+    return (0.0,), task_kind(kind).place_turns(object_size_m)
 
 
 def candidates(kind: str, object_size_m: Sequence[float], T_O1: Array, T_O2: Array,

@@ -11,6 +11,7 @@ from typing import Any
 
 import pandas as pd
 
+from stages.common.task import task_kind
 from stages.report import paper
 
 #: Columns of the per-placement table (CSV / Parquet), in order.
@@ -61,14 +62,14 @@ def activity_summary(placements: pd.DataFrame) -> pd.DataFrame:
 
 
 def _cell_value(s: pd.Series, kind: str) -> int | bool:
-    return int(s["placed_before_first_failure"]) if kind == "brick" else bool(s["all_succeeded"])
+    return task_kind(kind).cell_value(s["placed_before_first_failure"], s["all_succeeded"])
 
 
 def _cell_value_planner(s: pd.Series, kind: str) -> int | bool:
     """The paper's count: until the planner first fails (walls); every tile planned
     (ceilings)."""
     n = int(s.get("planned_before_first_plan_failure", s["placed_before_first_failure"]))
-    return n if kind == "brick" else bool(n == int(s["instances"]))
+    return task_kind(kind).cell_value(n, n == int(s["instances"]))
 
 
 def table1(summary: pd.DataFrame, planners: Sequence[str] = (paper.OURS, paper.BASELINE)

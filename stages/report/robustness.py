@@ -25,6 +25,7 @@ from typing import Any
 
 import pandas as pd
 
+from stages.common.task import task_kind
 from stages.report import paper
 
 #: z of the two-sided 95 % interval.
@@ -52,8 +53,8 @@ def wilson(successes: float, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def _value(s: pd.Series) -> float:
-    return float(s["placed_before_first_failure"]) if s["kind"] == "brick" else \
-        float(bool(s["all_succeeded"]))
+    return float(task_kind(str(s["kind"])).cell_value(s["placed_before_first_failure"],
+                                                      s["all_succeeded"]))
 
 
 def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, Any]]
@@ -82,7 +83,7 @@ def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, An
             det = by[(base, pl)]
             runs = [by[(n, pl)] for n in names if (n, pl) in by]
             kind = str(det["kind"])
-            n_inst = int(det["instances"]) if kind == "brick" else 1
+            n_inst = int(det["instances"]) if task_kind(kind).counts_objects else 1
             vals = [_value(r) for r in runs]
             n = len(vals) * n_inst
             lo, hi = wilson(sum(vals), n)
@@ -152,7 +153,8 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
     lines += ["", "| total | planner | deterministic | mean over runs | 95 % interval | inside |",
               "|---|---|---|---|---|---|"]
     for _, t in tot.iterrows():
-        unit = "bricks" if t["kind"] == "brick" else "tile activities"
+        tk = task_kind(str(t["kind"]))
+        unit = tk.plural if tk.counts_objects else f"{tk.name} activities"
         lines.append(f"| {unit} ({t['cells']} cells, of {t['out_of']}) | {t['planner']} | "
                      f"{t['deterministic']:g} | {t['mean']:.1f} | {t['lo']:.1f} - {t['hi']:.1f}"
                      f" | {'yes' if t['det_inside'] else '**no**'} |")

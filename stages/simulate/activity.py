@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from stages.common import grasp
 from stages.common.robot import Q_NEUTRAL
+from stages.common.task import task_kind
 from stages.simulate import metrics
 from stages.simulate.execute import execute
 from stages.simulate.model import ExecutionTrace, ObjectSpec, PlacementResult, StaticBox, WorldSpec
@@ -123,8 +124,7 @@ def simulate_activity(
     Raises:
         ValueError: unknown kind, duplicate indices, or a malformed trajectory.
     """
-    if kind not in ("brick", "tile"):
-        raise ValueError(f"kind must be 'brick' or 'tile', got {kind!r}")
+    tk = task_kind(kind)
     idx = [int(i.index) for i in instances]
     if len(set(idx)) != len(idx):
         raise ValueError(f"duplicate task instance indices in {idx}")
@@ -152,7 +152,7 @@ def simulate_activity(
         T_tcp_pad = grasp.T_tcp_pad()
     T_tcp_pad = np.asarray(T_tcp_pad, dtype=float)
     rod_m = float(T_tcp_pad[2, 3]) - PAD_CUP_M
-    with SimWorld(spec, params, with_pad_extension=(kind == "tile"),
+    with SimWorld(spec, params, with_pad_extension=(tk.hold == "vacuum"),
                   pad_extension_m=rod_m) as world:
         for inst in instances:
             i = int(inst.index)
@@ -175,7 +175,7 @@ def simulate_activity(
                 np.zeros((0, 4, 4))
             w0 = time.perf_counter()
             trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid,
-                            hold="fingers" if kind == "brick" else "vacuum",
+                            hold=tk.hold,
                             settle_after_release_s=params.settle_s,
                             T_tcp_pad=T_tcp_pad)
             T_final = world.T_world_obj(oid)

@@ -1,0 +1,76 @@
+"""Task kinds: what differs between a brick on a wall and a tile in a ceiling frame, in one
+place instead of ``kind == "brick"`` tests spread over the stages.
+
+A :class:`TaskKind` says how the object is held, how it is symmetric, where it waits, how a
+Table I cell counts it, and the words for it. :func:`task_kind` looks one up by the name the
+recordings, layouts and records carry (``"brick"``, ``"tile"``).
+
+Example:
+    >>> task_kind("brick").hold, task_kind("tile").hold
+    ('fingers', 'vacuum')
+    >>> task_kind("tile").place_turns((0.302, 0.302, 0.014))
+    (0.0, 1.5707963267948966, 3.141592653589793, 4.71238898038469)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TaskKind:
+    """One kind of construction task.
+
+    Attributes:
+        name: ``"brick"`` or ``"tile"`` (the name in recordings, layouts and records).
+        hold: ``"fingers"`` (the Franka Hand closes on the object) or ``"vacuum"`` (a pad on
+            a rod holds it from below).
+        square_symmetric: a square object is unchanged by quarter turns about its z (a tile);
+            otherwise only by a half turn (a brick).
+        source: where the objects wait: ``"pile"`` (bricks) or ``"stack"`` (tiles).
+        counts_objects: a Table I cell counts the objects placed before the first failure
+            (walls); False: the cell is whether every object was installed (ceilings).
+        plural: the word for several objects (``"bricks"``).
+    """
+
+    name: str
+    hold: str
+    square_symmetric: bool
+    source: str
+    counts_objects: bool
+    plural: str
+
+    def place_turns(self, object_size_m: Sequence[float]) -> tuple[float, ...]:
+        """Turns about the object's own z that leave its goal unchanged [rad]."""
+        l, b = float(object_size_m[0]), float(object_size_m[1])
+        if self.square_symmetric and abs(l - b) <= 1e-6 * max(l, b):
+            return (0.0, math.pi / 2, math.pi, 3 * math.pi / 2)
+        return (0.0, math.pi)
+
+    def cell_value(self, placed_before_first_failure: int, all_succeeded: bool) -> int | bool:
+        """Table I's value of one cell: a count (walls) or all-or-nothing (ceilings)."""
+        return int(placed_before_first_failure) if self.counts_objects else bool(all_succeeded)
+
+
+BRICK = TaskKind("brick", hold="fingers", square_symmetric=False, source="pile",
+                 counts_objects=True, plural="bricks")
+TILE = TaskKind("tile", hold="vacuum", square_symmetric=True, source="stack",
+                counts_objects=False, plural="tiles")
+#: Every task kind by name.
+KINDS: dict[str, TaskKind] = {k.name: k for k in (BRICK, TILE)}
+#: Their names, in order.
+TASK_KINDS: tuple[str, ...] = tuple(KINDS)
+
+
+def task_kind(name: str) -> TaskKind:
+    """The task kind called ``name``.
+
+    Raises:
+        ValueError: not a known kind.
+    """
+    try:
+        return KINDS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"task kind must be one of {list(TASK_KINDS)}, got {name!r}") from None
