@@ -95,10 +95,13 @@ def test_smoke_suite_end_to_end(project: Path) -> None:
     assert again["ran"] == [] and len(again["up_to_date"]) == len(out["ran"])
 
     # one simulate parameter: only simulate and report rerun
+    from stages.simulate.params import Params as SimParams
+
     cfg = project / "pipeline.toml"
     text = cfg.read_text()
-    assert "\nsettle_s = 1.0\n" in text
-    cfg.write_text(text.replace("\nsettle_s = 1.0\n", "\nsettle_s = 1.2\n"))
+    assert "\n[stages.simulate]\n" in text and "\nsettle_s =" not in text  # at its default
+    cfg.write_text(text.replace("\n[stages.simulate]\n", "\n[stages.simulate]\nsettle_s = "
+                                f"{SimParams().settle_s + 0.2}\n"))
     third = run(project, "all")
     assert {r["unit"].split("/")[0] for r in third["ran"]} <= {"simulate", "report"}
     assert {r["unit"].split("/")[0] for r in third["ran"]} >= {"simulate"}
