@@ -153,6 +153,18 @@ class Stage:
         """Do the work of one unit; return a small JSON-able summary."""
         raise NotImplementedError
 
+    def viewer_env(self) -> Mapping[str, str]:
+        """Environment variables the Rerun viewer needs to show this stage's recordings
+        (e.g. where robot meshes are); cheap, no heavy imports. Default: none."""
+        return {}
+
+    def focus_layout(self, root: Path, activity: str, planner: str
+                     ) -> tuple[object | None, float | None]:
+        """For ``pipeline view --at``: this stage's own Rerun blueprint of ``activity/planner``
+        and the last time on its timeline (a plan stopped by its failure ends there), each
+        None when unknown. Default: (None, None)."""
+        return None, None
+
     def summarize(self, path: Path) -> Mapping[str, Any] | None:
         """Optional stage-specific table for ``pipeline show`` (None = generic summary only)."""
         return None

@@ -114,51 +114,23 @@ def focus_time_panel(timeline: str, at_s: float, window_s: float = 2.0,
                          loop_mode="selection", play_state="playing")
 
 
-def _scene_points(root: Path, activity: str) -> list[object] | None:
-    """What the stage views frame: every instance's source, goal and base, and the arm's
-    reach above each base (from the instances output; None when it cannot be read)."""
-    import numpy as np
+def stage_focus(root: Path, stage: str, activity: str, planner: str
+                ) -> tuple[object | None, float | None]:
+    """The ``stage``'s own layout of ``activity/planner`` and the last time on its timeline
+    (:meth:`pipeline.stage.Stage.focus_layout`); (None, None) for an unknown stage."""
+    from pipeline.registry import load_stages
 
-    from stages.instances.io import read_instances
-
-    try:
-        acts = read_instances(root / "outputs" / "instances" / f"{activity}.mcap")
-    except Exception:  # noqa: BLE001 - the camera then falls back to Rerun's own
-        return None
-    up = np.array([0.0, 0.0, 0.9])
-    pts = [np.asarray(T)[:3, 3] + dz for i in acts.instances
-           for T, dz in ((i.T_world_O1, 0.0), (i.T_world_O2, 0.0), (i.T_world_base, 0.0),
-                         (i.T_world_base, up))]
-    return pts or None
-
-
-def stage_blueprint(root: Path, stage: str, activity: str, planner: str) -> object:
-    """The default layout of the ``stage`` (plan / simulate) recording of activity/planner."""
-    pts = _scene_points(root, activity)
-    if stage == "plan":
-        from stages.plan.stage import blueprint
-    else:
-        from stages.simulate.io import blueprint
-    return blueprint(planner, pts)
-
-
-def plan_last_step(root: Path, activity: str, planner: str) -> int | None:
-    """The last ``plan_step`` of the plan recording (every planned row of every leg on one
-    counter, as the plan stage logs it), or None when the plan cannot be read."""
-    from stages.plan.io import read_plan
-
-    try:
-        plan = read_plan(root / "outputs" / "plan" / activity / f"{planner}.mcap")
-    except Exception:  # noqa: BLE001 - then the focus loops instead of following
-        return None
-    return sum(len(leg.q) for ip in plan.instances for leg in ip.legs) - 1
+    for st in load_stages():
+        if st.name == stage:
+            return st.focus_layout(root, activity, planner)
+    return None, None
 
 
 def focus_blueprint(root: Path, timeline: str, at_s: float, window_s: float = 2.0,
                     layout: object = None, at_end: bool = False) -> Path:
     """A blueprint file that opens at ``at_s`` on ``timeline`` (:func:`focus_time_panel`).
 
-    ``layout`` is the recording's own blueprint (:func:`stage_blueprint`), kept whole with
+    ``layout`` is the recording's own blueprint (:func:`stage_focus`), kept whole with
     only its time panel replaced: a blueprint file loaded with the recordings becomes the
     viewer's active blueprint, and one holding only a time panel would hand the layout to
     Rerun's automatic one. None: only the time panel (recordings without a known layout).
@@ -195,9 +167,8 @@ def focus_files(root: Path, unit: str | None, timeline: str, at_s: float,
         activity, planner = unit.split("/")
         own = root / "outputs" / stage / activity / f"{planner}.rrd"
         if own in files:
-            layout = stage_blueprint(root, stage, activity, planner)
+            layout, last = stage_focus(root, stage, activity, planner)
             # a plan stopped by its failure ends there (failure_policy "stop")
-            last = plan_last_step(root, activity, planner) if stage == "plan" else None
             at_end = last is not None and round(at_s) >= last
             return [own, focus_blueprint(root, timeline, at_s, layout=layout, at_end=at_end)]
     return [*files, focus_blueprint(root, timeline, at_s)]
@@ -268,10 +239,11 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
         The exit code for the command (130 after Ctrl-C).
     """
     env = viewer_env(root) if root is not None else dict(os.environ)
-    try:
-        from stages.common.panda_assets import ros_package_path
+    try:  # what the stages' recordings need (e.g. robot meshes), from the stages themselves
+        from pipeline.registry import load_stages
 
-        env["ROS_PACKAGE_PATH"] = ros_package_path()
+        for st in load_stages():
+            env.update(st.viewer_env())
     except Exception:  # noqa: BLE001 - meshes are optional for viewing
         pass
     try:

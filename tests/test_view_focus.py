@@ -87,8 +87,8 @@ def test_audit_view_commands_open_the_failure_on_its_timeline(smoke_reference: P
         assert _as_int(sel["min"]) <= t_at <= _as_int(sel["max"])
         # a plan stopped by its failure ends there: the view follows to the end (the cursor
         # at the failure); otherwise the selection loops while playing
-        stopped = timeline == "plan_step" and t_at >= view.plan_last_step(
-            root, r["activity"], r["planner"])
+        stopped = timeline == "plan_step" and t_at >= view.stage_focus(
+            root, "plan", r["activity"], r["planner"])[1]
         assert panel["TimePanelBlueprint:play_state"] == [3 if stopped else 2], panel
         classes = {row.get("ViewBlueprint:class_identifier", [None])[0]
                    for path, rs in bp.items() if path.startswith("/view/") for row in rs

@@ -146,11 +146,11 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         extra: JSON-able context stored in the all-in-one message (layout and base tables).
         meta: the ``pipeline`` metadata record.
     """
-    from pipeline.artifacts import McapWriter
+    from stages.common.scene import SceneWriter
 
     reasons = dict(acts.unreachable)
     verdicts = {v.index: v for v in acts.verdicts}
-    with McapWriter(path, meta=meta) as w:
+    with SceneWriter(path, meta=meta) as w:
         w.metadata("instances", {"kind": acts.kind, "layout": acts.layout,
                                  "count": str(len(acts.instances)),
                                  "unreachable": str(len(acts.unreachable)),
@@ -270,3 +270,18 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
                 f"{inst.source}" + (f": INFEASIBLE {reasons[inst.index]}"
                                     if inst.index in reasons else ""),
                 level=rr.TextLogLevel.ERROR if inst.index in reasons else rr.TextLogLevel.INFO))
+
+
+def scene_points(root: Path, activity: str) -> list[Any] | None:
+    """What the plan / simulate views frame: every instance's source, goal and base, and the
+    arm's reach above each base (world frame, m), from the instances output of ``activity``
+    under ``root``; None when it cannot be read (the camera then falls back to Rerun's own)."""
+    try:
+        acts = read_instances(Path(root) / "outputs" / "instances" / f"{activity}.mcap")
+    except Exception:  # noqa: BLE001 - a missing / damaged output: no framing
+        return None
+    up = np.array([0.0, 0.0, 0.9])
+    pts = [np.asarray(T)[:3, 3] + dz for i in acts.instances
+           for T, dz in ((i.T_world_O1, 0.0), (i.T_world_O2, 0.0), (i.T_world_base, 0.0),
+                         (i.T_world_base, up))]
+    return pts or None

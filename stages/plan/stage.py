@@ -93,6 +93,26 @@ class PlanStage(Stage):
     params_cls = Params
     upstream = ("segment", "instances")
 
+    def viewer_env(self) -> dict[str, str]:
+        """Where Rerun's URDF loader finds the Panda meshes the plan (and simulate) views log."""
+        from stages.common.panda_assets import ros_package_path
+
+        return {"ROS_PACKAGE_PATH": ros_package_path()}
+
+    def focus_layout(self, root: Path, activity: str, planner: str
+                     ) -> tuple[object | None, float | None]:
+        """The plan view of ``activity/planner`` and its last ``plan_step`` (every planned row
+        of every leg on one counter, as :func:`write_rerun` logs it; None when unreadable)."""
+        from stages.instances.io import scene_points
+        from stages.plan.io import read_plan
+
+        layout = blueprint(planner, scene_points(root, activity))
+        try:
+            plan = read_plan(Path(root) / "outputs" / "plan" / activity / f"{planner}.mcap")
+        except Exception:  # noqa: BLE001 - then the focus loops instead of following
+            return layout, None
+        return layout, float(sum(len(leg.q) for ip in plan.instances for leg in ip.legs) - 1)
+
     def units(self, project: Project, params: Params) -> list[Unit]:
         units = []
         for act in project.activities:

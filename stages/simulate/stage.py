@@ -65,6 +65,15 @@ class SimulateStage(Stage):
     params_cls = Params
     upstream = ("instances", "plan")
 
+    def focus_layout(self, root: Path, activity: str, planner: str
+                     ) -> tuple[object | None, float | None]:
+        """The simulate view of ``activity/planner`` (its last time is not needed: a
+        simulation goes on after a failed placement)."""
+        from stages.instances.io import scene_points
+        from stages.simulate.io import blueprint
+
+        return blueprint(planner, scene_points(root, activity)), None
+
     def units(self, project: Project, params: Params) -> list[Unit]:
         units = []
         for act in project.activities:
