@@ -26,6 +26,17 @@ drawn is kept unless another gains more than ``prefer_margin_gain_rad`` (so layo
 poses were chosen by hand keep them). The choice is recorded per instance.
 
 A brick that rests on an infeasible brick is infeasible too (its support would be missing).
+
+Collisions: with the plan stage's ``collision = true`` (and a ``scene``), every candidate is
+planned with the planner's own :class:`stages.plan.planner.LegChecks` on the scene the plan
+stage will see at that instance (:func:`stages.plan.planner.scene_objects`: the static boxes
+of the activity, the objects of the earlier instances declared feasible at their goals,
+assuming they succeed, the others at their sources), the transit around it (RRT-Connect with
+the planner's seed), and for bricks the planner's build-order repair and set-down repair. A
+contact makes the candidate infeasible with the leg and both bodies named ("tile 1:
+transferred guiding pose 6 (carry): collision: panda_link6 hits tile_stack
+stack0_station0_rail_a (guide_6 at 16% of its path)"; the contact's time is left out,
+it would cost a time scaling per candidate).
 """
 
 from __future__ import annotations
@@ -184,6 +195,9 @@ def _reason(kind: str, index: int, plan: Any, margin_rad: float, eps_in: float
     T = np.asarray(f.T_base_tcp, dtype=float)
     axis = float(np.hypot(T[0, 3], T[1, 3])) if np.all(np.isfinite(T)) else float("nan")
     where = f"; tool {axis:.2f} m from the base axis" if np.isfinite(axis) else ""
+    if f.kind == "collision":
+        return (f"{kind} {index}: {pose}: collision in leg {f.leg}: {f.message}", f.leg, pose,
+                margin_rad, axis)
     joints = f" (joint(s) {list(f.joints)})" if f.joints else ""
     text = (f"{kind} {index}: {pose} not reachable with {eps_in:g} rad joint margin: "
             f"{f.kind}{joints}: {f.message}{where}")
@@ -203,6 +217,7 @@ def check_activity(
     supports: Mapping[int, Sequence[int]] | None = None,
     options: FeasibilityOptions = FeasibilityOptions(),
     progress: Any = None,
+    scene: Any = None,
 ) -> list[Checked]:
     """Verdict and symmetric choice for every instance, in build order.
 
@@ -218,20 +233,57 @@ def check_activity(
         supports: instance -> instances it rests on (infeasible support: infeasible).
         options: see :class:`FeasibilityOptions`.
         progress: optional object with ``advance()``.
+        scene: :class:`stages.plan.planner.Scene` of the activity; with
+            ``plan_params.collision`` every candidate is checked against it as the planner
+            checks it (see the module docstring). None: kinematics only.
 
     Returns:
-        One :class:`Checked` per instance.
+        One :class:`Checked` per instance (in index order).
     """
-    from stages.plan.planner import PlanTask, make_leg_planner, plan_instance, ready_pose
+    from stages.plan.planner import (
+        LegChecks,
+        PlanTask,
+        make_leg_planner,
+        plan_instance,
+        ready_pose,
+        scene_objects,
+    )
 
     leg_planner = make_leg_planner(panda, ORACLE_PLANNER, plan_params)
     lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
     eps_in = float(plan_params.rmrc.eps_in_rad)
     q = np.asarray(plan_params.q_start if plan_params.q_start is not None
                    else ready_pose(kind), dtype=float)
-    out: list[Checked] = []
+    n = len(T_world_O2)
+    collide = scene is not None and bool(getattr(plan_params, "collision", False))
+    size = tuple(float(x) for x in object_size_m)
+    # what the scene holds, as the planner will see it (poses replaced once chosen)
+    tasks = [PlanTask(i, np.asarray(T_world_base[i]), np.asarray(T_world_O1[i]),
+                      np.asarray(T_world_O2[i]), np.zeros((0, 4, 4))) for i in range(n)]
+    order = list(range(n))
+    if collide and kind == "brick" and getattr(plan_params, "reorder_corners", False):
+        from stages.plan.repair import reorder_for_clearance
+
+        order = [t.index for t in reorder_for_clearance(tasks, kind, size, T_obj_tcp, scene,
+                                                        plan_params)[0]]
+    out_by: dict[int, Checked] = {}
     feasible: dict[int, bool] = {}
-    for idx in range(len(T_world_O2)):
+    for pos, idx in enumerate(order):
+        objs = None
+        if collide:
+            seq = [tasks[i] for i in order]
+            objs = scene_objects(seq, pos, [feasible[i] for i in order[:pos]], kind, size,
+                                 scene.static)
+
+        def checks_for(task: Any, objs: Any = objs) -> Any:
+            if objs is None:
+                return task, None
+            if kind == "brick":
+                from stages.plan.repair import set_down_from_above
+
+                task, _ = set_down_from_above(task, objs.placed, size, plan_params)
+            return task, LegChecks(task, scene, objs, kind, T_obj_tcp, plan_params)
+
         cands = candidates(kind, object_size_m, T_world_O1[idx], T_world_O2[idx],
                            options.symmetry)
         blocked = [s for s in (supports or {}).get(idx, ()) if not feasible.get(s, True)]
@@ -240,7 +292,7 @@ def check_activity(
             v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {blocked}, declared "
                         "infeasible", "support", "support", candidates=0,
                         carry_rotation_deg=float(np.degrees(c.rotation_rad)))
-            out.append(Checked(c.T_O1, c.T_O2, v))
+            out_by[idx] = Checked(c.T_O1, c.T_O2, v)
             feasible[idx] = False
             if progress is not None:
                 progress.advance()
@@ -256,9 +308,10 @@ def check_activity(
             ok: list[tuple[Candidate, Any, float]] = []
             for c in group:
                 G = guides(c.T_O1, c.T_O2)
-                task = PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2, G)
+                task, chk = checks_for(PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1,
+                                                c.T_O2, G))
                 p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, plan_params,
-                                  timed=False)
+                                  checks=chk, timed=False, contact_time=False)
                 tried += 1
                 m = _min_margin(p, lower, upper)
                 if p.status == "success":
@@ -287,10 +340,12 @@ def check_activity(
                         float(np.degrees(c.pick_turn)), float(np.degrees(c.place_turn)),
                         float(np.degrees(c.rotation_rad)), tried)
         feasible[idx] = v.feasible
-        out.append(Checked(c.T_O1, c.T_O2, v))
+        out_by[idx] = Checked(c.T_O1, c.T_O2, v)
+        tasks[idx] = PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2,
+                              np.zeros((0, 4, 4)))
         if progress is not None:
             progress.advance()
-    return out
+    return [out_by[i] for i in range(n)]
 
 
 def supports_of(T_world_O2: Array, size_m: Sequence[float], ijk: Array, gap_h_m: float,
@@ -357,9 +412,12 @@ def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
     if acts.kind == "brick":
         supports = supports_of(T_O2, size, np.array([[i.i, i.j, i.k] for i in insts]),
                                gap_h_m, support_min_overlap_m, support_tol_m)
+    from stages.plan.stage import scene_for
+
     checked = check_activity(panda, acts.kind, size, T_obj_tcp,
                              [i.T_world_base for i in insts], [i.T_world_O1 for i in insts],
-                             list(T_O2), guides, plan_params, supports, options, progress)
+                             list(T_O2), guides, plan_params, supports, options, progress,
+                             scene_for(acts, T_obj_tcp, size))
     new = [dataclasses.replace(i, T_world_O1=c.T_world_O1, T_world_O2=c.T_world_O2)
            for i, c in zip(insts, checked, strict=True)]
     return dataclasses.replace(acts, instances=new, verdicts=[c.verdict for c in checked])

@@ -306,6 +306,7 @@ def plan_instance(
     params: Params,
     checks: LegChecks | None = None,
     timed: bool = True,
+    contact_time: bool = True,
 ) -> InstancePlan:
     """Plan one instance from ``q_start`` (see the module docstring). Never raises on data.
 
@@ -316,6 +317,9 @@ def plan_instance(
     ``timed = False`` stops after the kinematic legs (a success without a trajectory: the
     feasibility analysis of :mod:`stages.instances.feasibility`: time scaling is ~90 % of
     the planning time, and a toppra failure is the one planner failure it does not foresee).
+    ``contact_time = False`` leaves the time out of a collision message (it time-scales the
+    legs up to the contact: ~2.5 s of toppra per contact, which the feasibility analysis,
+    trying several symmetric candidates, does not spend).
     """
     q_start = np.asarray(q_start, dtype=float)
     T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
@@ -410,7 +414,8 @@ def plan_instance(
             hit = checks.check(name, r.q)
             n, dt = checks.since(c0)
             if hit is not None:
-                fail = collision_failure(task.index, name, hit, legs, r.q, panda, params)
+                fail = collision_failure(task.index, name, hit, legs, r.q, panda, params,
+                                         contact_time)
         legs.append(LegPlan(name, "sclerp", r.q, r.status if fail is None else fail.kind, fail,
                             r.iterations, r.time_s, np.asarray(T_goal), r.mode, r.episodes,
                             r.pos_err_m, r.rot_err_chordal, dev_m, dev_rad,
@@ -433,19 +438,21 @@ def plan_instance(
 
 
 def collision_failure(index: int, leg: str, hit: Hit, legs: Sequence[LegPlan], Q_leg: Array,
-                      panda, params: Params) -> Failure:
+                      panda, params: Params, with_time: bool = True) -> Failure:
     """The ``collision`` failure of leg ``leg`` (path ``Q_leg``) of instance ``index``.
 
-    The time is where the contact would happen in the instance's timed trajectory: the legs
-    before it and this leg up to the contact, time-scaled as a successful instance would be
-    (:func:`time_to`)."""
-    cut = int(np.floor(hit.row))
-    part = np.concatenate([Q_leg[:cut + 1], hit.q[None]]) if np.all(np.isfinite(hit.q)) \
-        else Q_leg[:cut + 1]
-    t = time_to([g.q for g in legs] + [part], [g.name for g in legs] + [leg], panda, params)
-    when = f"t = {t:.2f} s of the instance" if np.isfinite(t) else "t unknown"
+    The time (``with_time``) is where the contact would happen in the instance's timed
+    trajectory: the legs before it and this leg up to the contact, time-scaled as a
+    successful instance would be (:func:`time_to`)."""
+    when = ""
+    if with_time:
+        cut = int(np.floor(hit.row))
+        part = np.concatenate([Q_leg[:cut + 1], hit.q[None]]) if np.all(np.isfinite(hit.q)) \
+            else Q_leg[:cut + 1]
+        t = time_to([g.q for g in legs] + [part], [g.name for g in legs] + [leg], panda, params)
+        when = f" at t = {t:.2f} s of the instance" if np.isfinite(t) else " at t unknown"
     return _failure(index, leg, "collision", hit.q, panda.fk(hit.q),
-                    f"{hit.robot_body} hits {hit.scene_body} at {when} ({leg} at "
+                    f"{hit.robot_body} hits {hit.scene_body}{when} ({leg} at "
                     f"{hit.s:.0%} of its path)")
 
 
