@@ -274,7 +274,9 @@ def build_instances(
         boxes += ceiling.frame_boxes(spec.frame, spec.n, spec.m, spec.frame_pose.T)
         frame = {**spec.frame.to_dict(), "n": spec.n, "m": spec.m,
                  "T_world_frame": spec.frame_pose.T.tolist()}
-    _check_scene(spec, T_O2, src_objects, boxes, params)
+    auto_stations = spec.kind == "tile" and spec.stack.auto
+    if not auto_stations:
+        _check_scene(spec, T_O2, src_objects, boxes, params)
     size = (float(spec.object_size_m[0]), float(spec.object_size_m[1]),
             float(spec.object_size_m[2]))
     ijk = goals.ijk.tolist()
@@ -285,7 +287,18 @@ def build_instances(
                      source=labels[n])
         for n in range(len(ijk))
     ]
-    return ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
+    acts = ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
                              unreachable=unreachable, layout=spec.name, frame=frame,
                              base_poses=assignment.base_poses,
                              warnings=[f"{spec.where}: {w}" for w in warnings], site=site)
+    if auto_stations:  # provisional: the first candidate clear of the scene, per stop
+        from stages.instances.stations import StationSearch, place_stations
+
+        try:
+            acts = place_stations(acts, spec.stack, StationSearch(), params.overlap_tol_m, None)
+        except ValueError as exc:
+            raise InputError(CONFIG_FILE, spec.where + ".stack", str(exc)) from None
+        src = np.stack(list({np.asarray(i.T_world_O1).round(9).tobytes(): i.T_world_O1
+                             for i in acts.instances}.values()))
+        _check_scene(spec, T_O2, src, acts.static_boxes, params)
+    return acts

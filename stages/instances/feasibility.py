@@ -54,6 +54,9 @@ Array = NDArray[np.float64]
 
 #: The planner whose kinematics decide feasibility (the method's own).
 ORACLE_PLANNER = "sclerp_sew"
+#: Legs that depend only on the start and the pick (not on the goal): when one fails, every
+#: symmetric candidate (only the goal is turned) fails the same way, so the rest are skipped.
+PICK_LEGS = ("transit", "approach")
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,12 @@ class Verdict:
         place_turn_deg: symmetric turn applied to the goal pose O2' about its z [deg].
         carry_rotation_deg: rotation of the object between pick and place [deg].
         candidates: symmetric candidates planned for this instance.
+        guided_margin_rad: smallest joint margin along the guided (ScLERP) legs alone, the
+            free transit left out [rad] (NaN).
+        mean_margin_rad: mean over the guided legs' configurations of their smallest joint
+            margin [rad] (NaN): how far the motion keeps from the limits overall (the
+            smallest is often the planner's outer margin ``eps_out``, where Mode 2 holds a
+            joint, for every candidate alike).
     """
 
     index: int
@@ -86,6 +95,8 @@ class Verdict:
     place_turn_deg: float = 0.0
     carry_rotation_deg: float = 0.0
     candidates: int = 0
+    guided_margin_rad: float = float("nan")
+    mean_margin_rad: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
@@ -100,16 +111,19 @@ class Verdict:
         return cls(int(d["index"]), bool(d["feasible"]), str(d.get("reason", "")),
                    str(d.get("leg", "")), str(d.get("pose", "")), f("margin_rad"),
                    f("base_axis_m"), f("pick_turn_deg", 0.0), f("place_turn_deg", 0.0),
-                   f("carry_rotation_deg", 0.0), int(d.get("candidates", 0)))
+                   f("carry_rotation_deg", 0.0), int(d.get("candidates", 0)),
+                   f("guided_margin_rad"), f("mean_margin_rad"))
 
 
 @dataclass(frozen=True, eq=False)
 class Checked:
-    """The chosen symmetric poses and the verdict of one instance."""
+    """The chosen symmetric poses and the verdict of one instance; ``q_end``: where the
+    robot stands after it (its start if infeasible)."""
 
     T_world_O1: Array
     T_world_O2: Array
     verdict: Verdict
+    q_end: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -180,12 +194,14 @@ def leg_pose_name(leg: str) -> str:
             "setup": "instance poses"}.get(leg, leg)
 
 
-def _min_margin(plan: Any, lower: Array, upper: Array) -> float:
-    qs = [g.q for g in plan.legs if len(g.q)]
+def _min_margin(plan: Any, lower: Array, upper: Array, guided_only: bool = False,
+                mean: bool = False) -> float:
+    qs = [g.q for g in plan.legs if len(g.q) and not (guided_only and g.name == "transit")]
     if not qs:
         return float("-inf")
     q = np.concatenate(qs)
-    return float(np.min(np.minimum(q - lower, upper - q)))
+    per_step = np.min(np.minimum(q - lower, upper - q), axis=1)
+    return float(per_step.mean() if mean else per_step.min())
 
 
 def _reason(kind: str, index: int, plan: Any, margin_rad: float, eps_in: float
@@ -218,6 +234,9 @@ def check_activity(
     options: FeasibilityOptions = FeasibilityOptions(),
     progress: Any = None,
     scene: Any = None,
+    only: Sequence[int] | None = None,
+    q_start: Array | None = None,
+    stop_early: bool = False,
 ) -> list[Checked]:
     """Verdict and symmetric choice for every instance, in build order.
 
@@ -245,6 +264,8 @@ def check_activity(
         PlanTask,
         make_leg_planner,
         plan_instance,
+        pre_grasp,
+        pre_grasp_ik,
         ready_pose,
         scene_objects,
     )
@@ -252,8 +273,8 @@ def check_activity(
     leg_planner = make_leg_planner(panda, ORACLE_PLANNER, plan_params)
     lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
     eps_in = float(plan_params.rmrc.eps_in_rad)
-    q = np.asarray(plan_params.q_start if plan_params.q_start is not None
-                   else ready_pose(kind), dtype=float)
+    q = np.asarray(q_start if q_start is not None else plan_params.q_start
+                   if plan_params.q_start is not None else ready_pose(kind), dtype=float)
     n = len(T_world_O2)
     collide = scene is not None and bool(getattr(plan_params, "collision", False))
     size = tuple(float(x) for x in object_size_m)
@@ -268,7 +289,13 @@ def check_activity(
                                                         plan_params)[0]]
     out_by: dict[int, Checked] = {}
     feasible: dict[int, bool] = {}
+    wanted = None if only is None else set(int(i) for i in only)
     for pos, idx in enumerate(order):
+        if wanted is not None and idx not in wanted:
+            feasible[idx] = True
+            continue
+        if stop_early and not all(feasible.get(i, True) for i in wanted or ()):
+            break
         objs = None
         if collide:
             seq = [tasks[i] for i in order]
@@ -292,7 +319,7 @@ def check_activity(
             v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {blocked}, declared "
                         "infeasible", "support", "support", candidates=0,
                         carry_rotation_deg=float(np.degrees(c.rotation_rad)))
-            out_by[idx] = Checked(c.T_O1, c.T_O2, v)
+            out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy())
             feasible[idx] = False
             if progress is not None:
                 progress.advance()
@@ -300,6 +327,8 @@ def check_activity(
         rotations = sorted({round(c.rotation_rad / max(options.rotation_tie_rad, 1e-12))
                             for c in cands})
         tried = 0
+        pick_failed = False
+        pre_ik = None
         first_fail: tuple[Candidate, Any, float] | None = None
         chosen: tuple[Candidate, Any, float] | None = None
         for r in rotations:
@@ -310,14 +339,22 @@ def check_activity(
                 G = guides(c.T_O1, c.T_O2)
                 task, chk = checks_for(PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1,
                                                 c.T_O2, G))
+                if pre_ik is None:  # one pick for every candidate: one IK
+                    pre_ik = pre_grasp_ik(panda, pre_grasp(task, T_obj_tcp, plan_params), q,
+                                          plan_params)
                 p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, plan_params,
-                                  checks=chk, timed=False, contact_time=False)
+                                  checks=chk, timed=False, contact_time=False, pre_ik=pre_ik)
                 tried += 1
                 m = _min_margin(p, lower, upper)
                 if p.status == "success":
                     ok.append((c, p, m))
                 elif first_fail is None:
                     first_fail = (c, p, m)
+                if p.status != "success" and p.failure.leg in PICK_LEGS:
+                    pick_failed = True  # the pick does not depend on the goal's turn
+                    break
+            if pick_failed:
+                break
             if ok:
                 best = ok[0]
                 for cand in ok[1:]:
@@ -330,7 +367,9 @@ def check_activity(
             c, p, m = chosen
             v = Verdict(idx, True, margin_rad=m, pick_turn_deg=float(np.degrees(c.pick_turn)),
                         place_turn_deg=float(np.degrees(c.place_turn)),
-                        carry_rotation_deg=float(np.degrees(c.rotation_rad)), candidates=tried)
+                        carry_rotation_deg=float(np.degrees(c.rotation_rad)), candidates=tried,
+                        guided_margin_rad=_min_margin(p, lower, upper, guided_only=True),
+                        mean_margin_rad=_min_margin(p, lower, upper, True, mean=True))
             q = p.q_end
         else:
             assert first_fail is not None
@@ -340,12 +379,12 @@ def check_activity(
                         float(np.degrees(c.pick_turn)), float(np.degrees(c.place_turn)),
                         float(np.degrees(c.rotation_rad)), tried)
         feasible[idx] = v.feasible
-        out_by[idx] = Checked(c.T_O1, c.T_O2, v)
+        out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy())
         tasks[idx] = PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2,
                               np.zeros((0, 4, 4)))
         if progress is not None:
             progress.advance()
-    return [out_by[i] for i in range(n)]
+    return [out_by[i] for i in range(n) if i in out_by]
 
 
 def supports_of(T_world_O2: Array, size_m: Sequence[float], ijk: Array, gap_h_m: float,
@@ -373,6 +412,46 @@ def supports_of(T_world_O2: Array, size_m: Sequence[float], ijk: Array, gap_h_m:
     return out
 
 
+def _setup(acts: Any, segmentation: Any, plan_params: Any) -> tuple[Any, Array, Any]:
+    """(object size, grasp T_obj_tcp, guides function) of an activity."""
+    from stages.plan.stage import grasp_for
+    from stages.segment.transfer import transfer
+
+    size = acts.instances[0].object_size_m
+    T_obj_tcp = grasp_for(acts.kind, size, segmentation, plan_params)
+
+    def guides(T_O1: Array, T_O2: Array) -> Array:
+        try:
+            return transfer(segmentation.groups, {"O1": T_O1, "O2": T_O2}).T_world_G
+        except (KeyError, ValueError):
+            return np.full((1, 4, 4), np.nan)
+
+    return size, T_obj_tcp, guides
+
+
+def _supports(acts: Any, size: Any, gap_h_m: float, min_overlap_m: float, tol_m: float
+              ) -> dict[int, list[int]] | None:
+    if acts.kind != "brick":
+        return None
+    insts = acts.instances
+    return supports_of(np.stack([i.T_world_O2 for i in insts]), size,
+                       np.array([[i.i, i.j, i.k] for i in insts]), gap_h_m, min_overlap_m,
+                       tol_m)
+
+
+def _check(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
+           options: FeasibilityOptions, supports: Any, progress: Any = None,
+           **kw: Any) -> list[Checked]:
+    from stages.plan.stage import scene_for
+
+    size, T_obj_tcp, guides = _setup(acts, segmentation, plan_params)
+    insts = acts.instances
+    return check_activity(panda, acts.kind, size, T_obj_tcp, [i.T_world_base for i in insts],
+                          [i.T_world_O1 for i in insts], [i.T_world_O2 for i in insts],
+                          guides, plan_params, supports, options, progress,
+                          scene_for(acts, T_obj_tcp, size), **kw)
+
+
 def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
                      options: FeasibilityOptions, gap_h_m: float, support_min_overlap_m: float,
                      support_tol_m: float, progress: Any = None) -> Any:
@@ -392,35 +471,30 @@ def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
     """
     import dataclasses
 
-    from stages.plan.stage import grasp_for
-    from stages.segment.transfer import transfer
-
     if not acts.instances:
         return acts
     size = acts.instances[0].object_size_m
-    T_obj_tcp = grasp_for(acts.kind, size, segmentation, plan_params)
-
-    def guides(T_O1: Array, T_O2: Array) -> Array:
-        try:
-            return transfer(segmentation.groups, {"O1": T_O1, "O2": T_O2}).T_world_G
-        except (KeyError, ValueError):
-            return np.full((1, 4, 4), np.nan)
-
-    insts = acts.instances
-    T_O2 = np.stack([i.T_world_O2 for i in insts])
-    supports = None
-    if acts.kind == "brick":
-        supports = supports_of(T_O2, size, np.array([[i.i, i.j, i.k] for i in insts]),
-                               gap_h_m, support_min_overlap_m, support_tol_m)
-    from stages.plan.stage import scene_for
-
-    checked = check_activity(panda, acts.kind, size, T_obj_tcp,
-                             [i.T_world_base for i in insts], [i.T_world_O1 for i in insts],
-                             list(T_O2), guides, plan_params, supports, options, progress,
-                             scene_for(acts, T_obj_tcp, size))
+    supports = _supports(acts, size, gap_h_m, support_min_overlap_m, support_tol_m)
+    checked = _check(panda, acts, segmentation, plan_params, options, supports, progress)
     new = [dataclasses.replace(i, T_world_O1=c.T_world_O1, T_world_O2=c.T_world_O2)
-           for i, c in zip(insts, checked, strict=True)]
+           for i, c in zip(acts.instances, checked, strict=True)]
     return dataclasses.replace(acts, instances=new, verdicts=[c.verdict for c in checked])
+
+
+def subset_evaluator(panda: Any, segmentation: Any, plan_params: Any,
+                     options: FeasibilityOptions) -> Callable[..., tuple[list[Verdict], Any]]:
+    """``(acts, members, q_start, stop_early=False) -> (verdicts of members, q_end)``: the
+    analysis of the instances ``members`` of ``acts`` only, from ``q_start`` (tiles: no
+    support rule), for :func:`stages.instances.stations.place_stations`."""
+
+    def evaluate(acts: Any, members: Sequence[int], q_start: Any,
+                 stop_early: bool = False) -> tuple[list[Verdict], Any]:
+        checked = _check(panda, acts, segmentation, plan_params, options, None, None,
+                         only=list(members), q_start=q_start, stop_early=stop_early)
+        q_end = checked[-1].q_end if checked else q_start
+        return [c.verdict for c in checked], q_end
+
+    return evaluate
 
 
 def summary_lines(acts: Any) -> list[str]:

@@ -238,11 +238,11 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
                 colors=[(255, 0, 0)], labels=[bad[i].reason for i in idx]), static=True)
         if acts.site:  # what was placed automatically (piles / stacks)
             rec.log("world/instances/site", rr.Points3D(
-                [[r.get("x", 0.0), r.get("y", 0.0), 0.0] for r in acts.site], radii=0.03,
-                colors=[(255, 200, 0)],
-                labels=[f"{r.get('id')} (auto): {r.get('bricks')} bricks, {r.get('layers')} "
-                        f"layers, carry {r.get('carry_axis_clear_m')} m off the base axis"
-                        for r in acts.site]), static=True)
+                [[r.get("x", 0.0), r.get("y", 0.0), r.get("z", 0.0)] for r in acts.site],
+                radii=0.03, colors=[(255, 200, 0)],
+                labels=[r.get("label") or f"{r.get('id')} (auto): {r.get('bricks')} bricks, "
+                        f"{r.get('layers')} layers, carry {r.get('carry_axis_clear_m')} m off "
+                        "the base axis" for r in acts.site]), static=True)
         rec.log("world/instances/base_stops", rr.Points3D(
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
             labels=[f"stop {s}" for s in range(len(acts.base_poses))], show_labels=False),

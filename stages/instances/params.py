@@ -27,7 +27,9 @@ Layout keys (lengths in metres, angles in degrees):
   (:mod:`stages.instances.site`).
 * ceilings (``shape`` = "ceiling"): ``n``, ``m`` (cells along the frame's x and y),
   ``frame_pose`` = {x, y, z, yaw_deg} (frame origin: grid centre, flanges' bottom plane),
-  optional ``frame`` = CeilingFrameSpec fields, ``stack`` (a table, :class:`TileStackSpec`).
+  optional ``frame`` = CeilingFrameSpec fields, ``stack`` (a table, :class:`TileStackSpec`;
+  ``stack = "auto"``, ``auto = true`` or a stack table without ``pose`` places one station
+  per base stop automatically, :mod:`stages.instances.stations`).
 """
 
 from __future__ import annotations
@@ -164,6 +166,9 @@ class TileStackSpec:
         rail_width_m: width of the two rails under the tile's +-x edges [m].
         rail_height_m: height of the rails; posts carry them at their back (+y) ends [m].
         frame: "world" or "base".
+        auto: choose the station pose per base stop (:mod:`stages.instances.stations`;
+            ``stack = "auto"`` or a table without ``pose``); ``pose`` is then the
+            provisional pose in the stop's base frame and ``frame`` is "base".
     """
 
     pose: PlanarPose = field(default_factory=lambda: PlanarPose(0.30, -0.45, 0.40, 0.0))
@@ -172,6 +177,7 @@ class TileStackSpec:
     rail_width_m: float = 0.02
     rail_height_m: float = 0.02
     frame: str = "world"
+    auto: bool = False
 
 
 @dataclass(frozen=True)
@@ -500,9 +506,28 @@ def _pile(table: Any, where: str) -> PileSpec:
 
 
 def _stack(table: Any, where: str) -> TileStackSpec:
+    if table == "auto":
+        table = {"auto": True}
+    if not isinstance(table, Mapping):
+        raise _err(where, f"must be a table or \"auto\", got {table!r}")
     allowed = tuple(f.name for f in fields(TileStackSpec))
     _check_keys(table, allowed, where)
     d = TileStackSpec()
+    auto = table.get("auto", "pose" not in table)
+    if not isinstance(auto, bool):
+        raise _err(where, f"auto must be true or false, got {auto!r}")
+    if auto:
+        from stages.instances.stations import PROVISIONAL_POSE
+
+        if "pose" in table and "auto" in table:
+            raise _err(where, "give either pose or auto = true, not both")
+        return TileStackSpec(
+            pose=PROVISIONAL_POSE, mode=_choice(table, "mode", d.mode, ("magazine",), where),
+            rail_width_m=_num(table, "rail_width_m", d.rail_width_m, where, minimum=0.0,
+                              strict=True),
+            rail_height_m=_num(table, "rail_height_m", d.rail_height_m, where, minimum=0.0,
+                               strict=True),
+            frame=_choice(table, "frame", "base", ("base",), where), auto=True)
     return TileStackSpec(
         pose=_pose(table["pose"], where + ".pose") if "pose" in table else d.pose,
         mode=_choice(table, "mode", d.mode, ("magazine", "row"), where),

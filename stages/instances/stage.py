@@ -56,8 +56,20 @@ def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: Un
     options = FeasibilityOptions(symmetry=params.symmetry,
                                  prefer_margin_gain_rad=params.symmetry_margin_gain_rad)
     gap_h = float(spec["layout"].get("gap_h_m", 0.0))
+    layout = parse_layout(spec["layout_name"], spec["layout"], params)
+    panda = load_panda()
+    if acts.kind == "tile" and layout.stack.auto and acts.instances:
+        from stages.instances.feasibility import subset_evaluator
+        from stages.instances.stations import StationSearch, place_stations
+
+        acts = place_stations(acts, layout.stack, StationSearch(), params.overlap_tol_m,
+                              subset_evaluator(panda, seg, plan_params, options))
+        for rec in acts.site:
+            if rec.get("what") == "station":
+                io.log.info("%s: station placed automatically: %s", spec["activity"],
+                            rec["label"])
     with io.progress(len(acts.instances), f"feasibility {spec['activity']}") as prog:
-        return assess_instances(load_panda(), acts, seg, plan_params, options, gap_h,
+        return assess_instances(panda, acts, seg, plan_params, options, gap_h,
                                 params.support_min_overlap_m, params.support_tol_m, prog)
 
 
@@ -115,7 +127,8 @@ class InstancesStage(Stage):
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:
-            io.log.info("%s: placed automatically: %s", spec["activity"], rec)
+            if not (params.feasibility and rec.get("what") == "station"):  # chosen below
+                io.log.info("%s: placed automatically: %s", spec["activity"], rec)
         if spec.get("perturb"):
             from stages.instances.perturb import perturb_instances
 

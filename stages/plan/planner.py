@@ -307,6 +307,7 @@ def plan_instance(
     checks: LegChecks | None = None,
     timed: bool = True,
     contact_time: bool = True,
+    pre_ik=None,
 ) -> InstancePlan:
     """Plan one instance from ``q_start`` (see the module docstring). Never raises on data.
 
@@ -319,7 +320,9 @@ def plan_instance(
     the planning time, and a toppra failure is the one planner failure it does not foresee).
     ``contact_time = False`` leaves the time out of a collision message (it time-scales the
     legs up to the contact: ~2.5 s of toppra per contact, which the feasibility analysis,
-    trying several symmetric candidates, does not spend).
+    trying several symmetric candidates, does not spend). ``pre_ik``: the result of
+    :func:`pre_grasp_ik` for this start and pre-grasp, if already known (the feasibility
+    analysis plans several goals from one pick).
     """
     q_start = np.asarray(q_start, dtype=float)
     T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
@@ -341,7 +344,7 @@ def plan_instance(
     # 1. transit (joint space) to an IK solution of the pre-grasp
     T_pre = pre_grasp(task, T_obj_tcp, params)
     t0 = time.perf_counter()
-    ik = pre_grasp_ik(panda, T_pre, q_start, params)
+    ik = pre_ik if pre_ik is not None else pre_grasp_ik(panda, T_pre, q_start, params)
     if not ik.ok:
         p = T_pre[:3, 3]
         f = _failure(task.index, "transit", "unreachable", q_start, T_start,

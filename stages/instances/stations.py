@@ -1,0 +1,250 @@
+"""Tile stations placed automatically: one per base stop, from reach + collision analysis.
+
+When a ceiling layout does not fix its station (``stack = "auto"``, or a ``stack`` table
+without ``pose``), every base stop gets its own magazine station (``frame = "base"``), and
+its pose is chosen from a small candidate set around the stop (:class:`StationSearch`):
+stations beside the stop's tiles, offset from the mean of their goals along and across the
+direction in which they lie (seen from the base), at a few heights, turned like the tiles.
+A candidate whose rails, posts or tile overlap the frame, a goal or
+another station is dropped (pure geometry).
+
+The rest is decided by the feasibility analysis (:mod:`stages.instances.feasibility`, the
+plan stage's own planner with its collision checks): for each stop in build order, every
+kept candidate is tried on the whole transferred motion of each tile of that stop (the
+instances of the earlier stops with their chosen stations, from where the robot ends after
+them); the candidate with the most tiles feasible in build order wins, ties broken by the
+largest joint margin along the guided motions (per tile the mean over its configurations
+of their smallest joint margin, the free transit left out; the smallest alone is the
+planner's outer margin, where Mode 2 holds a joint, for most candidates alike), the
+smallest over the stop's tiles, then by candidate order. A candidate is
+abandoned at its first infeasible tile once another has all tiles feasible, so the search
+costs about one feasibility run per kept candidate and stop. The choice is recorded in the
+instances artifact (``site``: ``what = "station"``), shown in Rerun and logged.
+
+Without the feasibility analysis (``feasibility = false``) the first candidate clear of the
+scene is used and recorded as ``rule = "first clear candidate (not checked)"``.
+
+Example (the candidate set around a base at the origin with its tiles straight ahead):
+    >>> c = candidate_poses(np.eye(4), se3.trans(0.4, 0.0, 0.8)[None], StationSearch())
+    >>> c[0][0]
+    PlanarPose(x=0.3, y=0.5, z=0.55, yaw_deg=0.0)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stages.common import se3
+from stages.instances.params import PlanarPose
+
+Array = NDArray[np.float64]
+
+#: The provisional station in a stop's base frame (before the choice): the bundled layouts'
+#: hand-placed station, on the robot's left.
+PROVISIONAL_POSE = PlanarPose(0.30, 0.50, 0.55, 0.0)
+
+
+@dataclass(frozen=True)
+class StationSearch:
+    """The candidate station poses around a base stop (see the module docstring).
+
+    Positions are given in the stop's *work frame*: origin at the mean of the stop's tile
+    goals (xy, seen from the base), x ("forward") along the direction from the base axis to
+    that point, y ("side") to its left; heights in the base frame. The bundled demonstrations
+    pick their tile 0.30-0.34 m to the side of the goal and 0.5 m below it, turned like it.
+
+    Attributes:
+        forward_m: offsets along the work direction [m] (negative: towards the base).
+        side_m: offsets to the left (negative: right) [m].
+        heights_m: heights of the presented tile's centre above the base [m].
+        yaws_deg: station yaws relative to the mean goal yaw of the stop's tiles [deg].
+    """
+
+    forward_m: tuple[float, ...] = (-0.10, -0.25)
+    side_m: tuple[float, ...] = (0.50, -0.50, 0.60, -0.60)
+    heights_m: tuple[float, ...] = (0.55, 0.45)
+    yaws_deg: tuple[float, ...] = (0.0,)
+
+
+def work_frame(T_world_stop: Array, T_world_goals: Array) -> tuple[Array, float, float]:
+    """(mean goal xy, work direction [rad], mean goal yaw [rad]) in the stop's base frame."""
+    local = np.einsum("ij,njk->nik", se3.inv(np.asarray(T_world_stop, dtype=float)),
+                      np.asarray(T_world_goals, dtype=float).reshape(-1, 4, 4))
+    m = local[:, :2, 3].mean(axis=0)
+    a0 = float(np.arctan2(m[1], m[0])) if np.hypot(*m) > 1e-9 else 0.0
+    yaw = float(np.arctan2(np.sin(4 * np.arctan2(local[:, 1, 0], local[:, 0, 0])).mean(),
+                           np.cos(4 * np.arctan2(local[:, 1, 0], local[:, 0, 0])).mean()) / 4)
+    return m, a0, yaw
+
+
+def candidate_poses(T_world_stop: Array, T_world_goals: Array, search: StationSearch
+                    ) -> list[tuple[PlanarPose, Array]]:
+    """Candidate stations ``(pose in the stop's base frame, T_world_station)``, in order
+    (yaws innermost, then heights, sides, forward offsets).
+
+    The mean goal yaw is taken modulo 90 degrees (a square tile's symmetry).
+    """
+    m, a0, yaw0 = work_frame(T_world_stop, T_world_goals)
+    u = np.array([np.cos(a0), np.sin(a0)])
+    v = np.array([-u[1], u[0]])
+    out = []
+    for f in search.forward_m:
+        for sd in search.side_m:
+            xy = m + f * u + sd * v
+            for z in search.heights_m:
+                for dyaw in search.yaws_deg:
+                    yaw = yaw0 + np.radians(dyaw)
+                    yaw_deg = float(np.degrees(np.arctan2(np.sin(yaw), np.cos(yaw))))
+                    pose = PlanarPose(round(float(xy[0]), 6), round(float(xy[1]), 6),
+                                      float(z), round(yaw_deg, 6))
+                    out.append((pose, np.asarray(T_world_stop, dtype=float) @ pose.T))
+    return out
+
+
+def station_boxes(stack: Any, T_world_station: Array, size_m: tuple[float, float, float],
+                  group: int) -> list:
+    """The rails and posts of station ``group`` (ids ``stack<g>_station0_*``)."""
+    from stages.instances import sources
+
+    return sources.station_rails(stack, T_world_station, size_m, f"stack{group}_station0")
+
+
+def clear_of(T_world_station: Array, boxes: Sequence[Any], size_m: tuple[float, float, float],
+             others: Sequence[Any], goals: Array, tol_m: float) -> bool:
+    """The station (``boxes`` and its tile) overlaps none of ``others`` (static boxes of the
+    scene) and no goal."""
+    from stages.instances.checks import find_overlaps
+
+    size = np.asarray(size_m, dtype=float)
+    mine = [np.asarray(T_world_station, dtype=float)] + [b.T_world_box for b in boxes]
+    mine_s = [size] + [np.asarray(b.size_m, dtype=float) for b in boxes]
+    rest = [b.T_world_box for b in others] + list(np.asarray(goals).reshape(-1, 4, 4))
+    rest_s = [np.asarray(b.size_m, dtype=float) for b in others] + [size] * len(goals)
+    if not rest:
+        return True
+    T = np.concatenate([np.stack(mine), np.stack(rest)])
+    S = np.concatenate([np.stack(mine_s), np.stack(rest_s)])
+    pairs = find_overlaps(T, S, tol_m)
+    k = len(mine)
+    return not any((a < k) != (b < k) for a, b in np.asarray(pairs).reshape(-1, 2).tolist())
+
+
+def stop_groups(acts: Any) -> list[tuple[int, list[int]]]:
+    """``(stop, instance indices)`` per base stop with tiles, in order of first use (the
+    ``stack<g>`` numbering of :func:`stages.instances.core._sources`)."""
+    stops = []
+    for inst in acts.instances:
+        hit = [s for s, T in enumerate(acts.base_poses)
+               if np.allclose(T, inst.T_world_base, atol=1e-9)]
+        stops.append(hit[0] if hit else -1)
+    order = sorted(set(stops))
+    return [(s, [i for i, x in enumerate(stops) if x == s]) for s in order]
+
+
+def with_station(acts: Any, group: int, members: Sequence[int], T_world_station: Array,
+                 stack: Any) -> Any:
+    """``acts`` with station ``group`` at ``T_world_station`` (its tiles' O1' and boxes)."""
+    size = acts.instances[members[0]].object_size_m
+    prefix = f"stack{group}_"
+    boxes = [b for b in acts.static_boxes if not b.id.startswith(prefix)]
+    boxes += station_boxes(stack, T_world_station, size, group)
+    insts = list(acts.instances)
+    for i in members:
+        insts[i] = dataclasses.replace(insts[i], T_world_O1=np.asarray(T_world_station).copy())
+    return dataclasses.replace(acts, instances=insts, static_boxes=boxes)
+
+
+def _record(group: int, stop: int, pose: PlanarPose, T: Array, rule: str, **extra: Any
+            ) -> dict[str, Any]:
+    yaw = float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))
+    rec = {"what": "station", "id": f"stack{group}", "stop": int(stop),
+           "x": round(float(T[0, 3]), 4), "y": round(float(T[1, 3]), 4),
+           "z": round(float(T[2, 3]), 4), "yaw_deg": round(yaw, 2),
+           "in_base": [pose.x, pose.y, pose.z, pose.yaw_deg], "rule": rule, **extra}
+    rec["label"] = (f"stack{group} (auto, stop {stop}): base frame ({pose.x:.2f}, {pose.y:.2f}, "
+                    f"{pose.z:.2f}) m, yaw {pose.yaw_deg:.0f} deg; {rule}")
+    return rec
+
+
+def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: float,
+                   evaluate: Callable[..., tuple[list[Any], Any]] | None
+                   ) -> Any:
+    """Choose every stop's station (see the module docstring).
+
+    Args:
+        acts: :class:`stages.instances.model.ActivityInstances` of a tile activity whose
+            stations are provisional (one per stop, ``stack<g>_station0_*`` boxes).
+        stack: the layout's :class:`~stages.instances.params.TileStackSpec` (rails).
+        search: the candidate set.
+        overlap_tol_m: interpenetration allowed before boxes overlap [m].
+        evaluate: ``(acts_prefix, members, q_start, stop_early) -> (verdicts of members,
+            q_end)``: the feasibility analysis of the tiles ``members`` of ``acts_prefix``
+            (the instances up to the stop's last one) from ``q_start`` (None: the
+            activity's start), stopping at the first infeasible one if ``stop_early``
+            (:func:`stages.instances.feasibility.subset_evaluator`); None: take the first
+            clear candidate.
+
+    Returns:
+        ``acts`` with the chosen stations and a ``site`` record per station.
+
+    Raises:
+        ValueError: a stop has no candidate clear of the scene.
+    """
+    groups = stop_groups(acts)
+    goals = np.stack([i.T_world_O2 for i in acts.instances])
+    site = [r for r in acts.site if r.get("what") != "station"]
+    q = None
+    for g, (stop, members) in enumerate(groups):
+        T_stop = np.asarray(acts.base_poses[stop], dtype=float)
+        size = acts.instances[members[0]].object_size_m
+        others = [b for b in acts.static_boxes if not b.id.startswith(f"stack{g}_")]
+        clear = []
+        for pose, T in candidate_poses(T_stop, goals[members], search):
+            if clear_of(T, station_boxes(stack, T, size, g), size, others, goals,
+                        overlap_tol_m):
+                clear.append((pose, T))
+        if not clear:
+            raise ValueError(f"no candidate station at stop {stop} is clear of the frame, "
+                             "the goals and the other stations; place the station by hand")
+        if evaluate is None:
+            pose, T = clear[0]
+            acts = with_station(acts, g, members, T, stack)
+            site.append(_record(g, stop, pose, T, "first clear candidate (not checked)",
+                                candidates=len(clear)))
+            continue
+        last = max(members)
+        best: tuple[tuple[int, float], int, Any, Any, Any] | None = None
+        tried = 0
+        for k, (pose, T) in enumerate(clear):
+            trial = with_station(acts, g, members, T, stack)
+            prefix = dataclasses.replace(trial, instances=trial.instances[:last + 1])
+            # only the tiles feasible in build order count: stop at the first infeasible one
+            verdicts, q_end = evaluate(prefix, members, q, stop_early=True)
+            tried += 1
+            ok = 0
+            for v in verdicts:
+                if not v.feasible:
+                    break
+                ok += 1
+            margins = [v.mean_margin_rad for v in verdicts[:ok]
+                       if np.isfinite(v.mean_margin_rad)]
+            key = (ok, min(margins) if ok == len(members) and margins else -np.inf)
+            if best is None or key > best[0]:
+                best = (key, k, pose, T, q_end)
+        assert best is not None
+        (ok, margin), k, pose, T, q_end = best
+        acts = with_station(acts, g, members, T, stack)
+        q = q_end
+        rule = (f"{ok} of {len(members)} tiles feasible, mean joint margin "
+                f"{margin:.3f} rad" if ok == len(members) else
+                f"best candidate: only {ok} of {len(members)} tiles feasible")
+        site.append(_record(g, stop, pose, T, rule, candidates=len(clear), tried=tried,
+                            feasible_tiles=int(ok), margin_rad=None if not np.isfinite(margin)
+                            else round(float(margin), 4), candidate=int(k)))
+    return dataclasses.replace(acts, site=site)
