@@ -8,7 +8,8 @@ import importlib
 import pytest
 
 MODULES = ["stages.common.ceiling", "stages.instances.layouts", "stages.instances.checks",
-           "stages.instances.sources", "stages.instances.base", "stages.instances.params"]
+           "stages.instances.sources", "stages.instances.base", "stages.instances.params",
+           "stages.instances.stations"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -4,22 +4,23 @@ When a ceiling layout does not fix its station (``stack = "auto"``, or a ``stack
 without ``pose``), every base stop gets its own magazine station (``frame = "base"``), and
 its pose is chosen from a small candidate set around the stop (:class:`StationSearch`):
 stations beside the stop's tiles, offset from the mean of their goals along and across the
-direction in which they lie (seen from the base), at a few heights, turned like the tiles.
-A candidate whose rails, posts or tile overlap the frame, a goal or
-another station is dropped (pure geometry).
+direction in which they lie (seen from the base), at a few heights, turned like the tiles
+(up to the square tile's 90 degrees) with their front towards the base. A candidate whose
+rails, posts or tile overlap the frame, a goal or another station is dropped (geometry).
 
 The rest is decided by the feasibility analysis (:mod:`stages.instances.feasibility`, the
 plan stage's own planner with its collision checks): for each stop in build order, every
 kept candidate is tried on the whole transferred motion of each tile of that stop (the
 instances of the earlier stops with their chosen stations, from where the robot ends after
-them); the candidate with the most tiles feasible in build order wins, ties broken by the
-largest joint margin along the guided motions (per tile the mean over its configurations
-of their smallest joint margin, the free transit left out; the smallest alone is the
-planner's outer margin, where Mode 2 holds a joint, for most candidates alike), the
-smallest over the stop's tiles, then by candidate order. A candidate is
-abandoned at its first infeasible tile once another has all tiles feasible, so the search
-costs about one feasibility run per kept candidate and stop. The choice is recorded in the
-instances artifact (``site``: ``what = "station"``), shown in Rerun and logged.
+them; the stations of later stops are left out until chosen, and the final analysis checks
+the whole activity with all of them). The candidate with the most tiles feasible in build
+order wins; ties go to the largest joint margin along the guided motions (per tile the mean
+over its configurations of their smallest joint margin, the free transit left out; the
+smallest alone is the planner's outer margin, where Mode 2 holds a joint, for most
+candidates alike), the smallest over the stop's tiles, then to candidate order. A candidate
+is abandoned at its first infeasible tile, so the search costs at most one feasibility run
+per kept candidate and stop. The choice is recorded in the instances artifact (``site``:
+``what = "station"``), shown in Rerun and logged.
 
 Without the feasibility analysis (``feasibility = false``) the first candidate clear of the
 scene is used and recorded as ``rule = "first clear candidate (not checked)"``.
@@ -27,7 +28,9 @@ scene is used and recorded as ``rule = "first clear candidate (not checked)"``.
 Example (the candidate set around a base at the origin with its tiles straight ahead):
     >>> c = candidate_poses(np.eye(4), se3.trans(0.4, 0.0, 0.8)[None], StationSearch())
     >>> c[0][0]
-    PlanarPose(x=0.3, y=0.5, z=0.55, yaw_deg=0.0)
+    PlanarPose(x=0.4, y=0.6, z=0.55, yaw_deg=0.0)
+    >>> c[2][0]  # on the right, turned so that its front faces the base
+    PlanarPose(x=0.4, y=-0.6, z=0.55, yaw_deg=180.0)
 """
 
 from __future__ import annotations
@@ -59,6 +62,12 @@ class StationSearch:
     that point, y ("side") to its left; heights in the base frame. The bundled demonstrations
     pick their tile 0.30-0.34 m to the side of the goal and 0.5 m below it, turned like it.
 
+    The defaults were chosen on tile_demo_1 and tile_demo_2 only (tuning data; docs/
+    DECISIONS.md, "Ceiling tiles"): of 12 candidates (forward 0 / -0.10 / -0.25 m, side
+    +-0.5 / +-0.6 m) the chosen ones were all forward 0 or -0.10 m, side +0.5 or +0.6 m;
+    on the right (-0.6 m) one position also worked. Each candidate costs up to one
+    feasibility run per stop, so the set is kept at six.
+
     Attributes:
         forward_m: offsets along the work direction [m] (negative: towards the base).
         side_m: offsets to the left (negative: right) [m].
@@ -66,9 +75,9 @@ class StationSearch:
         yaws_deg: station yaws relative to the mean goal yaw of the stop's tiles [deg].
     """
 
-    forward_m: tuple[float, ...] = (-0.10, -0.25)
-    side_m: tuple[float, ...] = (0.50, -0.50, 0.60, -0.60)
-    heights_m: tuple[float, ...] = (0.55, 0.45)
+    forward_m: tuple[float, ...] = (0.0, -0.10)
+    side_m: tuple[float, ...] = (0.60, 0.50, -0.60)
+    heights_m: tuple[float, ...] = (0.55,)
     yaws_deg: tuple[float, ...] = (0.0,)
 
 
@@ -83,12 +92,23 @@ def work_frame(T_world_stop: Array, T_world_goals: Array) -> tuple[Array, float,
     return m, a0, yaw
 
 
+def _facing(yaw: float, xy: Array) -> float:
+    """``yaw`` plus the multiple of 90 degrees (a square tile's symmetry) that turns the
+    station's front (-y, where the pad goes) most towards the base axis."""
+    to_base = -np.asarray(xy, dtype=float) / max(float(np.hypot(*xy)), 1e-12)
+    best = max(range(4), key=lambda k: float(np.array([np.sin(yaw + k * np.pi / 2),
+                                                       -np.cos(yaw + k * np.pi / 2)]) @ to_base))
+    return yaw + best * np.pi / 2
+
+
 def candidate_poses(T_world_stop: Array, T_world_goals: Array, search: StationSearch
                     ) -> list[tuple[PlanarPose, Array]]:
     """Candidate stations ``(pose in the stop's base frame, T_world_station)``, in order
     (yaws innermost, then heights, sides, forward offsets).
 
-    The mean goal yaw is taken modulo 90 degrees (a square tile's symmetry).
+    The mean goal yaw is taken modulo 90 degrees (a square tile's symmetry), and each
+    station turned by the multiple of 90 degrees that puts its front (-y: the grasp's pad
+    edge, :mod:`stages.common.grasp`) towards the base.
     """
     m, a0, yaw0 = work_frame(T_world_stop, T_world_goals)
     u = np.array([np.cos(a0), np.sin(a0)])
@@ -99,7 +119,7 @@ def candidate_poses(T_world_stop: Array, T_world_goals: Array, search: StationSe
             xy = m + f * u + sd * v
             for z in search.heights_m:
                 for dyaw in search.yaws_deg:
-                    yaw = yaw0 + np.radians(dyaw)
+                    yaw = _facing(yaw0 + np.radians(dyaw), xy)
                     yaw_deg = float(np.degrees(np.arctan2(np.sin(yaw), np.cos(yaw))))
                     pose = PlanarPose(round(float(xy[0]), 6), round(float(xy[1]), 6),
                                       float(z), round(yaw_deg, 6))
@@ -221,9 +241,14 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
         last = max(members)
         best: tuple[tuple[int, float], int, Any, Any, Any] | None = None
         tried = 0
+        scores: list[list[Any]] = []
         for k, (pose, T) in enumerate(clear):
             trial = with_station(acts, g, members, T, stack)
-            prefix = dataclasses.replace(trial, instances=trial.instances[:last + 1])
+            # the instances up to this stop's last, without the stations not chosen yet
+            later = tuple(f"stack{h}_" for h in range(g + 1, len(groups)))
+            prefix = dataclasses.replace(
+                trial, instances=trial.instances[:last + 1],
+                static_boxes=[b for b in trial.static_boxes if not b.id.startswith(later)])
             # only the tiles feasible in build order count: stop at the first infeasible one
             verdicts, q_end = evaluate(prefix, members, q, stop_early=True)
             tried += 1
@@ -235,6 +260,7 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
             margins = [v.mean_margin_rad for v in verdicts[:ok]
                        if np.isfinite(v.mean_margin_rad)]
             key = (ok, min(margins) if ok == len(members) and margins else -np.inf)
+            scores.append([k, ok, None if not np.isfinite(key[1]) else round(key[1], 4)])
             if best is None or key > best[0]:
                 best = (key, k, pose, T, q_end)
         assert best is not None
@@ -246,5 +272,6 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
                 f"best candidate: only {ok} of {len(members)} tiles feasible")
         site.append(_record(g, stop, pose, T, rule, candidates=len(clear), tried=tried,
                             feasible_tiles=int(ok), margin_rad=None if not np.isfinite(margin)
-                            else round(float(margin), 4), candidate=int(k)))
+                            else round(float(margin), 4), candidate=int(k),
+                            scores=scores))
     return dataclasses.replace(acts, site=site)
