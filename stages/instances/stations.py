@@ -22,8 +22,9 @@ is abandoned at its first infeasible tile, so the search costs at most one feasi
 per kept candidate and stop. The choice is recorded in the instances artifact (``site``:
 ``what = "station"``), shown in Rerun and logged.
 
-Without the feasibility analysis (``feasibility = false``) the first candidate clear of the
-scene is used and recorded as ``rule = "first clear candidate (not checked)"``.
+Without the feasibility analysis (``feasibility = false``) the clear candidate nearest
+:data:`PROVISIONAL_POSE` is used and recorded as ``rule = "nearest clear candidate (not
+checked)"``.
 
 Example (the candidate set around a base at the origin with its tiles straight ahead):
     >>> c = candidate_poses(np.eye(4), se3.trans(0.4, 0.0, 0.8)[None], StationSearch())
@@ -232,10 +233,11 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
         if not clear:
             raise ValueError(f"no candidate station at stop {stop} is clear of the frame, "
                              "the goals and the other stations; place the station by hand")
-        if evaluate is None:
-            pose, T = clear[0]
+        if evaluate is None:  # the clear candidate nearest the provisional pose
+            pose, T = min(clear, key=lambda c: float(np.hypot(c[0].x - PROVISIONAL_POSE.x,
+                                                               c[0].y - PROVISIONAL_POSE.y)))
             acts = with_station(acts, g, members, T, stack)
-            site.append(_record(g, stop, pose, T, "first clear candidate (not checked)",
+            site.append(_record(g, stop, pose, T, "nearest clear candidate (not checked)",
                                 candidates=len(clear)))
             continue
         last = max(members)
