@@ -93,13 +93,25 @@ def work_frame(T_world_stop: Array, T_world_goals: Array) -> tuple[Array, float,
     return m, a0, yaw
 
 
+#: A station keeps the tiles' yaw unless a quarter or half turn (the square tile's symmetry)
+#: points its front (-y, the pad edge) this much more directly at the base [rad] (chosen on
+#: tile_demo_2, position 3: a quarter turn gaining 7 degrees of facing put the tile's lift-off
+#: across the station, and the tile came off the pad in simulation).
+FACING_GAIN_RAD = np.radians(30.0)
+
+
 def _facing(yaw: float, xy: Array) -> float:
     """``yaw`` plus the multiple of 90 degrees (a square tile's symmetry) that turns the
-    station's front (-y, where the pad goes) most towards the base axis."""
+    station's front (-y, where the pad goes) most towards the base axis, if that gains more
+    than :data:`FACING_GAIN_RAD` over ``yaw`` itself."""
     to_base = -np.asarray(xy, dtype=float) / max(float(np.hypot(*xy)), 1e-12)
-    best = max(range(4), key=lambda k: float(np.array([np.sin(yaw + k * np.pi / 2),
-                                                       -np.cos(yaw + k * np.pi / 2)]) @ to_base))
-    return yaw + best * np.pi / 2
+
+    def angle(k: int) -> float:
+        a = yaw + k * np.pi / 2
+        return float(np.arccos(np.clip(np.array([np.sin(a), -np.cos(a)]) @ to_base, -1, 1)))
+
+    best = min(range(4), key=angle)
+    return yaw + best * np.pi / 2 if angle(0) - angle(best) > FACING_GAIN_RAD else yaw
 
 
 def candidate_poses(T_world_stop: Array, T_world_goals: Array, search: StationSearch
