@@ -50,6 +50,9 @@ BRICK = (0.1016, 0.0508, 0.0508)
 GAP_L_M = 0.002
 ARC_MAX_BRICKS = 10
 SUITE = "generalization"
+#: Walls' base policy: "auto" (base stops searched in the plane around the drawn base pose,
+#: ``search = "plane"``) or "fixed" (the drawn pose; the measurement before base stops).
+WALL_BASE = "auto"
 
 
 def _r3(v: float) -> float:
@@ -112,10 +115,17 @@ def draw(rng: np.random.Generator, i: int) -> dict[str, Any]:
     base = {"policy": "fixed", "x": _r3(rng.uniform(-0.3, 0.3)),
             "y": _r3(rng.uniform(-0.3, 0.3)), "yaw_deg": _r3(rng.uniform(-180, 180))}
     kind = ("polyline", "arc", "ceiling")[i % 3]
+    if kind in ("polyline", "arc") and WALL_BASE == "auto":
+        # the drawn pose is where the search starts: base stops where the wall's parts are
+        wall_base = {**base, "policy": "auto", "search": "plane",
+                     "line_yaw_deg": base["yaw_deg"], "range_m": [-0.4, 0.4],
+                     "search_step_m": 0.1}
+    else:
+        wall_base = base
     if kind == "polyline":
-        return {"layout": polyline(rng), "base": base, "recording": "brick_demo_1"}
+        return {"layout": polyline(rng), "base": wall_base, "recording": "brick_demo_1"}
     if kind == "arc":
-        return {"layout": arc(rng), "base": base, "recording": "brick_demo_1"}
+        return {"layout": arc(rng), "base": wall_base, "recording": "brick_demo_1"}
     table, policy = ceiling(rng)
     policy.update(x=base["x"], y=base["y"], yaw_deg=base["yaw_deg"],
                   line_yaw_deg=base["yaw_deg"])
@@ -233,7 +243,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--workdir", type=Path, default=None, help="project folder (kept)")
     ap.add_argument("-j", "--jobs", type=int, default=1)
+    ap.add_argument("--wall-base", choices=("auto", "fixed"), default=WALL_BASE,
+                    help="walls' base policy: base stops searched in the plane (auto) or the "
+                         "drawn pose (fixed)")
     args = ap.parse_args()
+    globals()["WALL_BASE"] = args.wall_base
     from pipeline import runner
 
     t0 = time.perf_counter()

@@ -5,7 +5,8 @@
   following the work: to the projection of the group's goal centroid onto the line
   (relative to group 0), snapped to multiples of ``step_m`` when given (so the courses of a
   wall reuse the same stops: a long wall built course by course goes along and back).
-* ``auto``: candidate positions along the line; instances are taken in build order and a
+* ``auto``: candidate positions along the line (or, ``search = "plane"``, on a grid in the
+  floor plane, for walls of any shape); instances are taken in build order and a
   group grows while some candidate reaches all of its instances with margin (IK success with
   every joint at least ``eps_in`` inside its limits). Greedy maximal groups give the fewest
   moves for a fixed order (any group boundary earlier than the greedy one cannot reduce the
@@ -126,12 +127,54 @@ def every_k_bases(spec: BaseSpec, T_world_O2: Array) -> BaseAssignment:
     return _assign(poses, [stop_of_group[g] for g in groups.tolist()], [])
 
 
+def candidate_offsets(spec: BaseSpec) -> Array:
+    """(C, 2) candidate base offsets (along the line, across it) from (x, y) [m].
+
+    ``search = "line"``: offsets ``range_m`` along the line every ``search_step_m``.
+    ``search = "plane"``: the grid of those offsets along and across the line, nearest to
+    the start first (so among equally good stops the one nearest the start wins).
+
+    Example:
+        >>> from stages.instances.params import BaseSpec
+        >>> candidate_offsets(BaseSpec(range_m=(-0.1, 0.1), search_step_m=0.1)).shape
+        (3, 2)
+        >>> c = candidate_offsets(BaseSpec(range_m=(-0.1, 0.1), search_step_m=0.1,
+        ...                                search="plane"))
+        >>> c.shape, c[0].tolist()
+        ((9, 2), [0.0, 0.0])
+    """
+    lo, hi = spec.range_m
+    offsets = np.arange(lo, hi + 1e-9, spec.search_step_m)
+    if spec.search != "plane":
+        return np.stack([offsets, np.zeros_like(offsets)], axis=1)
+    a, c = np.meshgrid(offsets, offsets, indexing="ij")
+    grid = np.stack([a.ravel(), c.ravel()], axis=1)
+    order = np.lexsort((grid[:, 1], grid[:, 0], np.round(np.hypot(*grid.T), 9)))
+    return grid[order]
+
+
+#: Plane search: a tool pose nearer than this to the base axis (in the floor plane) is
+#: refused without IK (the hand-down grasp there folds the arm onto its own base: IK with
+#: the margin failed at 0.11 m after 0.3 s of restarts, tests/test_instances_base.py).
+MIN_PLANAR_REACH_M = 0.25
+#: Plane search: a tool pose farther than this from the base axis is refused without IK
+#: (the Panda's stated reach is 0.855 m from the shoulder axis) [m].
+MAX_PLANAR_REACH_M = 0.855
+
+
 def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
                ) -> BaseAssignment:
-    """Fewest base moves along the gantry line so every instance is reachable with margin.
+    """Fewest base moves so every instance is reachable with margin.
+
+    Candidates are :func:`candidate_offsets` (the gantry line, or the plane grid for walls
+    of any shape). Instances are taken in build order; a group grows while some candidate
+    reaches all of its instances; the group's stop is the candidate with the largest
+    worst-case joint margin (plane: an earlier stop that still reaches the whole group is
+    reused, e.g. by a wall's next course; ties go to the candidate nearest the previous
+    stop).
 
     Args:
-        spec: the base policy (start pose, line, ``range_m``, ``search_step_m``).
+        spec: the base policy (start pose, line, ``range_m``, ``search_step_m``, ``search``).
         T_world_tcp: per instance, the tool poses that must be reachable (grasp at O1' when
             the source does not move with the base, grasp at O2').
         reach: reachability of a tool pose in the base frame.
@@ -141,8 +184,11 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
         reason at the candidate that came closest.
     """
     lo, hi = spec.range_m
-    offsets = np.arange(lo, hi + 1e-9, spec.search_step_m)
-    cands = [se3.trans(*(o * spec.line_dir)) @ spec.T_world_base0 for o in offsets]
+    plane = spec.search == "plane"
+    offs = candidate_offsets(spec)
+    across = np.array([-spec.line_dir[1], spec.line_dir[0], 0.0])
+    cands = [se3.trans(*(o[0] * spec.line_dir + o[1] * across)) @ spec.T_world_base0
+             for o in offs]
     inv_cands = [se3.inv(T) for T in cands]
     cache: dict[tuple[int, int], Reach] = {}
 
@@ -152,14 +198,21 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
         if key not in cache:
             results = []
             for T in T_world_tcp[idx]:
-                results.append(reach(inv_cands[c] @ T))
+                T_local = inv_cands[c] @ T
+                d = float(np.hypot(T_local[0, 3], T_local[1, 3]))
+                if plane and not MIN_PLANAR_REACH_M <= d <= MAX_PLANAR_REACH_M:
+                    results.append(Reach(False, -np.inf, f"{d:.3f} m from the base axis, "
+                                                         f"outside {MIN_PLANAR_REACH_M:g}.."
+                                                         f"{MAX_PLANAR_REACH_M:g} m"))
+                else:
+                    results.append(reach(T_local))
                 if not results[-1].ok:
                     break
             cache[key] = min(results, key=lambda r: (r.ok, r.margin_rad))
         return cache[key]
 
-    stops: list[int] = []
-    stop_of: list[int] = []
+    group_cand: list[int] = []
+    group_of: list[int] = []
     unreachable: list[tuple[int, str]] = []
     members: list[int] = []
     feasible: list[int] = []
@@ -167,8 +220,15 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
     def close_group() -> None:
         if not members:
             return
-        best = max(feasible, key=lambda c: min(at(c, i).margin_rad for i in members))
-        stops.append(best)
+        if not plane:
+            best = max(feasible, key=lambda c: min(at(c, i).margin_rad for i in members))
+        else:
+            reuse = [c for c in feasible if c in group_cand]
+            prev = offs[group_cand[-1]] if group_cand else np.zeros(2)
+            best = max(reuse or feasible, key=lambda c: (
+                round(min(at(c, i).margin_rad for i in members), 2),
+                -float(np.linalg.norm(offs[c] - prev))))
+        group_cand.append(best)
 
     for idx in range(len(T_world_tcp)):
         if members:
@@ -176,25 +236,32 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
             if still:
                 feasible = still
                 members.append(idx)
-                stop_of.append(len(stops))
+                group_of.append(len(group_cand))
                 continue
         alone = [c for c in range(len(cands)) if at(c, idx).ok]
         if not alone:
             best = max(range(len(cands)), key=lambda c: at(c, idx).margin_rad)
             r = at(best, idx)
-            unreachable.append((idx, f"no base position on the gantry line (offsets "
-                                     f"{lo:g}..{hi:g} m) reaches it with margin; closest at "
-                                     f"{offsets[best]:+.3f} m: {r.reason}"))
-            stop_of.append(len(stops) if members else -1)
+            where = (f"on the gantry line (offsets {lo:g}..{hi:g} m)" if not plane else
+                     f"in the plane (offsets {lo:g}..{hi:g} m along and across the line)")
+            unreachable.append((idx, f"no base position {where} reaches it with margin; "
+                                     f"closest at {offs[best][0]:+.3f} m"
+                                     + (f", {offs[best][1]:+.3f} m across" if plane else "")
+                                     + f": {r.reason}"))
+            group_of.append(len(group_cand) if members else -1)
             continue
         close_group()
         members, feasible = [idx], alone
-        stop_of.append(len(stops))
+        group_of.append(len(group_cand))
     close_group()
-    if not stops:
-        stops = [int(np.argmin(np.abs(offsets)))]
-    stop_of = [s if s >= 0 else 0 for s in stop_of]
-    stop_of = [min(s, len(stops) - 1) for s in stop_of]
+    if not group_cand:
+        group_cand = [int(np.argmin(np.linalg.norm(offs, axis=1)))]
+    group_of = [min(max(g, 0), len(group_cand) - 1) for g in group_of]
+    stops: list[int] = []
+    for c in group_cand:
+        if c not in stops:
+            stops.append(c)
+    stop_of = [stops.index(group_cand[g]) for g in group_of]
     return _assign([cands[c] for c in stops], stop_of, unreachable)
 
 

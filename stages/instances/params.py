@@ -49,6 +49,8 @@ CONFIG_FILE = "pipeline.toml"
 WALL_SHAPES = ("straight", "arc", "corner", "polyline")
 SHAPES = WALL_SHAPES + ("ceiling",)
 BASE_POLICIES = ("fixed", "every_k", "auto")
+#: Where ``auto`` looks for base stops: along the gantry line, or anywhere in the plane.
+BASE_SEARCHES = ("line", "plane")
 
 
 @dataclass(frozen=True)
@@ -221,7 +223,10 @@ class BaseSpec:
       rounded to a multiple of ``step_m`` when given (stops are reused by later courses).
     * ``auto``: base positions on that line within ``range_m`` (offsets from (x, y)) sampled
       every ``search_step_m``, chosen so that every instance of a group is reachable with
-      margin, with as few moves as possible.
+      margin, with as few moves as possible. With ``search = "plane"`` the candidates are a
+      grid in the floor plane (offsets within ``range_m`` along the line and across it,
+      every ``search_step_m``): walls of any shape (arcs, polylines, U walls) get stops
+      where their parts are, and a later course reuses an earlier stop that reaches it.
 
     Attributes:
         policy: "fixed", "every_k" or "auto".
@@ -231,6 +236,7 @@ class BaseSpec:
         step_m: stop spacing (every_k); None follows the work exactly.
         range_m: (lo, hi) offsets along the line (auto).
         search_step_m: sampling step along the line (auto).
+        search: "line" (the gantry) or "plane" (a grid around (x, y); auto).
     """
 
     policy: str = "fixed"
@@ -242,6 +248,7 @@ class BaseSpec:
     step_m: float | None = None
     range_m: tuple[float, float] = (-0.5, 0.5)
     search_step_m: float = 0.05
+    search: str = "line"
 
     @property
     def T_world_base0(self) -> Array:
@@ -546,4 +553,5 @@ def parse_base(activity: str, table: Mapping[str, Any] | None) -> BaseSpec:
         range_m=(float(rng[0]), float(rng[1])),
         search_step_m=_num(table, "search_step_m", d.search_step_m, where, minimum=0.0,
                            strict=True),
+        search=_choice(table, "search", d.search, BASE_SEARCHES, where),
     )

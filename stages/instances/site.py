@@ -16,6 +16,7 @@ hand-placed layouts follow (pipeline.toml, "Workspace"), all checked, none assum
 * every carry line (pile centre to goal centre, in the plane) keeps at least
   ``axis_clear_m`` from the base axis (closer, the elbow folds to its limit: measured with
   the former layout 1) and passes no other pile closer than ``clear_m``;
+* preferred are piles whose farthest brick is within :data:`PICK_REACH_M` of the stop;
 * among the candidates that pass, the one that keeps farthest from the rays base -> goal
   the arm reaches along (up to :data:`ARM_CLEAR_M` beyond its own radius; the hand-placed
   piles stand beside the robot, not between it and the wall), then with the largest
@@ -46,6 +47,14 @@ BASE_CLEAR_M = 0.22
 AXIS_ENOUGH_M = 0.32
 #: Wanted clearance of the pile's edge from the rays base -> goal the arm reaches along [m].
 ARM_CLEAR_M = 0.10
+#: One pile serves goals within this bearing sector seen from its base stop [deg]: carry
+#: lines to goals spread wider pass near the base axis (a 300-degree arc around one stop:
+#: 0.01 m with one pile per stop, development case of issue 12).
+SECTOR_MAX_DEG = 90.0
+#: A pile's farthest corner stays this close to its stop's base axis [m] (development cases
+#: of issue 12, a U wall and an arc of radius 0.9 m: picks 0.67-0.68 m from the stop failed
+#: IK with the 0.2 rad margin, 0.63 m passed).
+PICK_REACH_M = 0.70
 #: The demonstrated carry direction must point within 60 degrees of the goals.
 FORWARD_MIN_COS = 0.5
 #: A mean carry turn up to this is "small" [rad] (modulo the brick's symmetry).
@@ -73,6 +82,34 @@ class PilePlacement:
     rule: str
     rows: int = 2
     cols: int = 3
+
+
+def _sectors(g_xy: Array, idx: NDArray[np.int64], base_xy: Array,
+             max_deg: float = None) -> list[NDArray[np.int64]]:  # type: ignore[assignment]
+    """Split a stop's instances into equal bearing sectors (seen from the base) of at most
+    :data:`SECTOR_MAX_DEG`, each in build order; one pile per sector.
+
+    The cut is at the widest empty bearing gap, so a wall that surrounds the base (an arc
+    of 300 degrees) is cut where it is open.
+
+    Example:
+        >>> xy = np.array([[np.cos(a), np.sin(a)] for a in np.radians([0, 40, 100, 170])])
+        >>> [s.tolist() for s in _sectors(xy, np.arange(4), np.zeros(2))]
+        [[0, 1], [2, 3]]
+    """
+    max_deg = SECTOR_MAX_DEG if max_deg is None else max_deg
+    if len(idx) < 2:
+        return [idx] if len(idx) else []
+    d = g_xy[idx] - base_xy
+    bear = np.arctan2(d[:, 1], d[:, 0])
+    srt = np.sort(bear)
+    gaps = np.diff(np.concatenate([srt, srt[:1] + 2 * np.pi]))
+    cut = srt[(int(np.argmax(gaps)) + 1) % len(srt)]  # first bearing after the widest gap
+    rel = np.mod(bear - cut, 2 * np.pi)
+    span = float(rel.max())
+    n = max(1, int(np.ceil(np.degrees(span) / max_deg - 1e-9)))
+    sector = np.minimum((rel / max(span, 1e-12) * n).astype(int), n - 1)
+    return [idx[sector == k] for k in range(n) if np.any(sector == k)]
 
 
 def _yaw_options(base_xy: Array, base_yaw: float, r: float, a: float, centroid: Array,
@@ -166,9 +203,9 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
     placed: list[PilePlacement] = []
     chunks: list[tuple[int, NDArray[np.int64]]] = []
     for s in range(len(base_poses)):
-        idx = np.flatnonzero(stop == s)
-        for c in range(0, len(idx), cap):
-            chunks.append((s, idx[c:c + cap]))
+        for sector in _sectors(g_xy, np.flatnonzero(stop == s), base_poses[s][:2, 3]):
+            for c in range(0, len(sector), cap):
+                chunks.append((s, sector[c:c + cap]))
     chunks.sort(key=lambda sc: int(sc[1][0]))
     for s, idx in chunks:
         B = np.asarray(base_poses[s], dtype=float)
@@ -220,7 +257,9 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
                 turn = np.abs(np.angle(np.exp(2j * (gy_all - yaw)))) / 2  # modulo the symmetry
                 # the demonstrated carry leaves the pile forward (towards the goals) and the
                 # brick turns little on the way (a large turn slips it in the fingers)
-                key = (float(rule == "all"), float(forward >= FORWARD_MIN_COS),
+                # every brick of the pile within the arm's reach at floor height
+                key = (float(r + radius <= PICK_REACH_M), float(rule == "all"),
+                       float(forward >= FORWARD_MIN_COS),
                        float(turn.mean() <= SMALL_TURN_RAD), min(arm, radius + ARM_CLEAR_M),
                        min(axis, AXIS_ENOUGH_M), -float(turn.mean()),
                        -abs(r - PREFERRED_RADIUS_M))

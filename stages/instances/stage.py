@@ -28,6 +28,10 @@ def carry_direction(segmentation: Any) -> Any:
     return (se3.inv(np.asarray(T["O1"])) @ np.asarray(T["O2"]))[:2, 3]
 
 
+#: Random IK restarts per reach query when ``auto`` searches the plane.
+PLANE_IK_RESTARTS = 4
+
+
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
                       base: Mapping[str, Any] | None, params: Params,
                       carry_dir_obj: Any = None) -> Any:
@@ -41,7 +45,11 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
     if base_spec.policy == "auto":
         from stages.common.robot import load_panda
 
-        reach = panda_reach(load_panda(), params.joint_margin_rad, params.ik_restarts)
+        # the plane grid has ~10x the line's candidates: screen them with fewer random IK
+        # restarts (a false "no" only drops a candidate; the feasibility analysis decides)
+        restarts = (params.ik_restarts if base_spec.search == "line"
+                    else min(params.ik_restarts, PLANE_IK_RESTARTS))
+        reach = panda_reach(load_panda(), params.joint_margin_rad, restarts)
     return build_instances(spec, base_spec, params, reach, carry_dir_obj)
 
 
