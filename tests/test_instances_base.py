@@ -175,3 +175,67 @@ def test_auto_reports_unreachable_instances_with_reason(reach):
     assert [i for i, _ in a.unreachable] == [1]
     assert "out of reach" in a.unreachable[0][1]
     assert len(a.base_poses) == 1 and a.stop.tolist() == [0, 0, 0]
+
+
+#: A 180-degree arc of radius 0.9 m and a 1.6 m-wide U wall: neither is reached with margin
+#: from one base pose on a 0.2 m grid around the origin.
+_WIDE = {
+    "arc": {"kind": "brick", "shape": "arc", "courses": 1, "radius_m": 0.9, "start_deg": -90.0,
+            "span_deg": 180.0, "centre": {"x": 0.0, "y": 0.0, "z": 0.0254}, "gap_l_m": 0.002,
+            "stretcher_offset_m": 0.03, "pile": "auto"},
+    "polyline": {"kind": "brick", "shape": "polyline", "courses": 1, "z_m": 0.0254,
+                 "vertices_m": [[0.4, -0.8], [0.8, -0.8], [0.8, 0.8], [0.4, 0.8]],
+                 "gap_l_m": 0.002, "stretcher_offset_m": 0.0259, "pile": "auto"},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shape", ["arc", "polyline"])
+def test_plane_search_gives_an_arc_and_a_polyline_several_base_stops(shape):
+    """``search = "plane"``: every goal is reached from its own stop with margin (re-checked
+    with the real IK), the wall needs more than one stop, each stop has its own piles, and
+    their carry lines keep off the base axis."""
+    from stages.instances.params import Params as P
+    from stages.instances.site import _seg_dist
+    from stages.instances.stage import PLANE_IK_RESTARTS, build_from_tables
+
+    base = {"policy": "auto", "search": "plane", "range_m": [-0.4, 0.4], "search_step_m": 0.2}
+    acts = build_from_tables("w", "w", _WIDE[shape], base, P(feasibility=False))
+    stops = acts.base_poses
+    assert len(stops) >= 2
+    assert len({tuple(np.round(T[:2, 3], 6)) for T in stops}) == len(stops)  # distinct stops
+    reach = panda_reach(load_panda(), P().joint_margin_rad, PLANE_IK_RESTARTS)
+    T_obj_tcp = grasp.T_obj_tcp("brick", (0.1016, 0.0508, 0.0508))
+    for inst in acts.instances:
+        assert reach(se3.inv(inst.T_world_base) @ inst.T_world_O2 @ T_obj_tcp).ok
+    # no single candidate of the grid reaches the whole wall
+    grid = [se3.trans(x, y, 0.0) for x in np.arange(-0.4, 0.41, 0.2)
+            for y in np.arange(-0.4, 0.41, 0.2)]
+    assert not any(all(reach(se3.inv(B) @ i.T_world_O2 @ T_obj_tcp).ok for i in acts.instances)
+                   for B in grid)
+    assert {p["stop"] for p in acts.site} == set(range(len(stops)))
+    for inst in acts.instances:
+        b = inst.T_world_base[:2, 3]
+        d = _seg_dist(b, inst.T_world_O1[None, :2, 3], inst.T_world_O2[None, :2, 3])[0]
+        assert d >= 0.10, (inst.index, d)
+    assert sum(p["bricks"] for p in acts.site) == len(acts.instances)
+
+
+def test_plane_candidates_start_nearest_the_start_and_reuse_a_stop():
+    """A wall built course by course: course 2 goes back to the stops of course 1."""
+    from stages.instances.base import Reach, candidate_offsets
+
+    spec = BaseSpec(policy="auto", search="plane", range_m=(-0.4, 0.4), search_step_m=0.4)
+    offs = candidate_offsets(spec)
+    assert offs[0].tolist() == [0.0, 0.0] and len(offs) == 9
+
+    def reach(T):  # a toy reach: 0.5 m around the base, margin falls with distance
+        d = float(np.hypot(T[0, 3], T[1, 3]))
+        return Reach(d <= 0.5, 0.5 - d, "" if d <= 0.5 else "far")
+
+    ys = [-0.6, -0.3, 0.3, 0.6]
+    goals = [[se3.trans(0.0, y, 0.0)] for y in ys + ys]  # two courses
+    a = auto_bases(spec, goals, reach)
+    assert a.unreachable == []
+    assert len(a.base_poses) == 2  # course 2 reuses course 1's two stops
+    assert a.stop.tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
