@@ -272,3 +272,37 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
         placed.append(PilePlacement(s, idx.astype(np.int64), best[1], best[2], best[3], rows,
                                     cols))
     return placed
+
+
+def site_markdown(activities: list[tuple[str, Array, list[dict]]]) -> str:
+    """Markdown table of what each activity's site is: its base stops and its piles.
+
+    Args:
+        activities: (activity name, (S, 4, 4) base stops, ``ActivityInstances.site`` records).
+
+    Returns:
+        One row per activity: the stops as (x, y, yaw) and every automatically placed pile
+        (stop, position, bricks x layers, its rule); "as written" where the layout fixes
+        the piles or stacks by hand.
+
+    Example:
+        >>> md = site_markdown([("a", np.eye(4)[None], [{"id": "pile0", "stop": 0, "x": 0.1,
+        ...     "y": 0.4, "yaw_deg": 90.0, "bricks": 6, "layers": 1, "rule": "all",
+        ...     "carry_axis_clear_m": 0.3}])])
+        >>> md.splitlines()[2][:60]
+        '| a | 1: (0.00, 0.00, 0 deg) | pile0 at stop 0: (0.10, 0.40,'
+    """
+    lines = ["| activity | base stops (x, y, yaw) | piles placed automatically |",
+             "|---|---|---|"]
+    for name, stops, site in activities:
+        S = np.asarray(stops, dtype=float).reshape(-1, 4, 4)
+        st = "; ".join(f"({T[0, 3]:.2f}, {T[1, 3]:.2f}, "
+                       f"{np.degrees(np.arctan2(T[1, 0], T[0, 0])):.0f} deg)" for T in S)
+        piles = "; ".join(
+            f"{r.get('id')} at stop {r.get('stop')}: ({r.get('x', 0.0):.2f}, "
+            f"{r.get('y', 0.0):.2f}, {r.get('yaw_deg', 0.0):.0f} deg), {r.get('bricks')} bricks "
+            f"in {r.get('layers')} layer(s), carry {r.get('carry_axis_clear_m', 0.0):.2f} m off "
+            f"the axis" + ("" if r.get("rule") == "all" else f" ({r.get('rule')})")
+            for r in site) or "as written in the layout"
+        lines.append(f"| {name} | {len(S)}: {st} | {piles} |")
+    return "\n".join(lines) + "\n"

@@ -64,6 +64,7 @@ class ReportStage(Stage):
         md = core.table1_markdown(t1)
         # every suite's report has a results table, tagged with Table I cells or not
         md += "\n## Results per activity\n\n" + readme.results_table(summary) + "\n"
+        md += "\n## Site: base stops and piles\n\n" + _site_markdown(io, activities)
         margin = core.margin_markdown(df)
         if margin:
             md += "\n## Placement margin (bricks)\n\n" + margin
@@ -113,6 +114,19 @@ class ReportStage(Stage):
                     "table I": r.one_json("/report/table1")["rows"]}
         except Exception:  # noqa: BLE001
             return None
+
+
+def _site_markdown(io: UnitIO, activities: list[dict[str, Any]]) -> str:
+    """Each activity's base stops and automatically placed piles (its instances artifact)."""
+    from stages.instances.io import read_instances
+    from stages.instances.site import site_markdown
+    from stages.report.paths import unit_paths
+
+    rows = []
+    for a in activities:
+        acts = read_instances(io.dep(unit_paths(a["name"], a["planners"][0])["instances"]))
+        rows.append((a["name"], acts.base_poses, acts.site))
+    return site_markdown(rows)
 
 
 def _write_mcap(path: Path, meta: dict[str, str], summary: Any, t1: Any,
