@@ -83,6 +83,9 @@ def test_smoke_suite_end_to_end(project: Path) -> None:
     assert "Demo 1" in t1md
     # the per-activity results table is there whether or not the suite has Table I tags
     assert "## Results per activity" in t1md and "`smoke_wall-brick_demo_1`" in t1md
+    # what the site is: every activity's base stops (and its piles) in the report
+    site = t1md.split("## Site: base stops and piles", 1)[1].split("\n## ", 1)[0]
+    assert "| smoke_wall-brick_demo_1 | 1: (" in site
     html = (rep / "index.html").read_text()
     assert "data:image/png;base64," in html and "Failure audit" in html
     audit = json.loads((rep / "audit.json").read_text())
