@@ -20,10 +20,16 @@ parameters and recordings), and the script prints, per planner, the share of ins
 declared infeasible before planning and, of the feasible ones, the shares planned and placed
 in simulation, with the causes of the rest.
 
+Walls get ``auto`` base stops searched in the floor plane around the drawn base pose
+(``--wall-base auto``, the default; ``--wall-base fixed`` keeps the drawn pose, as measured
+before base stops existed); ceilings follow their rows (``every_k``).
+
 Seeds: 0-99 are the development seeds (used while building the feasibility analysis, the
-symmetry rule and the automatic piles); report on seeds 1000 and up (README).
+symmetry rule, the automatic piles and the plane base stops: seed 0, ``--n 9``); report on
+seeds 1000 and up (README).
 
     python bench/bench_generalization.py --n 20 --seed 1000 [--workdir DIR] [-j 1]
+        [--wall-base auto|fixed]
 """
 
 from __future__ import annotations
