@@ -88,6 +88,7 @@ def test_paper_wall_transits_keep_away_from_the_base():
     from stages.ingest.stage import _run_core
     from stages.segment.core import segment_demonstration
     from stages.segment.params import Params as SegmentParams
+    from stages.instances.stage import carry_direction
     from stages.segment.transfer import transfer
 
     cfg = tomllib.loads(CONFIG.read_text())
@@ -100,11 +101,13 @@ def test_paper_wall_transits_keep_away_from_the_base():
                                     {"O1": demo.T_world_O1, "O2": demo.T_world_O2}, seg_params)
         for name in PAPER_WALLS:
             spec = parse_layout(name, cfg["layouts"][name], params)
-            for inst in build_instances(spec, parse_base(name, None), params).instances:
+            # the carry direction the stage gives automatic piles (layout 5's)
+            for inst in build_instances(spec, parse_base(name, None), params, None,
+                                        carry_direction(seg)).instances:
                 gp = transfer(seg.groups, {"O1": inst.T_world_O1, "O2": inst.T_world_O2})
                 k = max(i for i, o in enumerate(gp.object_id) if o == "O1")
                 d = _segment_to_base_axis_m(gp.T_world_G[k, :2, 3], gp.T_world_G[k + 1, :2, 3])
                 worst[(name, rec)] = min(worst.get((name, rec), np.inf), d)
     assert len(worst) == 20
     bad = {key: round(d, 3) for key, d in worst.items() if d < MIN_TRANSIT_AXIS_DIST_M}
-    assert bad == {}
+    assert bad == {}, worst
