@@ -38,6 +38,10 @@ def joint_margin_rad(plan_table: Mapping[str, Any] | None = None) -> float:
     return float(build_params(PlanParams, plan_table, "[stages.plan]").rmrc.eps_in_rad)
 
 
+#: Random IK restarts per reach query when ``auto`` searches the plane.
+PLANE_IK_RESTARTS = 4
+
+
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
                       base: Mapping[str, Any] | None, params: Params,
                       carry_dir_obj: Any = None, margin_rad: float | None = None) -> Any:
@@ -52,8 +56,12 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
     if base_spec.policy == "auto":
         from stages.common.robot import load_panda
 
+        # the plane grid has ~10x the line's candidates: screen them with fewer random IK
+        # restarts (a false "no" only drops a candidate; the feasibility analysis decides)
+        restarts = (params.ik_restarts if base_spec.search == "line"
+                    else min(params.ik_restarts, PLANE_IK_RESTARTS))
         margin = joint_margin_rad() if margin_rad is None else margin_rad
-        reach = panda_reach(load_panda(), margin, params.ik_restarts)
+        reach = panda_reach(load_panda(), margin, restarts)
     return build_instances(spec, base_spec, params, reach, carry_dir_obj)
 
 
