@@ -58,7 +58,7 @@ def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
     from stages.instances.stage import build_from_tables
     from stages.plan.params import Params as PlanParams
     from stages.plan.planner import plan_activity
-    from stages.plan.stage import build_tasks
+    from stages.plan.stage import build_tasks, scene_for
     from stages.segment.model import GuidingGroup, Segmentation
 
     acts_cfg, _ = gen.generate(1, 1)
@@ -76,8 +76,11 @@ def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
     assert len(out.verdicts) == len(acts.instances)
     skip = {i: (v.leg, v.reason) for i, v in out.infeasible().items()}
     size = acts.instances[0].object_size_m
-    plan = plan_activity(panda, "g", "sclerp_sew", "brick", size,
-                         grasp.T_obj_tcp("brick", size), build_tasks(seg, out),
-                         PlanParams(failure_policy="skip"), infeasible=skip)
+    T_obj_tcp = grasp.T_obj_tcp("brick", size)
+    # the plan stage's own scene: the analysis checks collisions (and applies the set-down
+    # repair) as the planner does, so the planner must be given the same scene to agree
+    plan = plan_activity(panda, "g", "sclerp_sew", "brick", size, T_obj_tcp,
+                         build_tasks(seg, out), PlanParams(failure_policy="skip"),
+                         scene=scene_for(out, T_obj_tcp, size), infeasible=skip)
     for p, v in zip(plan.instances, out.verdicts, strict=True):
         assert p.status == ("success" if v.feasible else "infeasible"), (p.index, p.failure)
