@@ -14,6 +14,24 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+def lift_carry_lower(T_world_O1=None, T_world_O2=None):
+    """A minimal segmentation of a pick-and-place demonstration: lift 0.12 m off the source,
+    carry, come down 0.08 m onto the goal (two guiding poses per object; the demonstration's
+    O1 / O2 poses default to the identity)."""
+    import numpy as np
+
+    from stages.common import se3
+    from stages.segment.model import GuidingGroup, Segmentation
+
+    groups = [GuidingGroup("O1", np.stack([np.eye(4), se3.trans(0, 0, 0.12)]), np.array([0, 5])),
+              GuidingGroup("O2", np.stack([se3.trans(0, 0, 0.08), np.eye(4)]),
+                           np.array([9, 12]))]
+    T1 = np.eye(4) if T_world_O1 is None else T_world_O1
+    T2 = np.eye(4) if T_world_O2 is None else T_world_O2
+    return Segmentation("rec", [], groups, [], {"O1": T1, "O2": T2},
+                        np.zeros(0, dtype=np.int64))
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _quiet_home(tmp_path_factory: pytest.TempPathFactory) -> None:
     home = tmp_path_factory.mktemp("home")

@@ -10,10 +10,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
-import numpy as np
 import pytest
-
-from stages.common import se3
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,6 +48,8 @@ def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, seed):
 def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
     """Seed 1's first polyline (random base pose, automatic pile): every instance declared
     feasible is planned by sclerp_sew, the rest are not attempted."""
+    from conftest import lift_carry_lower
+
     from stages.common import grasp
     from stages.common.robot import load_panda
     from stages.instances.feasibility import FeasibilityOptions, assess_instances
@@ -59,17 +58,12 @@ def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
     from stages.plan.params import Params as PlanParams
     from stages.plan.planner import plan_activity
     from stages.plan.stage import build_tasks, scene_for
-    from stages.segment.model import GuidingGroup, Segmentation
 
     acts_cfg, _ = gen.generate(1, 1)
     act = acts_cfg[0]
     acts = build_from_tables("g", "g", act["layout"], act["base"], Params(feasibility=False))
     assert acts.site and acts.site[0]["what"] == "pile"
-    groups = [GuidingGroup("O1", np.stack([np.eye(4), se3.trans(0, 0, 0.12)]), np.array([0, 5])),
-              GuidingGroup("O2", np.stack([se3.trans(0, 0, 0.08), np.eye(4)]),
-                           np.array([9, 12]))]
-    seg = Segmentation("rec", [], groups, [], {"O1": np.eye(4), "O2": np.eye(4)},
-                       np.zeros(0, dtype=np.int64))
+    seg = lift_carry_lower()
     panda = load_panda()
     out = assess_instances(panda, acts, seg, PlanParams(), FeasibilityOptions(), 0.0, 0.01,
                            1e-6)

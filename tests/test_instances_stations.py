@@ -38,13 +38,9 @@ def panda():
 @pytest.fixture(scope="module")
 def seg():
     """Lift 0.12 m off the pile, carry, come down 0.08 m onto the goal."""
-    from stages.segment.model import GuidingGroup, Segmentation
+    from conftest import lift_carry_lower
 
-    groups = [GuidingGroup("O1", np.stack([np.eye(4), se3.trans(0, 0, 0.12)]), np.array([0, 5])),
-              GuidingGroup("O2", np.stack([se3.trans(0, 0, 0.08), np.eye(4)]),
-                           np.array([9, 12]))]
-    return Segmentation("rec", [], groups, [], {"O1": np.eye(4), "O2": np.eye(4)},
-                        np.zeros(0, dtype=np.int64))
+    return lift_carry_lower()
 
 
 def _acts(boxes):

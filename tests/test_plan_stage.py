@@ -19,17 +19,16 @@ BRICK = (0.1016, 0.0508, 0.0508)
 
 
 def _write_inputs(root: Path) -> None:
+    from conftest import lift_carry_lower
+
     from pipeline.artifacts import McapWriter
     from stages.instances.io import write_instances_mcap
     from stages.instances.model import ActivityInstances, TaskInstance
     from stages.segment.io import TOPIC_SEGMENTATION, segmentation_record
-    from stages.segment.model import GuidingGroup, Segmentation
 
     O1 = se3.trans(0.45, -0.3, 0.0254)
     O2 = se3.trans(0.5, 0.2, 0.0254) @ se3.rot_z(np.pi / 2)
-    groups = [GuidingGroup("O1", np.stack([np.eye(4), se3.trans(0, 0, 0.12)]), np.array([0, 5])),
-              GuidingGroup("O2", np.stack([se3.trans(0, 0, 0.08), np.eye(4)]), np.array([9, 12]))]
-    seg = Segmentation("rec", [], groups, [], {"O1": O1, "O2": O2}, np.zeros(0, dtype=np.int64))
+    seg = lift_carry_lower(O1, O2)
     (root / "outputs/segment").mkdir(parents=True)
     (root / "outputs/instances").mkdir(parents=True)
     with McapWriter(root / "outputs/segment/rec.mcap") as w:
