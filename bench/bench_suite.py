@@ -5,7 +5,7 @@ Copies the project (pipeline.toml + recordings/) to a temporary folder and runs
 resident memory of the run (driver + largest worker, from getrusage), and the summed unit
 time per stage (from the manifests' stats.duration_s).
 
-    python bench/bench_suite.py --suite paper -j 2 [--executor ray]
+    python bench/bench_suite.py --suite paper -j 2 [--executor ray] [--robustness-k 5]
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ def main() -> None:
     ap.add_argument("-j", "--jobs", type=int, default=1)
     ap.add_argument("--executor", default="local")
     ap.add_argument("--keep", type=Path, default=None, help="run in this folder and keep it")
+    ap.add_argument("--robustness-k", type=int, default=None,
+                    help="perturbed runs per activity (default: the suite's robustness_k)")
     args = ap.parse_args()
     tmp = None
     if args.keep is None:
@@ -43,6 +45,8 @@ def main() -> None:
         shutil.copytree(ROOT / "recordings", proj / "recordings")
     cmd = [sys.executable, "-m", "pipeline.cli", "--root", str(proj), "run", "all", "--suite",
            args.suite, "-j", str(args.jobs), "--executor", args.executor, "--json"]
+    if args.robustness_k is not None:
+        cmd += ["--robustness-k", str(args.robustness_k)]
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
