@@ -68,13 +68,43 @@ def run_suite_subprocess(project: Path, suite: str, *extra: str,
     return out
 
 
+def shared_tmp(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A temp folder every pytest-xdist worker of this session sees (the session's base temp
+    without xdist)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
 @pytest.fixture(scope="session")
 def smoke_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The ``smoke`` suite run once per session in a fresh process (local executor, this
-    machine's defaults): the reference that other executors and "other machines" must match."""
-    proj = copy_project(tmp_path_factory.mktemp("smoke_ref") / "project")
-    run_suite_subprocess(proj, "smoke")
+    machine's defaults): the reference that other executors and "other machines" must match.
+    Run once for all xdist workers: the first to ask runs it under a file lock, the others
+    wait for it and then only read it."""
+    import fcntl
+    import json
+    import shutil
+
+    root = shared_tmp(tmp_path_factory) / "smoke_ref"
+    root.mkdir(exist_ok=True)
+    proj, done = root / "project", root / "done"
+    with open(root / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            if proj.exists():  # a worker that failed half-way left it
+                shutil.rmtree(proj)
+            copy_project(proj)
+            out = run_suite_subprocess(proj, "smoke")
+            (root / "run.json").write_text(json.dumps(out))
+            done.touch()
     return proj
+
+
+def smoke_reference_run(smoke_reference: Path) -> dict:
+    """The JSON summary ``pipeline run all --json`` printed for the smoke reference."""
+    import json
+
+    return json.loads((smoke_reference.parent / "run.json").read_text())
 
 
 # Property tests: in CI, a fixed seed and no example database, so every run draws the same

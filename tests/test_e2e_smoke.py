@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from conftest import copy_project, run_suite_subprocess
+from conftest import copy_project, run_suite_subprocess, smoke_reference_run
 
 from pipeline.cli import cli
 
@@ -20,11 +20,11 @@ SUITE = "smoke"
 
 
 @pytest.fixture(scope="module")
-def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    p = tmp_path_factory.mktemp("e2e")
-    shutil.copy(ROOT / "pipeline.toml", p / "pipeline.toml")
-    shutil.copytree(ROOT / "recordings", p / "recordings",
-                    ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+def project(smoke_reference: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A copy of the session's smoke run (a fresh `pipeline run all` in its own process), moved
+    to another folder: the cache must still hold there, and this test may change it."""
+    p = tmp_path_factory.mktemp("e2e") / "project"
+    shutil.copytree(smoke_reference, p, symlinks=True)
     return p
 
 
@@ -36,11 +36,11 @@ def run(project: Path, *args: str) -> dict:
 
 
 @pytest.mark.slow
-def test_smoke_suite_end_to_end(project: Path) -> None:
+def test_smoke_suite_end_to_end(project: Path, smoke_reference: Path) -> None:
     from stages.plan.io import read_plan
     from stages.simulate.io import read_results
 
-    out = run(project, "all")
+    out = smoke_reference_run(smoke_reference)
     assert not [r for r in out["ran"] if not r["ok"]], out["ran"]
     stages_ran = {r["unit"].split("/")[0] for r in out["ran"]}
     assert stages_ran == {"ingest", "segment", "instances", "plan", "simulate", "report"}
