@@ -66,6 +66,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
+from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
 
@@ -110,16 +111,17 @@ def T_obj_tcp(
     size = np.asarray(object_size_m, dtype=float)
     if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
         raise ValueError(f"object_size_m must be 3 positive lengths, got {object_size_m!r}")
-    if kind == "brick":
+    hold = task_kind(kind).hold  # raises on an unknown kind
+    if hold == "fingers":
         if not 0.0 <= BRICK_GRASP_HEIGHT_M < size[2] / 2.0:
             raise ValueError(f"brick height {size[2]} too small for the grasp height "
                              f"{BRICK_GRASP_HEIGHT_M}")
         return se3.trans(0.0, 0.0, BRICK_GRASP_HEIGHT_M) @ se3.rot_x(np.pi)
-    if kind == "tile":
+    if hold == "vacuum":
         T_obj_pad = tile_pad_face(size, trailing_edge=trailing_edge,
                                   pad_edge_inset_m=pad_edge_inset_m)
         return T_obj_pad @ se3.inv(T_tcp_pad(trailing_edge, pad_extension_m, pad_tilt_rad))
-    raise ValueError(f"kind must be 'brick' or 'tile', got {kind!r}")
+    raise ValueError(f"no grasp for a {hold!r} hold")
 
 
 def tile_pad_face(

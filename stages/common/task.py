@@ -33,6 +33,17 @@ class TaskKind:
         counts_objects: a Table I cell counts the objects placed before the first failure
             (walls); False: the cell is whether every object was installed (ceilings).
         plural: the word for several objects (``"bricks"``).
+        stacked: the objects rest on those placed before (a wall's courses): the layout's
+            support check and plinths, the planner's corner repair and set-down from above,
+            and the simulation's wall metrics (disturbed neighbours) apply.
+        in_frame: the object goes up from below into a ceiling frame: the frame's geometry
+            comes with the layout, the robot starts hand up, the recording lifts it, and the
+            simulation holds it until the frame supports it.
+        reference: the kind of the reference object a demonstration's sidecar names (the
+            brick below, or the ceiling frame).
+        nominal_size_m: the usual (l, b, h) [m] (the ingest stage's unit-mistake check and the
+            instances stage's default size).
+        source_label: the word for the source in a task instance's ``source`` label.
     """
 
     name: str
@@ -41,6 +52,26 @@ class TaskKind:
     source: str
     counts_objects: bool
     plural: str
+    stacked: bool
+    in_frame: bool
+    reference: str
+    nominal_size_m: tuple[float, float, float]
+    source_label: str
+
+    @property
+    def fingers(self) -> bool:
+        """The Franka Hand's fingers close on the object (else they stay open)."""
+        return self.hold == "fingers"
+
+    def closed_finger_m(self, object_size_m: Sequence[float], open_m: float) -> float:
+        """Each finger's opening while the object is held [m]: half the object's breadth
+        when the fingers close on it, else ``open_m`` (they stay open)."""
+        return float(object_size_m[1]) / 2.0 if self.fingers else float(open_m)
+
+    def of(self, params: object, template: str) -> object:
+        """This kind's value of a per-kind parameter: ``template`` names the field with
+        ``{}`` for the kind's name, e.g. ``kind.of(params, "{}_mass_kg")``."""
+        return getattr(params, template.format(self.name))
 
     def place_turns(self, object_size_m: Sequence[float]) -> tuple[float, ...]:
         """Turns about the object's own z that leave its goal unchanged [rad]."""
@@ -55,22 +86,34 @@ class TaskKind:
 
 
 BRICK = TaskKind("brick", hold="fingers", square_symmetric=False, source="pile",
-                 counts_objects=True, plural="bricks")
+                 counts_objects=True, plural="bricks", stacked=True, in_frame=False,
+                 reference="brick", nominal_size_m=(0.1016, 0.0508, 0.0508),
+                 source_label="pile")
 TILE = TaskKind("tile", hold="vacuum", square_symmetric=True, source="stack",
-                counts_objects=False, plural="tiles")
+                counts_objects=False, plural="tiles", stacked=False, in_frame=True,
+                reference="ceiling_frame", nominal_size_m=(0.302, 0.302, 0.014),
+                source_label="tile_stack")
 #: Every task kind by name.
 KINDS: dict[str, TaskKind] = {k.name: k for k in (BRICK, TILE)}
 #: Their names, in order.
 TASK_KINDS: tuple[str, ...] = tuple(KINDS)
 
 
-def task_kind(name: str) -> TaskKind:
-    """The task kind called ``name``.
+def task_kind(name: str | TaskKind) -> TaskKind:
+    """The task kind called ``name`` (a :class:`TaskKind` is returned as it is).
 
     Raises:
         ValueError: not a known kind.
     """
+    if isinstance(name, TaskKind):
+        return name
     try:
         return KINDS[name]
     except (KeyError, TypeError):
         raise ValueError(f"task kind must be one of {list(TASK_KINDS)}, got {name!r}") from None
+
+
+def names_where(attribute: str) -> tuple[str, ...]:
+    """The names of the kinds whose ``attribute`` is true, in order (for filtering tables by
+    their ``kind`` column), e.g. ``names_where("counts_objects")`` -> ``("brick",)``."""
+    return tuple(k.name for k in KINDS.values() if getattr(k, attribute))

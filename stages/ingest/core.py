@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from stages.common import se3
+from stages.common.task import task_kind
 from stages.ingest.clean import Cleaned, clean
 from stages.ingest.model import Demonstration, PoseStream, poses_from_pq
 from stages.ingest.params import Params
@@ -108,7 +109,7 @@ def check_task_poses(sidecar: Sidecar, stream: PoseStream, cleaned: Cleaned,
                              f"contradicts the data: the {'first' if k == 0 else 'last'} pose is "
                              f"rotated {np.degrees(d_rad):.1f} deg from {key} (task_rot_tol_rad "
                              f"{params.task_rot_tol_rad:g}; check [source] frame)")
-    if sidecar.task_kind == "tile" and sidecar.frame is not None:
+    if task_kind(sidecar.task_kind).in_frame and sidecar.frame is not None:
         from stages.common.ceiling import CeilingFrameSpec, seat_poses
 
         spec = CeilingFrameSpec.from_dict(sidecar.frame)

@@ -25,6 +25,7 @@ import numpy as np
 from pipeline.errors import InputError
 from stages.common import se3
 from stages.common.scene import ns_array
+from stages.common.task import TASK_KINDS, task_kind
 from stages.ingest.model import Demonstration, poses_from_pq
 
 DEMO_TOPIC = "/demonstration"
@@ -41,7 +42,7 @@ DEMO_SCHEMA: dict[str, Any] = {
                  "source_format"],
     "properties": {
         "name": {"type": "string"},
-        "task_kind": {"enum": ["brick", "tile"]},
+        "task_kind": {"enum": list(TASK_KINDS)},
         "object_size_m": {"type": "array", "items": {"type": "number"}},
         "t_s": {"type": "array", "items": {"type": "number"}, "description": "seconds from 0"},
         "position_m": {"type": "array", "description": "N x 3, world frame, metres"},
@@ -128,7 +129,7 @@ def scene_boxes(demo: Demonstration, frame_grid: tuple[int, int] = (1, 1)
         {"id": "O1", "T": demo.T_world_O1, "size_m": size, "rgba": (0.2, 0.6, 1.0, 0.35)},
         {"id": "O2", "T": demo.T_world_O2, "size_m": size, "rgba": (0.2, 0.9, 0.3, 0.35)},
     ]
-    if demo.task_kind == "brick":
+    if task_kind(demo.task_kind).stacked:
         boxes.append({"id": "reference", "T": demo.T_world_ref, "size_m": size,
                       "rgba": (0.7, 0.3, 0.2, 1.0)})
     elif demo.frame is not None:

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from stages.common import se3
+from stages.common.task import task_kind
 from stages.ingest.frames import LENGTH_UNITS_M, TIME_UNITS_S, axis_map_matrix
 from stages.ingest.model import TASK_KINDS
 
@@ -73,9 +74,6 @@ FORMAT_DEFAULTS: dict[str, dict[str, str]] = {
 }
 #: Roles of the pose columns of a CSV-like file.
 COLUMN_ROLES = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "pitch", "yaw", "roll")
-REFERENCE_KINDS = {"brick": "brick", "tile": "ceiling_frame"}
-#: Nominal object sizes (l, b, h) [m] per task kind, for the unit-mistake check.
-NOMINAL_SIZE_M = {"brick": (0.1016, 0.0508, 0.0508), "tile": (0.302, 0.302, 0.014)}
 
 _TOP_KEYS = ("format_version", "name", "description", "synthetic", "task_kind", "object_size_m",
              "source", "task", "generator")
@@ -280,13 +278,13 @@ def check_object_size(kind: str, size_m: Array, path: Path, ratio_max: float) ->
         path: sidecar path (for the message).
         ratio_max: largest accepted ratio between a size and the kind's nominal size.
     """
-    nominal = np.asarray(NOMINAL_SIZE_M[kind])
+    nominal = np.asarray(task_kind(kind).nominal_size_m)
     ratio = float(np.exp(np.mean(np.log(np.asarray(size_m) / nominal))))
     mistake = unit_mistake(ratio, ratio_max)
     if mistake:
         raise InputError(path, "object_size_m",
                          f"{np.asarray(size_m).tolist()} m is implausible for a {kind} (nominal "
-                         f"{list(NOMINAL_SIZE_M[kind])} m): looks like {mistake}")
+                         f"{list(task_kind(kind).nominal_size_m)} m): looks like {mistake}")
 
 
 def read_sidecar(folder_or_file: str | Path, size_ratio_max: float = 10.0) -> Sidecar:
@@ -329,13 +327,14 @@ def read_sidecar(folder_or_file: str | Path, size_ratio_max: float = 10.0) -> Si
     T_O1 = parse_pose(task["O1"], path, "[task.O1]") if "O1" in task else None
     T_O2 = parse_pose(task["O2"], path, "[task.O2]") if "O2" in task else None
     T_ref = parse_pose(task["reference"], path, "[task.reference]")
-    ref_kind = task["reference"].get("kind", REFERENCE_KINDS[kind])
-    if ref_kind != REFERENCE_KINDS[kind]:
+    tk = task_kind(kind)
+    ref_kind = task["reference"].get("kind", tk.reference)
+    if ref_kind != tk.reference:
         raise InputError(path, "[task.reference] kind",
                          f"a {kind} demonstration needs reference kind "
-                         f"{REFERENCE_KINDS[kind]!r}, got {ref_kind!r}")
+                         f"{tk.reference!r}, got {ref_kind!r}")
     frame, grid, cell = None, (1, 1), (0, 0)
-    if kind == "tile":
+    if tk.in_frame:
         if "frame" not in task:
             raise InputError(path, "[task]", "a tile demonstration needs [task.frame] "
                                              "(the ceiling frame's CeilingFrameSpec fields)")

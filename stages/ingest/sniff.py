@@ -233,9 +233,10 @@ def draft_sidecar(folder: Path, params: Any) -> str:
     Raises:
         InputError: no single stream file, or a layout the guesses cannot read.
     """
+    from stages.common.task import BRICK
     from stages.ingest.clean import clean
     from stages.ingest.readers import read_stream
-    from stages.ingest.sidecar import NOMINAL_SIZE_M, _parse_source
+    from stages.ingest.sidecar import _parse_source
 
     stream_file = pick_stream_file(folder)
     src, why = guess_source(stream_file)
@@ -247,7 +248,7 @@ def draft_sidecar(folder: Path, params: Any) -> str:
            "# `pipeline ingest` on this folder. O1 / O2 are the first / last cleaned poses in the",
            "# canonical frame (right-handed, Z up, metres); delete them to keep that default.",
            'task_kind = "brick"                      # CHECK: "brick" | "tile" (a guess)',
-           f"object_size_m = {_toml_value(list(NOMINAL_SIZE_M['brick']))}"
+           f"object_size_m = {_toml_value(list(BRICK.nominal_size_m))}"
            "  # CHECK: (l, b, h) [m]", "", "[source]"]
     for k, v in src.items():
         if k == "columns":

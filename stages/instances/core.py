@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
+from stages.common.task import task_kind
 from stages.instances import base as base_policies
 from stages.instances import checks, layouts, sources
 from stages.instances.model import ActivityInstances, Box, TaskInstance
@@ -83,7 +84,7 @@ def check_goals(spec: LayoutSpec, goals: layouts.Goals, params: Params) -> None:
         raise InputError(CONFIG_FILE, f"{spec.where} {_label(spec, goals.ijk, b)}",
                          f"overlaps {_label(spec, goals.ijk, a)} by {pen:.4f} m "
                          f"({len(pairs)} overlapping pair(s) in all)")
-    if spec.kind == "brick":
+    if task_kind(spec.kind).stacked:
         needs = goals.ijk[:, 2] > 1
         loose = checks.find_unsupported(T, size, needs, spec.gap_h_m,
                                         params.support_min_overlap_m, params.support_tol_m)
@@ -111,9 +112,9 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
     labels = [""] * n
     boxes: list[Box] = []
     objects: list[Array] = []
-    src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
+    src_frame = getattr(spec, task_kind(spec.kind).source).frame
     pile_specs: list = []
-    if spec.kind == "brick" and spec.pile.auto and T_goal is not None:
+    if task_kind(spec.kind).stacked and spec.pile.auto and T_goal is not None:
         import dataclasses
 
         from stages.instances.site import place_piles
@@ -138,14 +139,14 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
                              "layers": int(-(-len(p.members) // (p.rows * p.cols))),
                              "carry_axis_clear_m": round(p.axis_clear_m, 4), "rule": p.rule})
     elif src_frame == "world":
-        groups = [(np.arange(n), spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T)]
+        groups = [(np.arange(n), getattr(spec, task_kind(spec.kind).source).pose.T)]
     else:
-        local = spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T
+        local = getattr(spec, task_kind(spec.kind).source).pose.T
         groups = [(np.flatnonzero(stops == s), T_world_stop[s] @ local)
                   for s in range(len(T_world_stop)) if np.any(stops == s)]
     for g, (idx, T_world_src) in enumerate(groups):
-        name = f"pile{g}" if spec.kind == "brick" else f"stack{g}"
-        if spec.kind == "brick":
+        name = f"{task_kind(spec.kind).source}{g}"
+        if task_kind(spec.kind).stacked:
             pile = pile_specs[g] if pile_specs else spec.pile
             T_src_obj, lab = sources.pile_poses(pile, len(idx), spec.object_size_m)
             T = np.einsum("ij,njk->nik", T_world_src, T_src_obj)
@@ -162,12 +163,12 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
             objects += list(distinct)
         T_O1[idx] = T
         for q, i in enumerate(idx.tolist()):
-            labels[i] = f"{'pile' if spec.kind == 'brick' else 'tile_stack'}:{name}:{lab[q]}"
+            labels[i] = f"{task_kind(spec.kind).source_label}:{name}:{lab[q]}"
     return T_O1, labels, boxes, np.asarray(objects).reshape(-1, 4, 4)
 
 
 def _plinths(spec: LayoutSpec, goals: layouts.Goals, params: Params) -> list[Box]:
-    if spec.kind != "brick":
+    if not task_kind(spec.kind).stacked:
         return []
     h = spec.object_size_m[2]
     out = []
@@ -237,8 +238,8 @@ def build_instances(
     check_goals(spec, goals, params)
     T_O2 = goals.T_world_obj
     n = len(T_O2)
-    src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
-    if spec.kind == "brick" and spec.pile.auto:
+    src_frame = getattr(spec, task_kind(spec.kind).source).frame
+    if task_kind(spec.kind).stacked and spec.pile.auto:
         src_frame = "auto"
     if base.policy == "fixed":
         assignment = base_policies.fixed_bases(base, n)
@@ -270,11 +271,11 @@ def build_instances(
         unreachable.sort()
     boxes = _plinths(spec, goals, params) + src_boxes
     frame = None
-    if spec.kind == "tile":
+    if task_kind(spec.kind).in_frame:
         boxes += ceiling.frame_boxes(spec.frame, spec.n, spec.m, spec.frame_pose.T)
         frame = {**spec.frame.to_dict(), "n": spec.n, "m": spec.m,
                  "T_world_frame": spec.frame_pose.T.tolist()}
-    auto_stations = spec.kind == "tile" and spec.stack.auto
+    auto_stations = task_kind(spec.kind).in_frame and spec.stack.auto
     if not auto_stations:
         _check_scene(spec, T_O2, src_objects, boxes, params)
     size = (float(spec.object_size_m[0]), float(spec.object_size_m[1]),

@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
+from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
 
@@ -161,8 +162,6 @@ def symmetry_turns(kind: str, object_size_m: Sequence[float]) -> tuple[tuple[flo
         >>> [len(t) for t in symmetry_turns("tile", (0.302, 0.302, 0.014))]
         [1, 4]
     """
-    from stages.common.task import task_kind
-
     return (0.0,), task_kind(kind).place_turns(object_size_m)
 
 
@@ -279,7 +278,7 @@ def check_activity(
     tasks = [PlanTask(i, np.asarray(T_world_base[i]), np.asarray(T_world_O1[i]),
                       np.asarray(T_world_O2[i]), np.zeros((0, 4, 4))) for i in range(n)]
     order = list(range(n))
-    if collide and kind == "brick" and getattr(plan_params, "reorder_corners", False):
+    if collide and task_kind(kind).stacked and getattr(plan_params, "reorder_corners", False):
         from stages.plan.repair import reorder_for_clearance
 
         order = [t.index for t in reorder_for_clearance(tasks, kind, size, T_obj_tcp, scene,
@@ -302,7 +301,7 @@ def check_activity(
         def checks_for(task: Any, objs: Any = objs) -> Any:
             if objs is None:
                 return task, None
-            if kind == "brick":
+            if task_kind(kind).stacked:
                 from stages.plan.repair import set_down_from_above
 
                 task, _ = set_down_from_above(task, objs.placed, size, plan_params)
@@ -428,7 +427,7 @@ def _setup(acts: Any, segmentation: Any, plan_params: Any) -> tuple[Any, Array, 
 
 def _supports(acts: Any, size: Any, gap_h_m: float, min_overlap_m: float, tol_m: float
               ) -> dict[int, list[int]] | None:
-    if acts.kind != "brick":
+    if not task_kind(acts.kind).stacked:
         return None
     insts = acts.instances
     return supports_of(np.stack([i.T_world_O2 for i in insts]), size,

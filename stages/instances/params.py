@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
+from stages.common.task import BRICK, TASK_KINDS, TILE, task_kind
 
 Array = NDArray[np.float64]
 
@@ -78,8 +79,8 @@ class Params:
             the same carry rotation has this much more joint margin [rad].
     """
 
-    brick_size_m: tuple[float, float, float] = (0.1016, 0.0508, 0.0508)
-    tile_size_m: tuple[float, float, float] = (0.302, 0.302, 0.014)
+    brick_size_m: tuple[float, float, float] = BRICK.nominal_size_m
+    tile_size_m: tuple[float, float, float] = TILE.nominal_size_m
     overlap_tol_m: float = 1e-6
     support_min_overlap_m: float = 0.01
     support_tol_m: float = 1e-6
@@ -351,11 +352,10 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
         raise _err(where, "must be a table")
     shape = _choice(table, "shape", "", SHAPES, where)
     _check_keys(table, _KEYS[shape], where)
-    kind = _choice(table, "kind", "tile" if shape == "ceiling" else "brick", ("brick", "tile"),
-                   where)
-    if (shape == "ceiling") != (kind == "tile"):
+    kind = _choice(table, "kind", "tile" if shape == "ceiling" else "brick", TASK_KINDS, where)
+    if (shape == "ceiling") != task_kind(kind).in_frame:
         raise _err(where, f"kind {kind!r} does not go with shape {shape!r}")
-    default_size = params.tile_size_m if kind == "tile" else params.brick_size_m
+    default_size = task_kind(kind).of(params, "{}_size_m")
     size = _size(table.get("object_size_m", list(default_size)), where)
     kw: dict[str, Any] = {"name": name, "kind": kind, "shape": shape, "object_size_m": size,
                           "coordinates": _choice(table, "coordinates", "world", ("world", "base"),

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.stage import Project, Stage, Unit, UnitIO
+from stages.common.task import task_kind
 from stages.instances.params import Params, parse_base, parse_layout
 
 OUT_DIR = "outputs/instances"
@@ -78,7 +79,7 @@ def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: Un
     gap_h = float(spec["layout"].get("gap_h_m", 0.0))
     layout = parse_layout(spec["layout_name"], spec["layout"], params)
     panda = load_panda()
-    if acts.kind == "tile" and layout.stack.auto and acts.instances:
+    if task_kind(acts.kind).in_frame and layout.stack.auto and acts.instances:
         from stages.instances.feasibility import subset_evaluator
         from stages.instances.stations import StationSearch, place_stations
 

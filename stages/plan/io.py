@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.common.scene import ns as _ns
+from stages.common.task import task_kind
 from stages.plan.model import ActivityPlan, InstancePlan
 
 TOPIC_ACTIVITY = "/plan/activity"
@@ -68,8 +69,7 @@ def write_plan_mcap(path: str | Path, plan: ActivityPlan, meta: dict, joint_name
 
     offsets = instance_offsets_s(plan)
     # fingers: open, or closed on the object's width while a brick is held
-    closed = min(0.04, max(0.0, float(plan.object_size_m[1]) / 2.0)) \
-        if plan.kind == "brick" else 0.04
+    closed = min(0.04, max(0.0, task_kind(plan.kind).closed_finger_m(plan.object_size_m, 0.04)))
     with SceneWriter(path, meta=meta) as w:
         w.json(TOPIC_ACTIVITY, plan.header_dict(), 0, "plan.Activity")
         scene.write_robot_description(w)

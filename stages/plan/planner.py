@@ -42,6 +42,7 @@ from stages.common.collision import (
     robot_geometry,
     same_slot,
 )
+from stages.common.task import task_kind
 from stages.plan.model import (
     ActivityPlan,
     Failure,
@@ -119,7 +120,7 @@ class LegChecks:
         done = Body(f"{kind} {task.index} (just placed)", np.asarray(task.T_world_O2), size)
         held = held_part(f"held {kind} {task.index}", T_obj_tcp, size,
                          params.collision_clearance_m)
-        closed = size[1] / 2.0 if kind == "brick" else params.finger_open_m
+        closed = task_kind(kind).closed_finger_m(size, params.finger_open_m)
         kw = dict(ground_z_m=params.ground_z_m)
         B = task.T_world_base
         self.by_phase = {
@@ -231,7 +232,7 @@ def ready_pose(kind: str) -> Array:
     the frame) for tiles."""
     from stages.common.robot import Q_NEUTRAL, Q_TILE_READY
 
-    return (Q_TILE_READY if kind == "tile" else Q_NEUTRAL).copy()
+    return (Q_TILE_READY if task_kind(kind).in_frame else Q_NEUTRAL).copy()
 
 
 def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
@@ -596,7 +597,7 @@ def plan_activity(
             checks = None
             if check:
                 objs = scene_objects(tasks, k, done, kind, size, scene.static)
-                if kind == "brick":
+                if task_kind(kind).stacked:
                     task, text = set_down_from_above(task, objs.placed, size, params)
                     if text is not None:
                         repairs[task.index] = "; ".join(

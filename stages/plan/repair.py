@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common.collision import Body, CollisionChecker, held_part, robot_geometry
+from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
 
@@ -47,7 +48,7 @@ def _clash(task, placed: Sequence, kind: str, size, T_obj_tcp: Array, params
         return None
     bodies = [Body(f"{kind} {t.index} (placed)", np.asarray(t.T_world_O2), size) for t in placed]
     held = held_part("held", T_obj_tcp, size, params.collision_clearance_m)
-    closed = size[1] / 2.0 if kind == "brick" else params.finger_open_m
+    closed = task_kind(kind).closed_finger_m(size, params.finger_open_m)
     chk = CollisionChecker(robot_geometry(), np.eye(4), bodies, [held], closed, ground_z_m=None)
     h = chk.check_tool_at(np.asarray(task.T_world_O2) @ T_obj_tcp)
     if h is None:
@@ -88,7 +89,7 @@ def reorder_for_clearance(tasks: Sequence, kind: str, size_m, T_obj_tcp: Array, 
     """
     order = list(tasks)
     repairs: dict[int, str] = {}
-    if kind != "brick":
+    if not task_kind(kind).stacked:
         return order, repairs
     size = tuple(float(x) for x in size_m)
     k = 0

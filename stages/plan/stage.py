@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.stage import Project, Stage, Unit, UnitIO
+from stages.common.task import task_kind
 from stages.plan.params import FAILURE_POLICIES, PLANNERS, Params
 
 OUT_DIR = "outputs/plan"
@@ -62,13 +63,13 @@ def grasp_for(kind: str, object_size_m, segmentation, params: Params) -> np.ndar
     from stages.common import grasp
     from stages.segment.transfer import transfer
 
-    if kind != "tile":
+    if task_kind(kind).hold != "vacuum":
         return grasp.T_obj_tcp(kind, object_size_m)
     edge = params.tile_trailing_edge
     if edge == "auto":
         demo = transfer(segmentation.groups, segmentation.T_world_objects).T_world_G
         edge = grasp.trailing_edge_of(demo, object_size_m) if len(demo) else "-y"
-    return grasp.T_obj_tcp("tile", object_size_m, trailing_edge=edge)
+    return grasp.T_obj_tcp(kind, object_size_m, trailing_edge=edge)
 
 
 def scene_for(acts, T_obj_tcp: np.ndarray, size) -> Any:
@@ -82,7 +83,7 @@ def scene_for(acts, T_obj_tcp: np.ndarray, size) -> Any:
     static = tuple(Body(f"{b.role} {b.id}", np.asarray(b.T_world_box, dtype=float),
                         tuple(float(x) for x in b.size_m)) for b in acts.static_boxes)
     tool = (tuple(tile_tool_parts(grasp.pad_in_tcp(T_obj_tcp, size)))
-            if acts.kind == "tile" else ())
+            if task_kind(acts.kind).hold == "vacuum" else ())
     return Scene(static, tool)
 
 
@@ -306,7 +307,8 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
         q0 = Q_parts[0][0] if Q_parts else panda.q_neutral
         robot.pose(T_b0, q0, panda.joint_names)
         size = np.asarray(plan.object_size_m, dtype=float)
-        if kind == "tile":  # the vacuum tool: a rod from the flange's TCP to the pad
+        # the vacuum tool: a rod from the flange's TCP to the pad
+        if task_kind(kind).hold == "vacuum":
             T_tcp_pad = grasp.pad_in_tcp(plan.T_obj_tcp, plan.object_size_m)
             rec.log(f"{root}/tcp/pad_rod", rr.LineStrips3D(
                 [[[0.0, 0.0, 0.0], T_tcp_pad[:3, 3].tolist()]], radii=[0.006],

@@ -8,6 +8,8 @@ from typing import Any
 
 import click
 
+from stages.common.task import TASK_KINDS
+
 
 @click.command("record", short_help="Record a demonstration in VR from the browser (WebXR).",
              epilog="Examples: `pipeline record` (brick, the default suite's first wall); "
@@ -16,7 +18,7 @@ import click
                     "headset; `--lan` for a headset on the network (docs/record.md).")
 @click.option("--activity", default=None, help="Scene from this activity (any suite).")
 @click.option("--layout", default=None, help="Scene from this layout (fixed base at the origin).")
-@click.option("--task", type=click.Choice(["brick", "tile"]), default=None,
+@click.option("--task", type=click.Choice(list(TASK_KINDS)), default=None,
               help="Task kind (default brick): the default suite's first activity of it.")
 @click.option("--name", default=None, help="Folder name of the first saved take in recordings/.")
 @click.option("--port", type=int, default=8765, show_default=True, help="TCP port (0: any).")

@@ -13,6 +13,8 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+from stages.common.task import task_kind
+
 #: Chromium flags: headless, no sandbox (root in CI), software WebGL, nothing phoned home.
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -100,7 +102,7 @@ def pick_and_place_vias(scene: Mapping[str, Any], lift_m: float = 0.15, arc_m: f
     through the reference brick instead."""
     o1 = list(scene["O1"]["position_m"])
     o2 = list(scene["O2"]["position_m"])
-    up = -lift_m if scene["kind"] == "tile" else lift_m  # a tile goes up from below
+    up = -lift_m if task_kind(scene["kind"]).in_frame else lift_m  # a tile goes up from below
     lift = [o1[0], o1[1], o1[2] + up]
     above = [o2[0], o2[1], o2[2] + up]
     near = [o2[0], o2[1], o2[2] + 0.005]

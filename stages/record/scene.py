@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import ConfigError, InputError
 from stages.common import se3
+from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
 
@@ -122,7 +123,8 @@ def build_scene(cfg: Mapping[str, Any], activity: str | None = None, layout: str
         "reach": {"centre_m": [float(v) for v in reach_c[:3]], "radius_m": PANDA_REACH_M},
         "boxes": boxes,
     }
-    if acts.kind == "brick":
+    tk = task_kind(acts.kind)
+    if tk.stacked:
         T_ref = first.T_world_O2
         nxt = acts.instances[1] if len(acts.instances) > 1 else None
         if nxt is not None and nxt.k == first.k:
@@ -131,7 +133,7 @@ def build_scene(cfg: Mapping[str, Any], activity: str | None = None, layout: str
             gap = float(cfg["layouts"][layout_name].get("gap_l_m", 0.0))
             T_goal = T_ref @ se3.trans(size[0] + gap, 0.0, 0.0)
         scene.update(O1=pose_dict(first.T_world_O1), O2=pose_dict(T_goal),
-                     reference={"kind": "brick", **pose_dict(T_ref)},
+                     reference={"kind": tk.reference, **pose_dict(T_ref)},
                      reference_box=_box("reference", T_ref, size, "reference")
                      | {"solid": True})
     else:
@@ -139,7 +141,7 @@ def build_scene(cfg: Mapping[str, Any], activity: str | None = None, layout: str
         T_frame = np.asarray(fr.pop("T_world_frame"), dtype=float)
         n, m = int(fr.pop("n")), int(fr.pop("m"))
         scene.update(O1=pose_dict(first.T_world_O1), O2=pose_dict(first.T_world_O2),
-                     reference={"kind": "ceiling_frame", **pose_dict(T_frame)},
+                     reference={"kind": tk.reference, **pose_dict(T_frame)},
                      frame={**fr, "grid": [n, m], "cell": [first.i - 1, first.j - 1]})
     if not np.isfinite(np.asarray(scene["O2"]["position_m"])).all():
         raise InputError("pipeline.toml", f"[layouts.{layout_name}]", "non-finite goal pose")

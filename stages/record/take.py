@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import InputError
+from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
 
@@ -139,7 +140,7 @@ def sidecar_toml(scene: Mapping[str, Any], name: str, device: str, rate_hz: floa
         _pose_toml("task.reference", scene["reference"],
                    f"kind = {_toml_str(scene['reference']['kind'])}\n"),
     ]
-    if kind == "tile":
+    if task_kind(kind).in_frame:
         fr = scene["frame"]
         parts.append("[task.frame]\n" + "".join(
             f"{k} = {_vec(v) if isinstance(v, list) else f'{float(v):.9g}'}\n"

@@ -11,7 +11,7 @@ from typing import Any
 
 import pandas as pd
 
-from stages.common.task import task_kind
+from stages.common.task import KINDS, names_where, task_kind
 from stages.report import paper
 
 #: Columns of the per-placement table (CSV / Parquet), in order.
@@ -139,7 +139,7 @@ def table1_markdown(t1: pd.DataFrame) -> str:
 def totals(t1: pd.DataFrame) -> dict[str, dict[str, Any]]:
     """Our totals over the cells present, with the paper's over the same cells."""
     out: dict[str, dict[str, Any]] = {}
-    for kind, unit in (("brick", "bricks"), ("tile", "tiles")):
+    for kind, unit in ((k.name, k.plural) for k in KINDS.values()):
         for planner, who in ((paper.OURS, "ours"), (paper.BASELINE, "baseline")):
             m = t1[(t1["kind"] == kind) & (t1["planner"] == planner)]
             ours = int(sum(int(v) for v in m["value"])) if not m.empty else 0
@@ -156,7 +156,8 @@ def margin_markdown(placements: pd.DataFrame) -> str:
     """Brick placement margin per planner: |yaw error| median / p95 / max, slip in the
     fingers (position and rotation, median / max) and the median |part| of the yaw budget
     (``stages.simulate.metrics.yaw_budget``) over the attempted placements."""
-    b = placements[(placements["kind"] == "brick") & placements["yaw_err_deg"].notna()]
+    b = placements[placements["kind"].isin(names_where("fingers"))
+                   & placements["yaw_err_deg"].notna()]
     if b.empty:
         return ""
     lines = ["| planner | placements | yaw median / p95 / max [deg] | slip median / max [mm] | "

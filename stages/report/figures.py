@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from stages.common.task import names_where
+
 #: One caption per figure file: what is plotted and how to read it.
 CAPTIONS = {
     "bricks_per_layout.png": (
@@ -44,7 +46,7 @@ def bricks_per_layout(summary: pd.DataFrame, path: Path) -> None:
     from stages.report.paper import paper_cell
 
     plt = _plt()
-    walls = summary[summary["kind"] == "brick"]
+    walls = summary[summary["kind"].isin(names_where("counts_objects"))]
     fig, ax = plt.subplots(figsize=(max(4.5, 0.9 * len(walls)), 3.4))
     if walls.empty:
         ax.text(0.5, 0.5, "no wall activities", ha="center", va="center")
@@ -82,7 +84,8 @@ def placement_errors(placements: pd.DataFrame, path: Path, pos_tol_m: float,
                      yaw_tol_deg: float) -> None:
     """Scatter of position vs yaw error for attempted brick placements, with thresholds."""
     plt = _plt()
-    b = placements[(placements["kind"] == "brick") & placements["pos_err_m"].notna()]
+    b = placements[placements["kind"].isin(names_where("fingers"))
+                   & placements["pos_err_m"].notna()]
     fig, ax = plt.subplots(figsize=(4.5, 3.5))
     for p, g in b.groupby("planner"):
         ax.scatter(1000 * g["pos_err_m"].astype(float), g["yaw_err_deg"].astype(float).abs(),

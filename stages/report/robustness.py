@@ -35,7 +35,7 @@ from typing import Any
 
 import pandas as pd
 
-from stages.common.task import task_kind
+from stages.common.task import KINDS, task_kind
 from stages.report import paper
 
 #: z of the two-sided 95 % interval.
@@ -123,7 +123,7 @@ def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, An
             n_inst = int(det["instances"]) if task_kind(kind).counts_objects else 1
             vals = [_value(r) for r in runs]
             d = _value(det)
-            if kind == "brick":
+            if task_kind(kind).counts_objects:
                 lo_c, hi_c = t_interval(vals, 0.0, float(n_inst))
                 lo, hi = lo_c / n_inst, hi_c / n_inst
             else:
@@ -158,7 +158,7 @@ def robustness_totals(rt: pd.DataFrame) -> pd.DataFrame:
         n_tot = int(g["instances"].sum())
         tots = _run_totals(g)
         vals = list(tots.values())
-        if kind == "brick":
+        if task_kind(kind).counts_objects:
             lo, hi = t_interval(vals, 0.0, float(n_tot))
         else:
             lo, hi = (n_tot * x for x in wilson(sum(vals), len(vals) * n_tot))
@@ -212,7 +212,7 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
              "|---|---|---|---|---|---|---|"]
     for _, r in rt.sort_values(["kind", "column", "row", "planner"]).iterrows():
         name = f"{r['row']} / {r['column']}" if r["row"] else str(r["activity"])
-        if r["kind"] == "brick":
+        if task_kind(r["kind"]).counts_objects:
             det = f"{int(r['deterministic'])} of {r['instances']}"
             runs = ", ".join(str(int(v)) for v in r["values"])
             ci = f"{r['lo_count']:.1f} - {r['hi_count']:.1f} bricks"
@@ -231,7 +231,7 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
         lines.append(f"| {unit} ({t['cells']} cells, of {t['out_of']}) | {t['planner']} | "
                      f"{t['deterministic']:g} | {t['mean']:.1f} | {t['lo']:.1f} - {t['hi']:.1f}"
                      f" | {'yes' if t['det_inside'] else '**no**'} |")
-    for kind, unit in (("brick", "bricks"), ("tile", "tiles")):
+    for kind, unit in ((k.name, k.plural) for k in KINDS.values()):
         sep = _separated(tot, kind)
         if sep is not None:
             lines.append("")

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from stages.common import screw, se3
+from stages.common import task as kinds
 from stages.segment import kernels
 from stages.segment.model import GuidingGroup, Roi, Segment, Segmentation
 from stages.segment.params import Params
@@ -252,7 +253,7 @@ def make_rois(T_world_objects: Mapping[str, Array], task_kind: str, params: Para
                    for i, a in enumerate(ids) for b in ids[i + 1:])
         radius = params.roi_scale_alpha * dmin
     else:
-        radius = params.roi_radius_tile_m if task_kind == "tile" else params.roi_radius_brick_m
+        radius = kinds.task_kind(task_kind).of(params, "roi_radius_{}_m")
     return [Roi(object_id=j, center_m=centers[j], radius_m=float(radius)) for j in ids]
 
 

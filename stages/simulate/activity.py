@@ -128,8 +128,8 @@ def simulate_activity(
     idx = [int(i.index) for i in instances]
     if len(set(idx)) != len(idx):
         raise ValueError(f"duplicate task instance indices in {idx}")
-    mass = params.brick_mass_kg if kind == "brick" else params.tile_mass_kg
-    friction = params.brick_friction if kind == "brick" else params.tile_friction
+    mass = tk.of(params, "{}_mass_kg")
+    friction = tk.of(params, "{}_friction")
     objects = tuple(
         ObjectSpec(object_id(kind, i.index), kind, tuple(float(s) for s in i.object_size_m),
                    np.asarray(i.T_world_O1, dtype=float), mass, friction)  # type: ignore[arg-type]
@@ -179,7 +179,7 @@ def simulate_activity(
                             settle_after_release_s=params.settle_s,
                             T_tcp_pad=T_tcp_pad)
             T_final = world.T_world_obj(oid)
-            if kind == "brick":
+            if tk.stacked:
                 T_prev_after = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
                     np.zeros((0, 4, 4))
                 res = metrics.brick_result(i, oid, goals[oid], T_final, trace, prev,

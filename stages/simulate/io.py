@@ -35,7 +35,7 @@ import numpy as np
 from pipeline.errors import InputError
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS
-from stages.common.scene import ns
+from stages.common.scene import GOAL_RGBA, OBJECT_RGBA, ns
 from stages.simulate.activity import ActivityRun
 from stages.simulate.model import PlacementResult
 
@@ -70,8 +70,6 @@ RESULT_SCHEMA: dict[str, Any] = {
     },
     "required": ["index", "kind", "status", "reason", "metrics"],
 }
-OBJECT_RGBA = {"brick": (0.75, 0.2, 0.12, 1.0), "tile": (0.92, 0.92, 0.88, 1.0)}
-GOAL_RGBA = {"brick": (0.2, 0.8, 0.3, 0.25), "tile": (0.2, 0.8, 0.3, 0.25)}
 STATIC_RGBA = (0.6, 0.6, 0.65, 1.0)
 
 

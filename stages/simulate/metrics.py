@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
+from stages.common.task import KINDS
 from stages.simulate.model import ContactEpisode, ExecutionTrace, PlacementResult
 from stages.simulate.params import Params
 
@@ -227,7 +228,7 @@ def brick_result(
     prev_set = set(prev_ids)
     arm = [c for c in trace.contacts if c.body_a in ("robot", "pad_extension")]
     arm_wall = [c for c in arm if c.body_b in prev_set]
-    arm_pile = [c for c in arm if c.role_b in PILE_ROLES or (c.role_b == "brick"
+    arm_pile = [c for c in arm if c.role_b in PILE_ROLES or (c.role_b in KINDS
                                                             and c.body_b not in prev_set)]
     reasons: list[str] = []
     moments: list[float] = []  # when each problem began; the record keeps the earliest

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.stage import Project, Stage, Unit, UnitIO
+from stages.common.task import task_kind
 from stages.simulate.params import Params
 
 OUT_DIR = "outputs/simulate"
@@ -126,7 +127,7 @@ class SimulateStage(Stage):
                     io.log.info("instance %d not attempted: %s", r.index, r.reason)
 
             T_tcp_pad = (grasp.pad_in_tcp(plan.T_obj_tcp, plan.object_size_m)
-                         if acts.kind == "tile" else None)
+                         if task_kind(acts.kind).hold == "vacuum" else None)
             # build in the plan's order (a plan repair may have changed the instances')
             rank = {int(p.index): k for k, p in enumerate(plan.instances)}
             order = sorted(acts.instances, key=lambda i: rank.get(int(i.index), len(rank)))

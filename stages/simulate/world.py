@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS, TOOL_FRAME, urdf_for_pybullet
+from stages.common.task import KINDS
 from stages.simulate.model import ObjectSpec, WorldSpec
 from stages.simulate.params import Params
 
@@ -250,7 +251,8 @@ class SimWorld:
         # rigid bodies (cheaper contact rows), except the bodies that fixed constraints tie to
         # the hand (pad extension, tiles): a rigid body on a multibody fixed constraint sags
         # (the pad extension 0.8 mm under its 0.1 kg), a link-less multibody does not
-        maximal = bool(self.params.maximal_coordinates) and role not in ("tool", "tile")
+        maximal = (bool(self.params.maximal_coordinates) and role != "tool"
+                   and not (role in KINDS and KINDS[role].hold == "vacuum"))
         body = pb.createMultiBody(float(mass_kg), shape, -1, pos, quat,
                                   useMaximalCoordinates=int(maximal), physicsClientId=c)
         self._register(obj_id, body, role)
