@@ -410,7 +410,7 @@ def supports_of(T_world_O2: Array, size_m: Sequence[float], ijk: Array, gap_h_m:
 
 def _setup(acts: Any, segmentation: Any, plan_params: Any) -> tuple[Any, Array, Any]:
     """(object size, grasp T_obj_tcp, guides function) of an activity."""
-    from stages.plan.stage import grasp_for
+    from stages.plan.inputs import grasp_for
     from stages.segment.transfer import transfer
 
     size = acts.instances[0].object_size_m
@@ -438,7 +438,7 @@ def _supports(acts: Any, size: Any, gap_h_m: float, min_overlap_m: float, tol_m:
 def _check(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
            options: FeasibilityOptions, supports: Any, progress: Any = None,
            **kw: Any) -> list[Checked]:
-    from stages.plan.stage import scene_for
+    from stages.plan.inputs import scene_for
 
     size, T_obj_tcp, guides = _setup(acts, segmentation, plan_params)
     insts = acts.instances

@@ -43,15 +43,26 @@ def pose_arrays(T_world_obj: Array) -> tuple[Array, Array, Array]:
     return P, Q, R
 
 
-def _kernel_params(params: Params) -> tuple[Array, NDArray[np.int64]]:
-    prm = np.array([params.max_pos_m, params.max_rot_chordal, params.min_dt_step,
-                    params.nearest_tol_m, params.nearest_bracket_tol])
-    cost = (kernels.COST_POSITION if params.nearest_cost == "position"
+def _cost_mode(params: Params) -> int:
+    return (kernels.COST_POSITION if params.nearest_cost == "position"
             else kernels.COST_POSITION_PLUS_CHORDAL)
-    iprm = np.array([cost, params.nearest_coarse_steps, int(params.require_t_increase),
-                     int(params.close_at == "last_passing"), int(not params.stagnation_at_end)],
-                    dtype=np.int64)
-    return prm, iprm
+
+
+def kernel_criteria(params: Params) -> kernels.Criteria:
+    """The kernels' :class:`~stages.segment.kernels.Criteria` from the stage's parameters
+    (typed as numba compiles them: floats, ints and bools)."""
+    return kernels.Criteria(
+        float(params.max_pos_m), float(params.max_rot_chordal), float(params.min_dt_step),
+        float(params.nearest_tol_m), float(params.nearest_bracket_tol), _cost_mode(params),
+        int(params.nearest_coarse_steps), bool(params.require_t_increase),
+        params.close_at == "last_passing", not params.stagnation_at_end)
+
+
+def kernel_fast_options(params: Params) -> kernels.FastOptions:
+    """The fast strategy's :class:`~stages.segment.kernels.FastOptions`."""
+    return kernels.FastOptions(int(params.fast_watch), float(params.fast_watch_margin),
+                               int(params.fast_watch_max), int(params.fast_exact_below),
+                               float(params.fast_tail_m))
 
 
 def check_motion(t_s: Array, T_world_obj: Array, params: Params,
@@ -147,13 +158,11 @@ def segment_boundaries(T_world_obj: Array, params: Params, t_s: Array | None = N
     else:
         kept = np.arange(P.shape[0], dtype=np.int64)
     Pk, Qk, Rk = (np.ascontiguousarray(a[kept]) for a in (P, Q, R))
-    prm, iprm = _kernel_params(params)
+    cr = kernel_criteria(params)
     if params.mode == "faithful":
-        ends, calls = kernels.segment_faithful(Pk, Qk, Rk, prm, iprm)
+        ends, calls = kernels.segment_faithful(Pk, Qk, Rk, cr)
     else:
-        ends, calls = kernels.segment_fast(Pk, Qk, Rk, prm, iprm, params.fast_watch,
-                                           params.fast_watch_margin, params.fast_watch_max,
-                                           params.fast_exact_below, params.fast_tail_m)
+        ends, calls = kernels.segment_fast(Pk, Qk, Rk, cr, kernel_fast_options(params))
     return kept[ends], kept, int(calls)
 
 
@@ -175,9 +184,8 @@ def segment_fits(T_world_obj: Array, starts: NDArray[np.int64], ends: NDArray[np
         [[0.003, 0.0]]
     """
     P, Q, R = pose_arrays(np.asarray(T_world_obj, dtype=float))
-    _, iprm = _kernel_params(params)
     res = kernels.fit_many(P, Q, R, np.asarray(starts, dtype=np.int64),
-                           np.asarray(ends, dtype=np.int64), int(iprm[0]),
+                           np.asarray(ends, dtype=np.int64), _cost_mode(params),
                            params.nearest_coarse_steps, params.fit_bracket_tol)
     res[:, 1] = 4.0 * np.arcsin(np.clip(res[:, 1] / 2.0, 0.0, 1.0))
     return res

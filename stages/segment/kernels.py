@@ -48,6 +48,7 @@ orientation is ``q(t) = q_s (cos(t|w|/2), w_hat sin(t|w|/2))``.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -66,6 +67,78 @@ _NO_TEST = 2.0
 #: Cost modes.
 COST_POSITION = 0
 COST_POSITION_PLUS_CHORDAL = 1
+
+
+class Criteria(NamedTuple):
+    """The predicate's thresholds and the nearest-pose search (both strategies).
+
+    Attributes:
+        max_pos_m: largest position distance of a sample from the screw [m].
+        max_rot_chordal: largest chordal distance of its orientation.
+        min_dt_step: smallest advance of ``t`` from one sample to the next.
+        nearest_tol_m: the search stops refining at this cost.
+        bracket_tol: ... or when the bracket is shorter than this.
+        cost_mode: :data:`COST_POSITION` or :data:`COST_POSITION_PLUS_CHORDAL`.
+        n_coarse: coarse samples of ScLERP(t) over [0, 1].
+        require_t_increase: ``t`` must increase (else only move by ``min_dt_step``).
+        close_at_last_passing: a segment ends at the last passing end, not the first
+            failing one.
+        skip_end_stagnation: no stagnation test for the end sample itself.
+    """
+
+    max_pos_m: float
+    max_rot_chordal: float
+    min_dt_step: float
+    nearest_tol_m: float
+    bracket_tol: float
+    cost_mode: int
+    n_coarse: int
+    require_t_increase: bool
+    close_at_last_passing: bool
+    skip_end_stagnation: bool
+
+
+class FastOptions(NamedTuple):
+    """The fast strategy's search options (see the module docstring).
+
+    Attributes:
+        watch: samples of smallest margin always on the watch list.
+        watch_margin: more samples join while their margin is below this ...
+        watch_max: ... up to this many.
+        exact_below: end indices checked by the faithful loop before probing.
+        tail_m: samples within this distance of the end are re-checked [m].
+    """
+
+    watch: int
+    watch_margin: float
+    watch_max: int
+    exact_below: int
+    tail_m: float
+
+
+class Work(NamedTuple):
+    """Scratch arrays: screw coefficients, the coarse grid, one pose, and per sample the
+    nearest ``t`` and its position / chordal distance; ``calls[0]`` counts the searches."""
+
+    c: np.ndarray
+    grid: np.ndarray
+    pq: np.ndarray
+    t: np.ndarray
+    dp: np.ndarray
+    dr: np.ndarray
+    calls: np.ndarray
+
+
+class FastWork(NamedTuple):
+    """The fast strategy's scratch: each sample's risk and ``t``-advance sign, the probed
+    ends (mask and list), the watch list and the samples that made a probe fail."""
+
+    risk: np.ndarray
+    sgn: np.ndarray
+    probed: np.ndarray
+    ks: np.ndarray
+    fail_ks: np.ndarray
+    probed_list: np.ndarray
 
 
 @nb.njit(cache=True)
@@ -334,44 +407,53 @@ def _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
 
 
 @nb.njit(cache=True)
-def _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr, calls):
-    """Evaluate P(s, e) over all k (stops at the first failure); returns failing k or -1."""
-    max_p, max_r, min_dt, tol_m, btol = prm[0], prm[1], prm[2], prm[3], prm[4]
-    cost_mode, n_coarse, incr, skip_end = iprm[0], iprm[1], iprm[2] != 0, iprm[4] != 0
-    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
+def _check_full(P, Q, R, s, e, cr, w):
+    """Evaluate P(s, e) over all k (stops at the first failure); returns failing k or -1.
+    Fills ``w.t`` / ``w.dp`` / ``w.dr`` for the samples evaluated."""
+    _prepare(P, Q, R, s, e, cr.n_coarse, w.c, w.grid, w.pq)
     t_prev = -1.0
     for k in range(s + 1, e + 1):
-        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
-        calls[0] += 1
-        t_arr[k], dp_arr[k], dr_arr[k] = t, dp, dr
-        if _fails(t, dp, dr, _NO_TEST if (skip_end and k == e) else t_prev, max_p, max_r,
-                  min_dt, incr):
+        t, dp, dr = _nearest(w.c, w.grid, P[k], Q[k], cr.cost_mode, cr.n_coarse,
+                             cr.nearest_tol_m, cr.bracket_tol, w.pq)
+        w.calls[0] += 1
+        w.t[k], w.dp[k], w.dr[k] = t, dp, dr
+        if _fails(t, dp, dr, _NO_TEST if (cr.skip_end_stagnation and k == e) else t_prev,
+                  cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step, cr.require_t_increase):
             return k
         t_prev = t
     return -1
 
 
 @nb.njit(cache=True)
-def _check_subset(P, Q, R, s, e, ks, nks, prm, iprm, c, grid, pq, calls, tail_m):
+def _fails_at(P, Q, s, k, t, dp, dr, cr, w):
+    """Whether sample ``k`` (nearest ``t, dp, dr`` already found) fails P(s, .), its
+    stagnation tested against a fresh search of ``k - 1``."""
+    if k - 1 > s:
+        t_prev, _, _ = _nearest(w.c, w.grid, P[k - 1], Q[k - 1], cr.cost_mode, cr.n_coarse,
+                                cr.nearest_tol_m, cr.bracket_tol, w.pq)
+        w.calls[0] += 1
+    else:
+        t_prev = -1.0
+    return _fails(t, dp, dr, t_prev, cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step,
+                  cr.require_t_increase)
+
+
+@nb.njit(cache=True)
+def _check_subset(P, Q, R, s, e, ks, nks, cr, w, tail_m):
     """Evaluate the conditions of P(s, e) for the samples ``ks[:nks]`` (<= e) and for e."""
-    max_p, max_r, min_dt, tol_m, btol = prm[0], prm[1], prm[2], prm[3], prm[4]
-    cost_mode, n_coarse, incr, skip_end = iprm[0], iprm[1], iprm[2] != 0, iprm[4] != 0
-    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
+    _prepare(P, Q, R, s, e, cr.n_coarse, w.c, w.grid, w.pq)
     for j in range(nks + 1):
         k = e if j == nks else ks[j]
         if k > e or k <= s:
             continue
-        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
-        calls[0] += 1
-        if skip_end and k == e:
-            t_prev = _NO_TEST
-        elif k - 1 > s:
-            t_prev, _, _ = _nearest(c, grid, P[k - 1], Q[k - 1], cost_mode, n_coarse, tol_m,
-                                    btol, pq)
-            calls[0] += 1
-        else:
-            t_prev = -1.0
-        if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
+        t, dp, dr = _nearest(w.c, w.grid, P[k], Q[k], cr.cost_mode, cr.n_coarse,
+                             cr.nearest_tol_m, cr.bracket_tol, w.pq)
+        w.calls[0] += 1
+        if cr.skip_end_stagnation and k == e:
+            if _fails(t, dp, dr, _NO_TEST, cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step,
+                      cr.require_t_increase):
+                return True
+        elif _fails_at(P, Q, s, k, t, dp, dr, cr, w):
             return True
     # the samples just before e: near the end pose their t can saturate at the bracket edge
     k = e - 1
@@ -379,15 +461,10 @@ def _check_subset(P, Q, R, s, e, ks, nks, prm, iprm, c, grid, pq, calls, tail_m)
         if k < e - _TAIL_MIN and math.sqrt((P[k, 0] - P[e, 0]) ** 2 + (P[k, 1] - P[e, 1]) ** 2
                                            + (P[k, 2] - P[e, 2]) ** 2) >= tail_m:
             break
-        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
-        if k - 1 > s:
-            t_prev, _, _ = _nearest(c, grid, P[k - 1], Q[k - 1], cost_mode, n_coarse, tol_m,
-                                    btol, pq)
-            calls[0] += 1
-        else:
-            t_prev = -1.0
-        calls[0] += 1
-        if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
+        t, dp, dr = _nearest(w.c, w.grid, P[k], Q[k], cr.cost_mode, cr.n_coarse,
+                             cr.nearest_tol_m, cr.bracket_tol, w.pq)
+        w.calls[0] += 1
+        if _fails_at(P, Q, s, k, t, dp, dr, cr, w):
             return True
         k -= 1
     return False
@@ -413,18 +490,17 @@ def _close(s, e_fail, n, last_passing):
 
 
 @nb.njit(cache=True)
-def segment_faithful(P, Q, R, prm, iprm):
+def _work(n, n_coarse):
+    """The scratch arrays of one segmentation of ``n`` samples."""
+    return Work(np.empty(_NC), np.empty((n_coarse + 1, 7)), np.empty(7), np.empty(n),
+                np.empty(n), np.empty(n), np.zeros(1, dtype=np.int64))
+
+
+@nb.njit(cache=True)
+def segment_faithful(P, Q, R, cr):
     """kinlib's greedy loops. Returns (end indices, nearest-call count)."""
     n = P.shape[0]
-    n_coarse = iprm[1]
-    last_passing = iprm[3] != 0
-    c = np.empty(_NC)
-    grid = np.empty((n_coarse + 1, 7))
-    pq = np.empty(7)
-    t_arr = np.empty(n)
-    dp_arr = np.empty(n)
-    dr_arr = np.empty(n)
-    calls = np.zeros(1, dtype=np.int64)
+    w = _work(n, cr.n_coarse)
     ends = np.empty(n, dtype=np.int64)
     n_ends = 0
     s = 0
@@ -432,8 +508,7 @@ def segment_faithful(P, Q, R, prm, iprm):
         e = s + 1
         failed = False
         while True:
-            failed = _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
-                                 calls) >= 0
+            failed = _check_full(P, Q, R, s, e, cr, w) >= 0
             if failed or e == n - 1:
                 break
             e += 1
@@ -441,148 +516,171 @@ def segment_faithful(P, Q, R, prm, iprm):
             ends[n_ends] = n - 1
             n_ends += 1
             break
-        end = _close(s, e, n, last_passing)
+        end = _close(s, e, n, cr.close_at_last_passing)
         ends[n_ends] = end
         n_ends += 1
         if end == n - 1:
             break
         s = end
-    return ends[:n_ends].copy(), calls[0]
+    return ends[:n_ends].copy(), w.calls[0]
 
 
 @nb.njit(cache=True)
-def segment_fast(P, Q, R, prm, iprm, watch, watch_margin, watch_max, exact_below, tail_m):
+def _fast_work(n, fo):
+    """The fast search's own scratch arrays (margins, probes, watch list)."""
+    watch_max = max(fo.watch_max, fo.watch)
+    return FastWork(np.empty(n), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_),
+                    np.empty(watch_max + 64 + n, dtype=np.int64), np.empty(64, dtype=np.int64),
+                    np.empty(128, dtype=np.int64))
+
+
+@nb.njit(cache=True)
+def _exact_start(P, Q, R, s, cr, fo, w):
+    """The faithful loop over the first ``exact_below`` end indices after ``s``.
+
+    Returns:
+        ``(e_seq, hi)``: the last passing end (``s`` if none) and the first failing one
+        (-1 if none failed).
+    """
+    n = P.shape[0]
+    e_seq = s
+    for e in range(s + 1, min(s + max(fo.exact_below, 1), n - 1) + 1):
+        if _check_full(P, Q, R, s, e, cr, w) >= 0:
+            return e_seq, e
+        e_seq = e
+    return e_seq, -1
+
+
+@nb.njit(cache=True)
+def _risk(P, s, e, lo, cr, w, fw):
+    _update_risk(s, e, lo, w.t, w.dp, w.dr, fw.risk, fw.sgn, cr.max_pos_m, cr.max_rot_chordal,
+                 cr.min_dt_step, cr.require_t_increase)
+
+
+@nb.njit(cache=True)
+def _probe(P, Q, R, s, e, cr, w, fw, counts):
+    """Evaluate P(s, e) as a probe: mark it probed, record a failing sample
+    (``counts = [failing samples, probes]``). Returns the failing k or -1."""
+    kf = _check_full(P, Q, R, s, e, cr, w)
+    fw.probed[e] = True
+    fw.probed_list[counts[1]] = e
+    counts[1] += 1
+    if kf >= 0 and counts[0] < 64:
+        fw.fail_ks[counts[0]] = kf
+        counts[0] += 1
+    return kf
+
+
+@nb.njit(cache=True)
+def _probe_and_bisect(P, Q, R, s, e_seq, cr, w, fw, counts):
+    """Exponential probes from ``e_seq`` until P fails, then bisection between the last
+    passing and the first failing probe. Returns the first failing end found (``n``: none)."""
+    n = P.shape[0]
+    _risk(P, s, e_seq, s, cr, w, fw)
+    lo = e_seq
+    hi = -1
+    step = 2 * (e_seq - s)
+    while True:
+        e = min(s + step, n - 1)
+        if _probe(P, Q, R, s, e, cr, w, fw, counts) >= 0:
+            hi = e
+            break
+        _risk(P, s, e, lo, cr, w, fw)
+        lo = e
+        if e == n - 1:
+            break
+        step *= 2
+    if hi < 0:
+        return n
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if _probe(P, Q, R, s, mid, cr, w, fw, counts) >= 0:
+            hi = mid
+        else:
+            _risk(P, s, mid, lo, cr, w, fw)
+            lo = mid
+    return hi
+
+
+@nb.njit(cache=True)
+def _watch_list(P, Q, s, top, cr, fo, fw, n_fail_k):
+    """Fill ``fw.ks`` with the samples the confirmation sweep checks; returns their count."""
+    watch_max = max(fo.watch_max, fo.watch)
+    nk = 0
+    order = np.argsort(fw.risk[s + 1:top])
+    for j in range(min(top - 1 - s, watch_max)):
+        k = s + 1 + order[j]
+        if j >= fo.watch and fw.risk[k] >= fo.watch_margin:
+            break
+        fw.ks[nk] = k
+        nk += 1
+    for j in range(n_fail_k):
+        fw.ks[nk] = fw.fail_ks[j]
+        nk += 1
+    # pairs that can share a nearest t whatever the screw: closer than two search
+    # tolerances plus the stagnation step along the path
+    path = 0.0
+    for k in range(s + 1, top):
+        path += _pair_dist(P, Q, k, cr.cost_mode)
+    close = 2.0 * cr.nearest_tol_m + cr.min_dt_step * path
+    for k in range(s + 2, top):
+        if _pair_dist(P, Q, k, cr.cost_mode) < close:
+            fw.ks[nk] = k
+            nk += 1
+    return nk
+
+
+@nb.njit(cache=True)
+def _confirm(P, Q, R, s, e_seq, e_b, cr, fo, w, fw, counts):
+    """The confirmation sweep over the unprobed ends in ``(e_seq, e_b)``: the first that
+    fails on the watch list becomes the boundary. Clears the probe marks."""
+    n = P.shape[0]
+    top = min(e_b, n)
+    nk = _watch_list(P, Q, s, top, cr, fo, fw, counts[0])
+    for e in range(e_seq + 1, top):
+        if not fw.probed[e] and _check_subset(P, Q, R, s, e, fw.ks, nk, cr, w, fo.tail_m):
+            e_b = e
+            break
+    for j in range(counts[1]):
+        fw.probed[fw.probed_list[j]] = False
+    return e_b
+
+
+@nb.njit(cache=True)
+def segment_fast(P, Q, R, cr, fo):
     """Sequential start, probe, bisect and confirm (see module docstring).
 
     Returns:
         (end indices, nearest-call count).
     """
     n = P.shape[0]
-    n_coarse = iprm[1]
-    last_passing = iprm[3] != 0
-    max_p, max_r, min_dt, tol_m = prm[0], prm[1], prm[2], prm[3]
-    incr = iprm[2] != 0
-    cost_mode = iprm[0]
-    c = np.empty(_NC)
-    grid = np.empty((n_coarse + 1, 7))
-    pq = np.empty(7)
-    t_arr = np.empty(n)
-    dp_arr = np.empty(n)
-    dr_arr = np.empty(n)
-    risk = np.empty(n)
-    sgn = np.zeros(n, dtype=np.int64)
-    probed = np.zeros(n, dtype=np.bool_)
-    watch_max = max(watch_max, watch)
-    ks = np.empty(watch_max + 64 + n, dtype=np.int64)
-    fail_ks = np.empty(64, dtype=np.int64)
-    probed_list = np.empty(128, dtype=np.int64)
-    calls = np.zeros(1, dtype=np.int64)
+    w = _work(n, cr.n_coarse)
+    fw = _fast_work(n, fo)
+    counts = np.zeros(2, dtype=np.int64)  # failing samples recorded, probes made
     ends = np.empty(n, dtype=np.int64)
     n_ends = 0
     s = 0
     while True:
-        # -- the first exact_below end indices: the faithful loop itself (exact, cheapest)
-        e_seq = s
-        hi = -1
-        for e in range(s + 1, min(s + max(exact_below, 1), n - 1) + 1):
-            if _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
-                           calls) >= 0:
-                hi = e
-                break
-            e_seq = e
+        e_seq, hi = _exact_start(P, Q, R, s, cr, fo, w)
         if hi >= 0:
             e_b = hi
         elif e_seq == n - 1:
             e_b = n  # no failure up to the last sample
-        else:
-            # -- a long segment: exponential probing from e_seq, then bisection
-            _update_risk(s, e_seq, s, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt,
-                         incr)
-            lo = e_seq
-            step = 2 * (e_seq - s)
-            n_fail_k = 0
-            n_probed = 0
-            while True:
-                e = min(s + step, n - 1)
-                kf = _check_full(P, Q, R, s, e, prm, iprm, c, grid, pq, t_arr, dp_arr, dr_arr,
-                                 calls)
-                probed[e] = True
-                probed_list[n_probed] = e
-                n_probed += 1
-                if kf >= 0:
-                    hi = e
-                    fail_ks[n_fail_k] = kf
-                    n_fail_k += 1
-                    break
-                _update_risk(s, e, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r, min_dt,
-                             incr)
-                lo = e
-                if e == n - 1:
-                    break
-                step *= 2
-            if hi >= 0:
-                while hi - lo > 1:
-                    mid = (lo + hi) // 2
-                    kf = _check_full(P, Q, R, s, mid, prm, iprm, c, grid, pq, t_arr, dp_arr,
-                                     dr_arr, calls)
-                    probed[mid] = True
-                    probed_list[n_probed] = mid
-                    n_probed += 1
-                    if kf >= 0:
-                        hi = mid
-                        if n_fail_k < 64:
-                            fail_ks[n_fail_k] = kf
-                            n_fail_k += 1
-                    else:
-                        _update_risk(s, mid, lo, t_arr, dp_arr, dr_arr, risk, sgn, max_p, max_r,
-                                     min_dt, incr)
-                        lo = mid
-                e_b = hi
-            else:
-                e_b = n
-
-            # -- confirmation sweep over the unprobed end indices beyond e_seq
-            top = min(e_b, n)
-            nk = 0
-            order = np.argsort(risk[s + 1:top])
-            for j in range(min(top - 1 - s, watch_max)):
-                k = s + 1 + order[j]
-                if j >= watch and risk[k] >= watch_margin:
-                    break
-                ks[nk] = k
-                nk += 1
-            for j in range(n_fail_k):
-                ks[nk] = fail_ks[j]
-                nk += 1
-            # pairs that can share a nearest t whatever the screw: closer than two search
-            # tolerances plus the stagnation step along the path
-            path = 0.0
-            for k in range(s + 1, top):
-                path += _pair_dist(P, Q, k, cost_mode)
-            close = 2.0 * tol_m + min_dt * path
-            for k in range(s + 2, top):
-                if _pair_dist(P, Q, k, cost_mode) < close:
-                    ks[nk] = k
-                    nk += 1
-            for e in range(e_seq + 1, top):
-                if not probed[e] and _check_subset(P, Q, R, s, e, ks, nk, prm, iprm, c, grid,
-                                                   pq, calls, tail_m):
-                    e_b = e
-                    break
-            for j in range(n_probed):
-                probed[probed_list[j]] = False
-
+        else:  # a long segment
+            counts[:] = 0
+            e_b = _probe_and_bisect(P, Q, R, s, e_seq, cr, w, fw, counts)
+            e_b = _confirm(P, Q, R, s, e_seq, e_b, cr, fo, w, fw, counts)
         if e_b >= n:
             ends[n_ends] = n - 1
             n_ends += 1
             break
-        end = _close(s, e_b, n, last_passing)
+        end = _close(s, e_b, n, cr.close_at_last_passing)
         ends[n_ends] = end
         n_ends += 1
         if end == n - 1:
             break
         s = end
-    return ends[:n_ends].copy(), calls[0]
+    return ends[:n_ends].copy(), w.calls[0]
 
 
 @nb.njit(cache=True)
