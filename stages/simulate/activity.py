@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from stages.common import grasp
 from stages.common.robot import Q_NEUTRAL
-from stages.common.task import task_kind
+from stages.common.task import TaskKind, task_kind
 from stages.simulate import metrics
 from stages.simulate.execute import execute
 from stages.simulate.model import ExecutionTrace, ObjectSpec, PlacementResult, StaticBox, WorldSpec
@@ -125,24 +125,8 @@ def simulate_activity(
         ValueError: unknown kind, duplicate indices, or a malformed trajectory.
     """
     tk = task_kind(kind)
-    idx = [int(i.index) for i in instances]
-    if len(set(idx)) != len(idx):
-        raise ValueError(f"duplicate task instance indices in {idx}")
-    mass = tk.of(params, "{}_mass_kg")
-    friction = tk.of(params, "{}_friction")
-    objects = tuple(
-        ObjectSpec(object_id(kind, i.index), kind, tuple(float(s) for s in i.object_size_m),
-                   np.asarray(i.T_world_O1, dtype=float), mass, friction)  # type: ignore[arg-type]
-        for i in instances)
-    first = next((motions[i] for i in idx if i in motions), None)
-    q_init = np.asarray(first.q[0], dtype=float) if first is not None else Q_NEUTRAL.copy()
-    T_base0 = (np.asarray(instances[0].T_world_base, dtype=float) if instances
-               else np.eye(4))
-    statics = _static(static_boxes)
-    spec = WorldSpec(statics, objects, T_base0, q_init, deferred_objects(objects))
-    ids = {int(i.index): object_id(kind, i.index) for i in instances}
-    goals = {ids[int(i.index)]: np.asarray(i.T_world_O2, dtype=float) for i in instances}
-    sizes = {o.id: o.size_m for o in objects}
+    spec, ids, goals = _world_spec(tk, instances, static_boxes, motions, params)
+    sizes = {o.id: o.size_m for o in spec.objects}
     results: list[PlacementResult] = []
     traces: dict[int, list[ExecutionTrace]] = {}
     bases: dict[int, Array] = {}
@@ -156,55 +140,81 @@ def simulate_activity(
                   pad_extension_m=rod_m) as world:
         for inst in instances:
             i = int(inst.index)
-            oid = ids[i]
             if i not in motions:
                 reason = not_planned.get(i, "no motion plan for this task instance")
-                results.append(metrics.not_attempted(i, kind, reason, world.time_s))
-                if on_result is not None:
-                    on_result(results[-1])
-                continue
-            m = motions[i]
-            T_base = np.asarray(inst.T_world_base, dtype=float)
-            if np.max(np.abs(T_base - world.T_world_base)) > 1e-9:
-                world.set_base(T_base)
-            bases[i] = T_base
-            world.spawn(oid)
-            t_start = world.time_s
-            prev = list(placed)
-            T_prev_before = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
-                np.zeros((0, 4, 4))
-            w0 = time.perf_counter()
-            trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid,
-                            hold=tk.hold,
-                            settle_after_release_s=params.settle_s,
-                            T_tcp_pad=T_tcp_pad)
-            T_final = world.T_world_obj(oid)
-            if tk.stacked:
-                T_prev_after = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
-                    np.zeros((0, 4, 4))
-                res = metrics.brick_result(i, oid, goals[oid], T_final, trace, prev,
-                                           T_prev_before, T_prev_after, params, t_start)
-                traces[i] = [trace]
+                res = metrics.not_attempted(i, kind, reason, world.time_s)
             else:
-                q_hold = trace.q_target[-1] if len(trace.q_target) else m.q[-1]
-                hold = execute(world, np.array([0.0, params.tile_support_hold_s]),
-                               np.stack([q_hold, q_hold]), (), handled=oid, hold="vacuum",
-                               T_tcp_pad=T_tcp_pad)
-                T_after = world.T_world_obj(oid)
-                res = metrics.tile_result(i, oid, goals[oid], T_final, T_after, trace, hold,
-                                          params, t_start)
-                traces[i] = [trace, hold]
-            if params.sleep_after_settle and params.enable_sleeping:
-                world.sleep_resting()
-            wall += time.perf_counter() - w0
+                T_base = np.asarray(inst.T_world_base, dtype=float)
+                if np.max(np.abs(T_base - world.T_world_base)) > 1e-9:
+                    world.set_base(T_base)
+                bases[i] = T_base
+                w0 = time.perf_counter()
+                res, traces[i] = _place(world, tk, i, ids[i], goals[ids[i]], motions[i],
+                                        list(placed), params, T_tcp_pad)
+                wall += time.perf_counter() - w0
+                placed.append(ids[i])
             results.append(res)
-            placed.append(oid)
             if on_result is not None:
                 on_result(res)
         sim_time = world.time_s
     return ActivityRun(kind=kind, results=results, traces=traces, object_ids=ids,
-                       object_sizes=sizes, goals=goals, static_boxes=statics, base_poses=bases,
-                       sim_time_s=sim_time, wall_time_s=wall)
+                       object_sizes=sizes, goals=goals, static_boxes=spec.static_boxes,
+                       base_poses=bases, sim_time_s=sim_time, wall_time_s=wall)
 
+
+def _world_spec(tk: TaskKind, instances: Sequence[Any], static_boxes: Sequence[Any],
+                motions: Mapping[int, PlannedMotion], params: Params
+                ) -> tuple[WorldSpec, dict[int, str], dict[str, Array]]:
+    """The world to build (objects at their sources, the robot where the first motion
+    starts), object id per instance index and goal pose per object id."""
+    idx = [int(i.index) for i in instances]
+    if len(set(idx)) != len(idx):
+        raise ValueError(f"duplicate task instance indices in {idx}")
+    mass = tk.of(params, "{}_mass_kg")
+    friction = tk.of(params, "{}_friction")
+    objects = tuple(
+        ObjectSpec(object_id(tk.name, i.index), tk.name, tuple(float(s) for s in i.object_size_m),
+                   np.asarray(i.T_world_O1, dtype=float), mass, friction)  # type: ignore[arg-type]
+        for i in instances)
+    first = next((motions[i] for i in idx if i in motions), None)
+    q_init = np.asarray(first.q[0], dtype=float) if first is not None else Q_NEUTRAL.copy()
+    T_base0 = (np.asarray(instances[0].T_world_base, dtype=float) if instances
+               else np.eye(4))
+    spec = WorldSpec(_static(static_boxes), objects, T_base0, q_init, deferred_objects(objects))
+    ids = {int(i.index): object_id(tk.name, i.index) for i in instances}
+    goals = {ids[int(i.index)]: np.asarray(i.T_world_O2, dtype=float) for i in instances}
+    return spec, ids, goals
+
+
+def _place(world: SimWorld, tk: TaskKind, i: int, oid: str, T_goal: Array, m: PlannedMotion,
+           prev: list[str], params: Params, T_tcp_pad: Array
+           ) -> tuple[PlacementResult, list[ExecutionTrace]]:
+    """One placement: spawn the object, execute its motion, judge it (a wall's neighbours
+    disturbed; a tile held under the frame until it must stay by itself)."""
+    world.spawn(oid)
+    t_start = world.time_s
+    T_prev_before = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
+        np.zeros((0, 4, 4))
+    trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid, hold=tk.hold,
+                    settle_after_release_s=params.settle_s, T_tcp_pad=T_tcp_pad)
+    T_final = world.T_world_obj(oid)
+    if tk.stacked:
+        T_prev_after = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
+            np.zeros((0, 4, 4))
+        res = metrics.brick_result(i, oid, T_goal, T_final, trace, prev, T_prev_before,
+                                   T_prev_after, params, t_start)
+        out = [trace]
+    else:
+        q_hold = trace.q_target[-1] if len(trace.q_target) else m.q[-1]
+        hold = execute(world, np.array([0.0, params.tile_support_hold_s]),
+                       np.stack([q_hold, q_hold]), (), handled=oid, hold=tk.hold,
+                       T_tcp_pad=T_tcp_pad)
+        T_after = world.T_world_obj(oid)
+        res = metrics.tile_result(i, oid, T_goal, T_final, T_after, trace, hold, params,
+                                  t_start)
+        out = [trace, hold]
+    if params.sleep_after_settle and params.enable_sleeping:
+        world.sleep_resting()
+    return res, out
 
 __all__ = ["ActivityRun", "PlannedMotion", "object_id", "simulate_activity"]
