@@ -229,7 +229,7 @@ def status_cmd(obj: _Ctx, suite: str | None, as_json: bool) -> None:
     root = obj.root
     project, params = load_project(root, suite)
     graph = runner.build_graph(project, params)
-    st = runner.evaluate(graph, list(graph.nodes), runner._load_hashcache(root))
+    st = runner.evaluate(graph, list(graph.nodes), runner.load_hashcache(root))
     if as_json:
         rows = [{"unit": n, "stale": s.stale, "state": s.state, "reasons": s.reasons}
                 for n, s in st.items()]

@@ -312,7 +312,9 @@ class RunReport:
         return [r for r in self.ran if not r.ok]
 
 
-def _load_hashcache(root: Path) -> cache.HashCache:
+def load_hashcache(root: Path) -> cache.HashCache:
+    """The project's file-hash cache (``outputs/<HASHCACHE_NAME>``; empty when missing or
+    unreadable): what a run or ``pipeline status`` reuses to skip re-hashing files."""
     hc = cache.HashCache()
     p = root / "outputs" / HASHCACHE_NAME
     try:
@@ -338,7 +340,7 @@ def run(root: Path, stages: Sequence[str], *, suite: str | None = None, force: b
     graph = build_graph(project, params)
     targets = select(graph, stages)
     report = RunReport()
-    hashes = _load_hashcache(root)
+    hashes = load_hashcache(root)
     if dry_run:
         st = evaluate(graph, targets, hashes)
         report.skipped_fresh = [n for n in targets if st[n].state == FRESH]

@@ -537,6 +537,18 @@ class RerunRobot:
                          self.joints[name].compute_transform(float(q[c]), clamp=False))
 
 
+# ------------------------------------------------------------------------------ the cell
+#: Height of the ground plane in the world [m]: the simulator's plane and the planner's
+#: collision half-space (one value, so the two cannot disagree).
+GROUND_Z_M = 0.0
+#: Each Franka Hand finger's opening while the gripper is open [m]: the simulator's finger
+#: target and the planner's collision model of the open hand. 0.035 (URDF upper limit 0.04)
+#: = a 70 mm opening (brick breadth + 9.6 mm a side), as a Franka Hand is commanded to a
+#: width: fully open (80 mm) the finger mounts stick out 66 mm from the TCP and catch the
+#: neighbours in a pile with 40 mm gaps.
+FINGER_OPEN_M = 0.035
+
+
 # ------------------------------------------------------------------------------ look
 #: Colours (RGBA in [0, 1]) every view uses: static boxes by role, objects, goal ghosts.
 ROLE_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75, 1.0),

@@ -150,9 +150,6 @@ class Params:
             between two checked configurations [rad].
         collision_clearance_m: the held object is shrunk by this on every side, so setting it
             on its course, beside its neighbours or on the flanges is not a collision [m].
-        finger_open_m: finger opening while the gripper is open [m] (the simulator's
-            ``finger_open_m``).
-        ground_z_m: ground height [m] (the simulator's ``ground_z_m``).
         transit_margin_m: free transits keep at least this distance from the scene (it
             covers what moves between two checked configurations) [m].
         transit_seed: seed of the RRT-Connect transits (plus the instance index).
@@ -200,8 +197,6 @@ class Params:
     collision_step_m: float = 0.005
     collision_step_rad: float = 0.02
     collision_clearance_m: float = 0.001
-    finger_open_m: float = 0.035
-    ground_z_m: float = 0.0
     transit_margin_m: float = 0.01
     transit_seed: int = 0
     transit_max_iterations: int = 3000

@@ -42,6 +42,7 @@ from stages.common.collision import (
     robot_geometry,
     same_slot,
 )
+from stages.common.scene import FINGER_OPEN_M, GROUND_Z_M
 from stages.common.task import task_kind
 from stages.plan.model import (
     ActivityPlan,
@@ -120,16 +121,16 @@ class LegChecks:
         done = Body(f"{kind} {task.index} (just placed)", np.asarray(task.T_world_O2), size)
         held = held_part(f"held {kind} {task.index}", T_obj_tcp, size,
                          params.collision_clearance_m)
-        closed = task_kind(kind).closed_finger_m(size, params.finger_open_m)
-        kw = dict(ground_z_m=params.ground_z_m)
+        closed = task_kind(kind).closed_finger_m(size, FINGER_OPEN_M)
+        kw = dict(ground_z_m=GROUND_Z_M)
         B = task.T_world_base
         self.by_phase = {
-            "free": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m,
+            "free": CollisionChecker(geo, B, bodies + [pick], tool, FINGER_OPEN_M,
                                      margin_m=params.transit_margin_m, **kw),
-            "approach": CollisionChecker(geo, B, bodies + [pick], tool, params.finger_open_m,
+            "approach": CollisionChecker(geo, B, bodies + [pick], tool, FINGER_OPEN_M,
                                          allowed=[(n, pick.name) for n in near_tool], **kw),
             "carry": CollisionChecker(geo, B, bodies, tool + [held], closed, **kw),
-            "retreat": CollisionChecker(geo, B, bodies + [done], tool, params.finger_open_m,
+            "retreat": CollisionChecker(geo, B, bodies + [done], tool, FINGER_OPEN_M,
                                         allowed=[(n, done.name) for n in near_tool], **kw),
         }
         self.step = (params.collision_step_m, params.collision_step_rad)

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common.collision import Body, CollisionChecker, held_part, robot_geometry
+from stages.common.scene import FINGER_OPEN_M
 from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
@@ -48,7 +49,7 @@ def _clash(task, placed: Sequence, kind: str, size, T_obj_tcp: Array, params
         return None
     bodies = [Body(f"{kind} {t.index} (placed)", np.asarray(t.T_world_O2), size) for t in placed]
     held = held_part("held", T_obj_tcp, size, params.collision_clearance_m)
-    closed = task_kind(kind).closed_finger_m(size, params.finger_open_m)
+    closed = task_kind(kind).closed_finger_m(size, FINGER_OPEN_M)
     chk = CollisionChecker(robot_geometry(), np.eye(4), bodies, [held], closed, ground_z_m=None)
     h = chk.check_tool_at(np.asarray(task.T_world_O2) @ T_obj_tcp)
     if h is None:
@@ -82,7 +83,7 @@ def reorder_for_clearance(tasks: Sequence, kind: str, size_m, T_obj_tcp: Array, 
         T_obj_tcp: (4, 4) the grasp.
         scene: the activity's :class:`~stages.plan.planner.Scene` (unused: only objects
             placed by the activity can block a goal this way).
-        params: plan parameters (``collision_clearance_m``, ``finger_open_m``).
+        params: plan parameters (``collision_clearance_m``).
 
     Returns:
         ``(tasks in build order, instance index -> repair text)``.

@@ -10,7 +10,7 @@ interpolated target ``q(t)`` (and ``qd(t)``) under the URDF effort limits (87 N 
 
 * brick (``hold="fingers"``): ``close`` drives both fingers toward ``finger_closed_m`` with at
   most ``finger_force_n`` each; the brick is then held only by finger contact and friction.
-  ``open`` drives them back to ``finger_open_m``.
+  ``open`` drives them back to ``stages.common.scene.FINGER_OPEN_M``.
 * tile (``hold="vacuum"``): ``close`` switches the vacuum on: if the pad face (``T_tcp_pad``
   in the tool frame, from the plan's grasp) touches the tile's bottom face, a fixed
   constraint is created at the *current* relative pose (no snapping); it breaks (is removed)
@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import grasp, se3
+from stages.common.scene import FINGER_OPEN_M
 from stages.simulate.model import GRIPPER_ACTIONS, ContactEpisode, ExecutionTrace, GripEvent
 from stages.simulate.world import SimWorld, pq_from_pose
 
@@ -365,7 +366,7 @@ class _Hand:
 
     def _fingers(self, k: int, t: float, action: str, detail: str) -> None:
         p, pb = self.p, self.pb
-        target = p.finger_closed_m if action == "close" else p.finger_open_m
+        target = p.finger_closed_m if action == "close" else FINGER_OPEN_M
         for j in self.world.finger_joints:
             pb.setJointMotorControl2(self.world.robot, j, pb.POSITION_CONTROL,
                                      targetPosition=float(target), force=float(p.finger_force_n),

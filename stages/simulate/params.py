@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from stages.common.scene import FINGER_OPEN_M
+
 
 @dataclass(frozen=True)
 class Params:
@@ -29,10 +31,6 @@ class Params:
         velocity_gain: PyBullet POSITION_CONTROL velocity gain.
         joint_force_scale: multiplier on the URDF effort limits (87 / 12 N m); 1 = the URDF's.
         finger_force_n: force limit of each finger motor [N] (Franka Hand: 70 N continuous).
-        finger_open_m: finger joint target when open [m] (URDF upper limit 0.04). 0.035 =
-            a 70 mm opening (brick breadth + 9.6 mm a side), as a Franka Hand is commanded
-            to a width: fully open (80 mm) the finger mounts stick out 66 mm from the TCP and
-            catch the neighbours in a pile with 40 mm gaps.
         finger_closed_m: finger joint target when closing [m] (0 = fully closed; on a brick
             the fingers stop on its faces and press with ``finger_force_n``).
         finger_speed_mps: finger joint speed limit [m/s] (URDF velocity 0.2; Franka 0.05 per
@@ -75,7 +73,6 @@ class Params:
             placement; with it, see README).
         rolling_friction: PyBullet ``rollingFriction`` of all objects.
         restitution: restitution of all objects (0 = no bounce).
-        ground_z_m: height of the ground plane [m].
         vacuum_attach_distance_m: the pad attaches only if the tool point lies within this
             distance of the tile's bottom face (and inside its footprint).
         vacuum_attach_angle_rad: ... and the tool z axis within this angle of the tile's +z.
@@ -144,7 +141,6 @@ class Params:
     velocity_gain: float = 1.0
     joint_force_scale: float = 1.0
     finger_force_n: float = 70.0
-    finger_open_m: float = 0.035
     finger_closed_m: float = 0.0
     finger_speed_mps: float = 0.2
     finger_coupling_force_n: float = 1000.0
@@ -162,7 +158,6 @@ class Params:
     rolling_friction: float = 0.0
     friction_anchor: bool = True
     restitution: float = 0.0
-    ground_z_m: float = 0.0
     vacuum_attach_distance_m: float = 0.005
     vacuum_attach_angle_rad: float = 0.175
     vacuum_max_force_n: float = 100.0
@@ -214,10 +209,10 @@ class Params:
         if self.finger_grip not in ("position", "force"):
             raise ValueError(f"[stages.simulate] finger_grip must be 'position' or 'force', "
                              f"got {self.finger_grip!r}")
-        if not 0.0 <= self.finger_closed_m < self.finger_open_m <= 0.04:
+        if not 0.0 <= self.finger_closed_m < FINGER_OPEN_M:
             raise ValueError(
-                "[stages.simulate] need 0 <= finger_closed_m < finger_open_m <= 0.04 (URDF "
-                f"finger range), got {self.finger_closed_m}, {self.finger_open_m}"
+                "[stages.simulate] need 0 <= finger_closed_m < FINGER_OPEN_M (URDF "
+                f"finger range), got {self.finger_closed_m}, {FINGER_OPEN_M}"
             )
 
     @property

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS, TOOL_FRAME, urdf_for_pybullet
+from stages.common.scene import FINGER_OPEN_M, GROUND_Z_M
 from stages.common.task import KINDS
 from stages.simulate.model import ObjectSpec, WorldSpec
 from stages.simulate.params import Params
@@ -155,7 +156,7 @@ class SimWorld:
         self.kinds: dict[str, str] = {}
 
         plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
-        gid = pb.createMultiBody(0.0, plane, -1, [0.0, 0.0, float(params.ground_z_m)],
+        gid = pb.createMultiBody(0.0, plane, -1, [0.0, 0.0, GROUND_Z_M],
                                  useMaximalCoordinates=int(bool(params.maximal_coordinates)),
                                  physicsClientId=c)
         self._register(GROUND_ID, gid, "ground")
@@ -196,7 +197,7 @@ class SimWorld:
         pb.changeConstraint(gear, gearRatio=-1, erp=float(params.finger_coupling_erp),
                             maxForce=float(params.finger_coupling_force_n), physicsClientId=c)
         self.set_base(spec.T_world_base)
-        self.reset_arm(spec.q_init, params.finger_open_m)
+        self.reset_arm(spec.q_init, FINGER_OPEN_M)
 
         for box in spec.static_boxes:
             self._add_box(box.id, box.role, box.size_m, box.T_world_box, 0.0,
