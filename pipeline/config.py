@@ -6,6 +6,7 @@ Unknown keys are errors (parameters feed the cache key, so a typo must not pass 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -84,12 +85,65 @@ def load(root: Path) -> dict[str, Any]:
     return cfg
 
 
-def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
+# ---------------------------------------------------------------- reading tables
+# One validation path for every table of pipeline.toml (the file's own sections here, the
+# stages' tables such as [layouts.<name>] in their params modules): each error is one line
+# naming the file, the table and the problem.
+
+
+def table_error(file: str | Path, where: str | None, problem: str) -> ConfigError:
+    """The error for ``problem`` in table ``where`` of ``file``."""
+    return ConfigError(file, where, problem)
+
+
+def check_keys(table: Any, allowed: Sequence[str], where: str | None,
+               file: str | Path = CONFIG_NAME) -> None:
+    """Raise unless ``table`` is a table whose keys are all ``allowed``."""
     if not isinstance(table, Mapping):
-        raise ConfigError(f"{where}: must be a table")
+        raise table_error(file, where, f"must be a table, got {type(table).__name__}")
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        raise ConfigError(f"{where}: unknown key {unknown[0]!r}; allowed: {sorted(allowed)}")
+        raise table_error(file, where, f"unknown key {unknown[0]!r}; allowed: {sorted(allowed)}")
+
+
+def read_number(table: Mapping[str, Any], key: str, default: float, where: str, *,
+                minimum: float | None = None, strict: bool = False,
+                file: str | Path = CONFIG_NAME) -> float:
+    """``table[key]`` (``default`` when absent) as a finite float, at least (with ``strict``:
+    above) ``minimum``."""
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise table_error(file, where, f"{key} must be a number, got {v!r}")
+    v = float(v)
+    if minimum is not None and (v < minimum or (strict and v == minimum)):
+        raise table_error(file, where,
+                          f"{key} must be {'>' if strict else '>='} {minimum:g}, got {v:g}")
+    return v
+
+
+def read_int(table: Mapping[str, Any], key: str, default: int, where: str, minimum: int,
+             file: str | Path = CONFIG_NAME) -> int:
+    """``table[key]`` (``default`` when absent) as an integer >= ``minimum``."""
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise table_error(file, where, f"{key} must be an integer, got {v!r}")
+    if v < minimum:
+        raise table_error(file, where, f"{key} must be >= {minimum}, got {v}")
+    return v
+
+
+def read_choice(table: Mapping[str, Any], key: str, default: str, options: Sequence[str],
+                where: str, file: str | Path = CONFIG_NAME) -> str:
+    """``table[key]`` (``default`` when absent), one of ``options``."""
+    v = table.get(key, default)
+    if v not in options:
+        raise table_error(file, where, f"{key} must be one of {list(options)}, got {v!r}")
+    return str(v)
+
+
+def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
+    """:func:`check_keys` for this module's places, which already begin with the file."""
+    check_keys(table, allowed, None, where)
 
 
 def expand_suite(suite: Mapping[str, Any], where: str) -> list[dict[str, Any]]:

@@ -34,8 +34,25 @@ class InputError(PipelineError):
         super().__init__(": ".join(parts))
 
 
-class ConfigError(PipelineError):
-    """The configuration file is invalid (unknown key, wrong type, missing reference)."""
+class ConfigError(InputError):
+    """The configuration file is invalid (unknown key, wrong type, missing reference): bad
+    input like any other, so either one message or, like :class:`InputError`, the file, the
+    place in it and the problem (``pipeline.config.table_error``).
+
+    Example:
+        >>> str(ConfigError("pipeline.toml", "[layouts.w]", "unknown key 'x'"))
+        "pipeline.toml: [layouts.w]: unknown key 'x'"
+        >>> str(ConfigError("unknown suite 'x'"))
+        "unknown suite 'x'"
+    """
+
+    def __init__(self, file_or_message: str | Path, where: str | None = None,
+                 problem: str | None = None) -> None:
+        if problem is None:  # one message that names what it needs to
+            PipelineError.__init__(self, str(file_or_message))
+            self.file, self.where, self.problem = None, where, str(file_or_message)
+        else:
+            super().__init__(file_or_message, where, problem)
 
 
 class ProjectBusyError(PipelineError):

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.config import check_keys, read_choice, read_int, read_number, table_error
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
 from stages.common.task import BRICK, TASK_KINDS, TILE, task_kind
@@ -281,44 +282,16 @@ _KEYS = {
 }
 
 
+# the table readers of pipeline.toml (pipeline.config: one validation path, one-line errors
+# naming the file, the table and the problem)
 def _err(where: str, problem: str) -> InputError:
-    return InputError(CONFIG_FILE, where, problem)
+    return table_error(CONFIG_FILE, where, problem)
 
 
-def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
-    if not isinstance(table, Mapping):
-        raise _err(where, f"must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise _err(where, f"unknown key {unknown[0]!r}; allowed: {sorted(allowed)}")
-
-
-def _num(table: Mapping[str, Any], key: str, default: float, where: str, *,
-         minimum: float | None = None, strict: bool = False) -> float:
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise _err(where, f"{key} must be a number, got {v!r}")
-    v = float(v)
-    if minimum is not None and (v < minimum or (strict and v == minimum)):
-        raise _err(where, f"{key} must be {'>' if strict else '>='} {minimum:g}, got {v:g}")
-    return v
-
-
-def _int(table: Mapping[str, Any], key: str, default: int, where: str, minimum: int) -> int:
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise _err(where, f"{key} must be an integer, got {v!r}")
-    if v < minimum:
-        raise _err(where, f"{key} must be >= {minimum}, got {v}")
-    return v
-
-
-def _choice(table: Mapping[str, Any], key: str, default: str, options: tuple[str, ...],
-            where: str) -> str:
-    v = table.get(key, default)
-    if v not in options:
-        raise _err(where, f"{key} must be one of {list(options)}, got {v!r}")
-    return str(v)
+_check_keys = check_keys
+_num = read_number
+_int = read_int
+_choice = read_choice
 
 
 def _pose(table: Any, where: str) -> PlanarPose:
