@@ -21,7 +21,7 @@ def _g(v: float) -> str:
 
 def facts() -> dict[str, str]:
     """``{name: text}`` of every fact the page quotes."""
-    from stages.common import grasp
+    from stages.common import grasp, scene
     from stages.common.ceiling import CeilingFrameSpec
     from stages.instances.params import Params as InstancesParams
 
@@ -41,6 +41,8 @@ def facts() -> dict[str, str]:
         "brick_breadth_m": f"{ip.brick_size_m[1]:.4f}",
         "brick_grasp_height_mm": f"{1e3 * grasp.BRICK_GRASP_HEIGHT_M:g}",
         "tile_pad_extension_m": f"{grasp.TILE_PAD_EXTENSION_M:g}",
+        "ground_z_m": f"{scene.GROUND_Z_M:g}",
+        "finger_open_m": f"{scene.FINGER_OPEN_M:g}",
     }
 
 
