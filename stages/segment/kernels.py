@@ -410,50 +410,49 @@ def _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
 def _check_full(P, Q, R, s, e, cr, w):
     """Evaluate P(s, e) over all k (stops at the first failure); returns failing k or -1.
     Fills ``w.t`` / ``w.dp`` / ``w.dr`` for the samples evaluated."""
-    _prepare(P, Q, R, s, e, cr.n_coarse, w.c, w.grid, w.pq)
+    # locals, not field reads in the loop (numba would count references on every read)
+    max_p, max_r, min_dt, tol_m, btol = (cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step,
+                                         cr.nearest_tol_m, cr.bracket_tol)
+    cost_mode, n_coarse, incr, skip_end = (cr.cost_mode, cr.n_coarse, cr.require_t_increase,
+                                           cr.skip_end_stagnation)
+    c, grid, pq, t_arr, dp_arr, dr_arr, calls = w
+    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
     t_prev = -1.0
     for k in range(s + 1, e + 1):
-        t, dp, dr = _nearest(w.c, w.grid, P[k], Q[k], cr.cost_mode, cr.n_coarse,
-                             cr.nearest_tol_m, cr.bracket_tol, w.pq)
-        w.calls[0] += 1
-        w.t[k], w.dp[k], w.dr[k] = t, dp, dr
-        if _fails(t, dp, dr, _NO_TEST if (cr.skip_end_stagnation and k == e) else t_prev,
-                  cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step, cr.require_t_increase):
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
+        calls[0] += 1
+        t_arr[k], dp_arr[k], dr_arr[k] = t, dp, dr
+        if _fails(t, dp, dr, _NO_TEST if (skip_end and k == e) else t_prev, max_p, max_r,
+                  min_dt, incr):
             return k
         t_prev = t
     return -1
 
 
 @nb.njit(cache=True)
-def _fails_at(P, Q, s, k, t, dp, dr, cr, w):
-    """Whether sample ``k`` (nearest ``t, dp, dr`` already found) fails P(s, .), its
-    stagnation tested against a fresh search of ``k - 1``."""
-    if k - 1 > s:
-        t_prev, _, _ = _nearest(w.c, w.grid, P[k - 1], Q[k - 1], cr.cost_mode, cr.n_coarse,
-                                cr.nearest_tol_m, cr.bracket_tol, w.pq)
-        w.calls[0] += 1
-    else:
-        t_prev = -1.0
-    return _fails(t, dp, dr, t_prev, cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step,
-                  cr.require_t_increase)
-
-
-@nb.njit(cache=True)
 def _check_subset(P, Q, R, s, e, ks, nks, cr, w, tail_m):
     """Evaluate the conditions of P(s, e) for the samples ``ks[:nks]`` (<= e) and for e."""
-    _prepare(P, Q, R, s, e, cr.n_coarse, w.c, w.grid, w.pq)
+    max_p, max_r, min_dt, tol_m, btol = (cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step,
+                                         cr.nearest_tol_m, cr.bracket_tol)
+    cost_mode, n_coarse, incr, skip_end = (cr.cost_mode, cr.n_coarse, cr.require_t_increase,
+                                           cr.skip_end_stagnation)
+    c, grid, pq, calls = w.c, w.grid, w.pq, w.calls
+    _prepare(P, Q, R, s, e, n_coarse, c, grid, pq)
     for j in range(nks + 1):
         k = e if j == nks else ks[j]
         if k > e or k <= s:
             continue
-        t, dp, dr = _nearest(w.c, w.grid, P[k], Q[k], cr.cost_mode, cr.n_coarse,
-                             cr.nearest_tol_m, cr.bracket_tol, w.pq)
-        w.calls[0] += 1
-        if cr.skip_end_stagnation and k == e:
-            if _fails(t, dp, dr, _NO_TEST, cr.max_pos_m, cr.max_rot_chordal, cr.min_dt_step,
-                      cr.require_t_increase):
-                return True
-        elif _fails_at(P, Q, s, k, t, dp, dr, cr, w):
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
+        calls[0] += 1
+        if skip_end and k == e:
+            t_prev = _NO_TEST
+        elif k - 1 > s:
+            t_prev, _, _ = _nearest(c, grid, P[k - 1], Q[k - 1], cost_mode, n_coarse, tol_m,
+                                    btol, pq)
+            calls[0] += 1
+        else:
+            t_prev = -1.0
+        if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
             return True
     # the samples just before e: near the end pose their t can saturate at the bracket edge
     k = e - 1
@@ -461,10 +460,15 @@ def _check_subset(P, Q, R, s, e, ks, nks, cr, w, tail_m):
         if k < e - _TAIL_MIN and math.sqrt((P[k, 0] - P[e, 0]) ** 2 + (P[k, 1] - P[e, 1]) ** 2
                                            + (P[k, 2] - P[e, 2]) ** 2) >= tail_m:
             break
-        t, dp, dr = _nearest(w.c, w.grid, P[k], Q[k], cr.cost_mode, cr.n_coarse,
-                             cr.nearest_tol_m, cr.bracket_tol, w.pq)
-        w.calls[0] += 1
-        if _fails_at(P, Q, s, k, t, dp, dr, cr, w):
+        t, dp, dr = _nearest(c, grid, P[k], Q[k], cost_mode, n_coarse, tol_m, btol, pq)
+        if k - 1 > s:
+            t_prev, _, _ = _nearest(c, grid, P[k - 1], Q[k - 1], cost_mode, n_coarse, tol_m,
+                                    btol, pq)
+            calls[0] += 1
+        else:
+            t_prev = -1.0
+        calls[0] += 1
+        if _fails(t, dp, dr, t_prev, max_p, max_r, min_dt, incr):
             return True
         k -= 1
     return False
@@ -552,7 +556,7 @@ def _exact_start(P, Q, R, s, cr, fo, w):
 
 
 @nb.njit(cache=True)
-def _risk(P, s, e, lo, cr, w, fw):
+def _risk(s, e, lo, cr, w, fw):
     _update_risk(s, e, lo, w.t, w.dp, w.dr, fw.risk, fw.sgn, cr.max_pos_m, cr.max_rot_chordal,
                  cr.min_dt_step, cr.require_t_increase)
 
@@ -576,7 +580,7 @@ def _probe_and_bisect(P, Q, R, s, e_seq, cr, w, fw, counts):
     """Exponential probes from ``e_seq`` until P fails, then bisection between the last
     passing and the first failing probe. Returns the first failing end found (``n``: none)."""
     n = P.shape[0]
-    _risk(P, s, e_seq, s, cr, w, fw)
+    _risk(s, e_seq, s, cr, w, fw)
     lo = e_seq
     hi = -1
     step = 2 * (e_seq - s)
@@ -585,7 +589,7 @@ def _probe_and_bisect(P, Q, R, s, e_seq, cr, w, fw, counts):
         if _probe(P, Q, R, s, e, cr, w, fw, counts) >= 0:
             hi = e
             break
-        _risk(P, s, e, lo, cr, w, fw)
+        _risk(s, e, lo, cr, w, fw)
         lo = e
         if e == n - 1:
             break
@@ -597,7 +601,7 @@ def _probe_and_bisect(P, Q, R, s, e_seq, cr, w, fw, counts):
         if _probe(P, Q, R, s, mid, cr, w, fw, counts) >= 0:
             hi = mid
         else:
-            _risk(P, s, mid, lo, cr, w, fw)
+            _risk(s, mid, lo, cr, w, fw)
             lo = mid
     return hi
 
