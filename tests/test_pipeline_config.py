@@ -79,3 +79,21 @@ def test_unknown_suite(tmp_path: Path) -> None:
     cfg = config.load(_write(tmp_path, "[suites.a]\n"))
     with pytest.raises(ConfigError, match="unknown suite 'b'"):
         config.select_suite(cfg, "b")
+
+
+def test_one_path_for_every_table(tmp_path: Path) -> None:
+    """The file's own sections and a stage's table ([layouts.<name>]) raise the same one-line
+    error, naming the file, the table and the problem, through the same readers."""
+    from pipeline.errors import InputError
+    from stages.instances.params import Params, parse_layout
+
+    (tmp_path / "pipeline.toml").write_text("[project]\ncolour = 1\n")
+    with pytest.raises(ConfigError) as own:
+        config.load(tmp_path)
+    with pytest.raises(ConfigError) as layout:
+        parse_layout("w", {"shape": "straight", "colour": 1}, Params())
+    for err, where in ((own.value, "[project]"), (layout.value, "[layouts.w]")):
+        assert isinstance(err, InputError) and "\n" not in str(err)
+        assert f"pipeline.toml: {where}: unknown key 'colour'; allowed: [" in str(err)
+    with pytest.raises(ConfigError, match=r"^pipeline.toml: \[layouts.w\]: courses must be >= 1"):
+        parse_layout("w", {"shape": "straight", "courses": 0}, Params())
