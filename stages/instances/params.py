@@ -41,8 +41,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.config import check_keys, read_choice, read_int, read_number, table_error
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
+from stages.common.task import BRICK, TASK_KINDS, TILE, task_kind
 
 Array = NDArray[np.float64]
 
@@ -78,8 +80,8 @@ class Params:
             the same carry rotation has this much more joint margin [rad].
     """
 
-    brick_size_m: tuple[float, float, float] = (0.1016, 0.0508, 0.0508)
-    tile_size_m: tuple[float, float, float] = (0.302, 0.302, 0.014)
+    brick_size_m: tuple[float, float, float] = BRICK.nominal_size_m
+    tile_size_m: tuple[float, float, float] = TILE.nominal_size_m
     overlap_tol_m: float = 1e-6
     support_min_overlap_m: float = 0.01
     support_tol_m: float = 1e-6
@@ -280,44 +282,16 @@ _KEYS = {
 }
 
 
+# the table readers of pipeline.toml (pipeline.config: one validation path, one-line errors
+# naming the file, the table and the problem)
 def _err(where: str, problem: str) -> InputError:
-    return InputError(CONFIG_FILE, where, problem)
+    return table_error(CONFIG_FILE, where, problem)
 
 
-def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
-    if not isinstance(table, Mapping):
-        raise _err(where, f"must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise _err(where, f"unknown key {unknown[0]!r}; allowed: {sorted(allowed)}")
-
-
-def _num(table: Mapping[str, Any], key: str, default: float, where: str, *,
-         minimum: float | None = None, strict: bool = False) -> float:
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise _err(where, f"{key} must be a number, got {v!r}")
-    v = float(v)
-    if minimum is not None and (v < minimum or (strict and v == minimum)):
-        raise _err(where, f"{key} must be {'>' if strict else '>='} {minimum:g}, got {v:g}")
-    return v
-
-
-def _int(table: Mapping[str, Any], key: str, default: int, where: str, minimum: int) -> int:
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise _err(where, f"{key} must be an integer, got {v!r}")
-    if v < minimum:
-        raise _err(where, f"{key} must be >= {minimum}, got {v}")
-    return v
-
-
-def _choice(table: Mapping[str, Any], key: str, default: str, options: tuple[str, ...],
-            where: str) -> str:
-    v = table.get(key, default)
-    if v not in options:
-        raise _err(where, f"{key} must be one of {list(options)}, got {v!r}")
-    return str(v)
+_check_keys = check_keys
+_num = read_number
+_int = read_int
+_choice = read_choice
 
 
 def _pose(table: Any, where: str) -> PlanarPose:
@@ -351,11 +325,10 @@ def parse_layout(name: str, table: Mapping[str, Any], params: Params) -> LayoutS
         raise _err(where, "must be a table")
     shape = _choice(table, "shape", "", SHAPES, where)
     _check_keys(table, _KEYS[shape], where)
-    kind = _choice(table, "kind", "tile" if shape == "ceiling" else "brick", ("brick", "tile"),
-                   where)
-    if (shape == "ceiling") != (kind == "tile"):
+    kind = _choice(table, "kind", "tile" if shape == "ceiling" else "brick", TASK_KINDS, where)
+    if (shape == "ceiling") != task_kind(kind).in_frame:
         raise _err(where, f"kind {kind!r} does not go with shape {shape!r}")
-    default_size = params.tile_size_m if kind == "tile" else params.brick_size_m
+    default_size = task_kind(kind).of(params, "{}_size_m")
     size = _size(table.get("object_size_m", list(default_size)), where)
     kw: dict[str, Any] = {"name": name, "kind": kind, "shape": shape, "object_size_m": size,
                           "coordinates": _choice(table, "coordinates", "world", ("world", "base"),
