@@ -116,3 +116,53 @@ def test_supports_of_finds_the_bricks_below():
                   se3.trans(0.052, 0, 1.5 * h), se3.trans(0.5, 0, 1.5 * h)])
     ijk = np.array([[1, 1, 1], [2, 1, 1], [1, 1, 2], [2, 1, 2]])
     assert supports_of(T, BRICK, ijk, 0.0, 0.01, 1e-6) == {2: [0, 1], 3: []}
+
+
+
+def _pile_acts(O2s):
+    """Instances picking from a real pile of len(O2s) bricks (2 per layer, picked top first)."""
+    from stages.instances.params import PileSpec, PlanarPose
+    from stages.instances.sources import pile_poses
+
+    pile = PileSpec(PlanarPose(0.45, -0.30, BRICK[2] / 2), 1, 2, 0.02, 0.04)
+    T_pile_obj, labels = pile_poses(pile, len(O2s), BRICK)
+    insts = [TaskInstance(n, n + 1, 1, 1, pile.pose.T @ T_pile_obj[n], T, np.eye(4), BRICK,
+                          f"pile:pile0:{labels[n]}") for n, T in enumerate(O2s)]
+    return ActivityInstances("brick", insts, [], layout="test")
+
+
+def test_an_infeasible_brick_leaves_its_pile_slot_to_the_next(panda, seg):
+    from stages.instances.feasibility import pile_of
+    from stages.plan.stage import scene_for
+    from stages.segment.transfer import transfer
+
+    h = BRICK[2]
+    # brick 0 (the pile's top brick) cannot be placed; bricks 1 and 2 lie under it
+    goals = [se3.trans(1.20, 0.20, h / 2), se3.trans(0.50, 0.20, h / 2),
+             se3.trans(0.50, 0.32, h / 2)]
+    acts = _pile_acts(goals)
+    drawn = [np.asarray(i.T_world_O1) for i in acts.instances]
+    assert drawn[0][2, 3] == pytest.approx(drawn[1][2, 3] + h)  # brick 0 lies on brick 1
+    T_obj_tcp = grasp.T_obj_tcp("brick", BRICK)
+
+    def check(piles):
+        return check_activity(panda, "brick", BRICK, T_obj_tcp, [np.eye(4)] * 3, drawn, goals,
+                              lambda a, b: transfer(seg.groups, {"O1": a, "O2": b}).T_world_G,
+                              PlanParams(), options=FeasibilityOptions(),
+                              scene=scene_for(acts, T_obj_tcp, BRICK), piles=piles)
+
+    # as drawn, brick 1 is picked from under brick 0, which nobody takes off the pile
+    old = check(None)
+    assert not old[0].verdict.feasible and not old[1].verdict.feasible
+    assert "collision" in old[1].verdict.reason and "brick 0" in old[1].verdict.reason
+    # with slot reassignment brick 1 takes the top slot brick 0 would have used
+    new = check([pile_of(i.source) for i in acts.instances])
+    assert [c.verdict.feasible for c in new] == [False, True, True]
+    assert np.array_equal(new[1].T_world_O1, drawn[0]) and new[1].slot == 0
+    assert np.array_equal(new[2].T_world_O1, drawn[1]) and new[2].slot == 1
+    assert np.array_equal(new[0].T_world_O1, drawn[2])  # the unused brick: the bottom slot
+    # recorded in the instances artifact's data: source and the slot as drawn
+    out = _assess(panda, seg, acts)
+    assert [i.source for i in out.instances] == [acts.instances[k].source for k in (2, 0, 1)]
+    assert out.verdicts[1].source_drawn == acts.instances[1].source
+    assert out.verdicts[1].to_dict()["source_drawn"] == acts.instances[1].source

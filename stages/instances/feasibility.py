@@ -27,6 +27,15 @@ poses were chosen by hand keep them). The choice is recorded per instance.
 
 A brick that rests on an infeasible brick is infeasible too (its support would be missing).
 
+Pile slots: bricks are interchangeable, so an instance declared infeasible does not consume a
+pile slot (issue 12: kept on top, its brick covered the ones under it and the next picks hit
+it: "panda_hand hits brick k (at its source)"). Each instance of a pile (``source``
+``pile:<id>:...``) takes the top free slot of its pile when the analysis reaches it (slots
+in the pile's pick order, top first); the bricks left over by infeasible instances stay in
+the bottom slots, which those instances are assigned at the end. The chosen slot is the
+instance's ``T_world_O1`` and ``source``; the slot as the layout assigned it is kept in
+:attr:`Verdict.source_drawn` when it differs.
+
 Collisions: with the plan stage's ``collision = true`` (and a ``scene``), every candidate is
 planned with the planner's own :class:`stages.plan.planner.LegChecks` on the scene the plan
 stage will see at that instance (:func:`stages.plan.planner.scene_objects`: the static boxes
@@ -82,6 +91,8 @@ class Verdict:
             margin [rad] (NaN): how far the motion keeps from the limits overall (the
             smallest is often the planner's outer margin ``eps_out``, where Mode 2 holds a
             joint, for every candidate alike).
+        source_drawn: the pile slot the layout assigned, when the instance picks from
+            another one (an earlier instance of its pile was declared infeasible); else "".
     """
 
     index: int
@@ -97,6 +108,7 @@ class Verdict:
     candidates: int = 0
     guided_margin_rad: float = float("nan")
     mean_margin_rad: float = float("nan")
+    source_drawn: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
@@ -112,18 +124,21 @@ class Verdict:
                    str(d.get("leg", "")), str(d.get("pose", "")), f("margin_rad"),
                    f("base_axis_m"), f("pick_turn_deg", 0.0), f("place_turn_deg", 0.0),
                    f("carry_rotation_deg", 0.0), int(d.get("candidates", 0)),
-                   f("guided_margin_rad"), f("mean_margin_rad"))
+                   f("guided_margin_rad"), f("mean_margin_rad"),
+                   str(d.get("source_drawn") or ""))
 
 
 @dataclass(frozen=True, eq=False)
 class Checked:
     """The chosen symmetric poses and the verdict of one instance; ``q_end``: where the
-    robot stands after it (its start if infeasible)."""
+    robot stands after it (its start if infeasible); ``slot``: the instance (as drawn) whose
+    pile slot it picks from (:func:`pile_of`), its own index when unchanged."""
 
     T_world_O1: Array
     T_world_O2: Array
     verdict: Verdict
     q_end: Array | None = None
+    slot: int = -1
 
 
 @dataclass(frozen=True)
@@ -217,6 +232,61 @@ def _reason(kind: str, index: int, plan: Any, margin_rad: float, eps_in: float
     return text, f.leg, pose, margin_rad, axis
 
 
+def pile_of(source: str) -> str | None:
+    """The pile an instance picks from, read from its ``source`` label (None: not a pile).
+
+    Example:
+        >>> pile_of("pile:pile0:layer=1,slot=0"), pile_of("tile_stack:stack0:level=2")
+        ('pile:pile0', None)
+    """
+    return source.rsplit(":", 1)[0] if source.startswith("pile:") else None
+
+
+class _PileSlots:
+    """Which pile slot each instance picks from (see the module docstring, "Pile slots").
+
+    A pile's slots, in its pick order, are the drawn ``O1'`` of its members in index order
+    (the layout assigns them so); a slot is named by the member that was drawn in it.
+    """
+
+    def __init__(self, piles: Sequence[str | None], T_world_O1: Sequence[Array]) -> None:
+        self.pile = list(piles)
+        self.drawn = [np.asarray(T, dtype=float) for T in T_world_O1]
+        self.members: dict[str, list[int]] = {}
+        for i, g in enumerate(self.pile):
+            if g is not None:
+                self.members.setdefault(g, []).append(i)
+        self.used = {g: 0 for g in self.members}  # slots taken by feasible instances
+        self.slot = list(range(len(self.pile)))
+        self.placed: set[int] = set()
+
+    def O1(self, i: int) -> Array:
+        return self.drawn[self.slot[i]]
+
+    def assign(self, first: int | None = None) -> list[int]:
+        """Give the free slots (top first) to the members not placed yet, ``first`` first
+        (the instance about to be checked); returns the instances whose slot changed."""
+        changed = []
+        groups = self.members if first is None else {self.pile[first]: None}
+        for g in groups:
+            if g is None:
+                continue
+            m = self.members[g]
+            waiting = [i for i in m if i not in self.placed]
+            if first is not None:
+                waiting = [first] + [i for i in waiting if i != first]
+            for i, s in zip(waiting, m[self.used[g]:], strict=True):
+                if self.slot[i] != s:
+                    self.slot[i] = s
+                    changed.append(i)
+        return changed
+
+    def done(self, i: int, feasible: bool) -> None:
+        if feasible and self.pile[i] is not None:
+            self.used[self.pile[i]] += 1
+            self.placed.add(i)
+
+
 def check_activity(
     panda: Any,
     kind: str,
@@ -234,6 +304,7 @@ def check_activity(
     only: Sequence[int] | None = None,
     q_start: Array | None = None,
     stop_early: bool = False,
+    piles: Sequence[str | None] | None = None,
 ) -> list[Checked]:
     """Verdict and symmetric choice for every instance, in build order.
 
@@ -252,6 +323,12 @@ def check_activity(
         scene: :class:`stages.plan.planner.Scene` of the activity; with
             ``plan_params.collision`` every candidate is checked against it as the planner
             checks it (see the module docstring). None: kinematics only.
+        only: check these instances only (the others count as feasible; no slot changes).
+        q_start: the configuration the first instance starts from (None: the planner's).
+        stop_early: stop at the first infeasible instance of ``only``.
+        piles: per instance, the pile it picks from (:func:`pile_of`; None: not a pile):
+            instances take the top free slot of their pile (module docstring, "Pile
+            slots"). None: every instance picks from its drawn ``T_world_O1``.
 
     Returns:
         One :class:`Checked` per instance (in index order).
@@ -287,12 +364,20 @@ def check_activity(
     out_by: dict[int, Checked] = {}
     feasible: dict[int, bool] = {}
     wanted = None if only is None else set(int(i) for i in only)
+    slots = _PileSlots(piles, T_world_O1) if piles is not None and wanted is None else None
+
+    def reslot(changed: Sequence[int]) -> None:
+        for i in changed:
+            t = tasks[i]
+            tasks[i] = PlanTask(i, t.T_world_base, slots.O1(i), t.T_world_O2, t.T_world_G)
     for pos, idx in enumerate(order):
         if wanted is not None and idx not in wanted:
             feasible[idx] = True
             continue
         if stop_early and not all(feasible.get(i, True) for i in wanted or ()):
             break
+        if slots is not None:
+            reslot(slots.assign(idx))
         objs = None
         if collide:
             seq = [tasks[i] for i in order]
@@ -308,15 +393,16 @@ def check_activity(
                 task, _ = set_down_from_above(task, objs.placed, size, plan_params)
             return task, LegChecks(task, scene, objs, kind, T_obj_tcp, plan_params)
 
-        cands = candidates(kind, object_size_m, T_world_O1[idx], T_world_O2[idx],
-                           options.symmetry)
+        cands = candidates(kind, object_size_m,
+                           T_world_O1[idx] if slots is None else slots.O1(idx),
+                           T_world_O2[idx], options.symmetry)
         blocked = [s for s in (supports or {}).get(idx, ()) if not feasible.get(s, True)]
         if blocked:
             c = cands[0]
             v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {blocked}, declared "
                         "infeasible", "support", "support", candidates=0,
                         carry_rotation_deg=float(np.degrees(c.rotation_rad)))
-            out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy())
+            out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
             feasible[idx] = False
             if progress is not None:
                 progress.advance()
@@ -376,11 +462,21 @@ def check_activity(
                         float(np.degrees(c.pick_turn)), float(np.degrees(c.place_turn)),
                         float(np.degrees(c.rotation_rad)), tried)
         feasible[idx] = v.feasible
-        out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy())
+        out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
         tasks[idx] = PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2,
                               np.zeros((0, 4, 4)))
+        if slots is not None:
+            slots.done(idx, v.feasible)
         if progress is not None:
             progress.advance()
+    if slots is not None:  # the bricks of infeasible instances stay in the bottom slots
+        slots.assign()
+        for i, chk in out_by.items():
+            if slots.pile[i] is not None:
+                T_O1 = slots.O1(i) @ se3.rot_z(chk.verdict.pick_turn_deg * np.pi / 180.0) \
+                    if chk.verdict.pick_turn_deg else slots.O1(i)
+                out_by[i] = Checked(T_O1, chk.T_world_O2, chk.verdict, chk.q_end,
+                                    slots.slot[i])
     return [out_by[i] for i in range(n) if i in out_by]
 
 
@@ -443,10 +539,11 @@ def _check(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
 
     size, T_obj_tcp, guides = _setup(acts, segmentation, plan_params)
     insts = acts.instances
+    piles = [pile_of(i.source) for i in insts] if acts.kind == "brick" else None
     return check_activity(panda, acts.kind, size, T_obj_tcp, [i.T_world_base for i in insts],
                           [i.T_world_O1 for i in insts], [i.T_world_O2 for i in insts],
                           guides, plan_params, supports, options, progress,
-                          scene_for(acts, T_obj_tcp, size), **kw)
+                          scene_for(acts, T_obj_tcp, size), piles=piles, **kw)
 
 
 def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
@@ -473,9 +570,17 @@ def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
     size = acts.instances[0].object_size_m
     supports = _supports(acts, size, gap_h_m, support_min_overlap_m, support_tol_m)
     checked = _check(panda, acts, segmentation, plan_params, options, supports, progress)
-    new = [dataclasses.replace(i, T_world_O1=c.T_world_O1, T_world_O2=c.T_world_O2)
-           for i, c in zip(acts.instances, checked, strict=True)]
-    return dataclasses.replace(acts, instances=new, verdicts=[c.verdict for c in checked])
+    insts = acts.instances
+    new, verdicts = [], []
+    for inst, c in zip(insts, checked, strict=True):
+        v, source = c.verdict, inst.source
+        if c.slot >= 0 and c.slot != inst.index:  # picks from another slot of its pile
+            source = insts[c.slot].source
+            v = dataclasses.replace(v, source_drawn=inst.source)
+        new.append(dataclasses.replace(inst, T_world_O1=c.T_world_O1, T_world_O2=c.T_world_O2,
+                                       source=source))
+        verdicts.append(v)
+    return dataclasses.replace(acts, instances=new, verdicts=verdicts)
 
 
 def subset_evaluator(panda: Any, segmentation: Any, plan_params: Any,
