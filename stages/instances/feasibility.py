@@ -32,7 +32,10 @@ pile slot (issue 12: kept on top, its brick covered the ones under it and the ne
 it: "panda_hand hits brick k (at its source)"). Each instance of a pile (``source``
 ``pile:<id>:...``) takes the top free slot of its pile when the analysis reaches it (slots
 in the pile's pick order, top first); the bricks left over by infeasible instances stay in
-the bottom slots, which those instances are assigned at the end. The chosen slot is the
+the bottom slots, which those instances are assigned at the end. An instance whose pick
+itself fails (transit or approach: the same from that slot for any brick, the robot standing
+where it stands) keeps its slot: that brick stays, the next instance takes the next free
+slot (else every later brick would be refused at the same pick). The chosen slot is the
 instance's ``T_world_O1`` and ``source``; the slot as the layout assigned it is kept in
 :attr:`Verdict.source_drawn` when it differs.
 
@@ -281,8 +284,11 @@ class _PileSlots:
                     changed.append(i)
         return changed
 
-    def done(self, i: int, feasible: bool) -> None:
-        if feasible and self.pile[i] is not None:
+    def done(self, i: int, feasible: bool, keeps_slot: bool = False) -> None:
+        """``i`` was checked: a feasible instance takes its slot's brick away; an infeasible
+        one leaves it (``keeps_slot``: its brick cannot be picked there, it stays in that
+        slot, the next instance takes the next free one)."""
+        if (feasible or keeps_slot) and self.pile[i] is not None:
             self.used[self.pile[i]] += 1
             self.placed.add(i)
 
@@ -465,8 +471,8 @@ def check_activity(
         out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
         tasks[idx] = PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2,
                               np.zeros((0, 4, 4)))
-        if slots is not None:
-            slots.done(idx, v.feasible)
+        if slots is not None:  # a pick that fails fails from that slot for every brick
+            slots.done(idx, v.feasible, not v.feasible and v.leg in PICK_LEGS)
         if progress is not None:
             progress.advance()
     if slots is not None:  # the bricks of infeasible instances stay in the bottom slots
