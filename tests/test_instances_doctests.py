@@ -9,7 +9,7 @@ import pytest
 
 MODULES = ["stages.common.ceiling", "stages.instances.layouts", "stages.instances.checks",
            "stages.instances.sources", "stages.instances.base", "stages.instances.params",
-           "stages.instances.stations"]
+           "stages.instances.stations", "stages.instances.site", "stages.instances.feasibility"]
 
 
 @pytest.mark.parametrize("name", MODULES)

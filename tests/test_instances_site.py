@@ -95,3 +95,74 @@ def test_no_room_for_a_pile_is_refused_with_the_reason():
         assert "pile" in str(exc)
     else:  # placed outside the ring: still off the base axis
         assert _carry_axis_clearance(acts).min() >= 0.0
+
+
+def _approach_hits(acts, pos_m: float, yaw_rad: float, sign: float, extra_m: float = 0.0
+                   ) -> list[str]:
+    """Contacts of the open hand on its way down to each pick (pre-grasp -> grasp) with every
+    brick off its slot by the worst case of the site noise: the bricks still in the pile
+    moved by ``pos_m`` (x and y) and turned by ``sign * yaw_rad`` towards the picked one,
+    which is moved away from its nearest neighbour by the same amounts."""
+    from stages.common import grasp
+    from stages.common.collision import Body, CollisionChecker, robot_geometry
+    from stages.plan.params import Params as PlanParams
+    from stages.plan.planner import FINGERS
+
+    pp = PlanParams()
+    T_obj_tcp = grasp.T_obj_tcp("brick", BRICK)
+    insts = acts.instances
+    hits = []
+    for q, inst in enumerate(insts):
+        O1 = np.asarray(inst.T_world_O1)
+        rest = [np.asarray(i.T_world_O1) for i in insts[q + 1:]]
+        if not rest:
+            continue
+        layer = [T for T in rest if abs(T[2, 3] - O1[2, 3]) < BRICK[2] / 2]
+        if not layer:
+            continue
+        near = min(layer, key=lambda T: np.linalg.norm(T[:2, 3] - O1[:2, 3]))
+        toward = np.sign(np.round(near[:2, 3] - O1[:2, 3], 9))
+        O1n = se3.trans(*(pos_m * toward), 0.0) @ O1 @ se3.rot_z(-sign * yaw_rad)
+        bodies = []
+        for k, T in enumerate(rest):
+            d = np.sign(np.round(O1[:2, 3] - T[:2, 3], 9))
+            Tn = se3.trans(*((pos_m + extra_m) * d), 0.0) @ T @ se3.rot_z(sign * yaw_rad)
+            bodies.append(Body(f"pile brick {k}", Tn, BRICK))
+        pick = Body("pick", O1n, BRICK)
+        chk = CollisionChecker(robot_geometry(), np.eye(4), bodies + [pick],
+                               finger_m=pp.finger_open_m, ground_z_m=None,
+                               allowed=[(f, "pick") for f in FINGERS])
+        T_grasp = O1n @ T_obj_tcp
+        for s in np.linspace(0.0, 1.0, 21):
+            h = chk.check_tool_at(T_grasp @ se3.trans(0.0, 0.0, -(1 - s) * pp.approach_distance_m))
+            if h is not None:
+                hits.append(f"brick {inst.index}: {h}")
+                break
+    return hits
+
+
+def test_an_automatic_pile_keeps_the_approach_clear_under_site_noise():
+    """The automatic pile's gaps hold the open fingers, the worst-case site noise of the
+    robustness runs (both bricks off their slots towards each other) and the finger
+    clearance on top; the gaps as asked (the layout's 0.04 m) do not keep that clearance."""
+    import dataclasses
+
+    table = {"kind": "brick", "shape": "straight", "courses": 3, "bricks_per_course": 7,
+             "start": {"x": 0.05, "y": 0.35, "z": 0.0254}, "gap_l_m": 0.002,
+             "stretcher_offset_m": 0.0259, "pile": "auto"}
+    params = Params()
+    pos, yaw = params.pile_noise_pos_m, np.radians(params.pile_noise_yaw_deg)
+    clear = params.pile_finger_clear_m
+    spec = parse_layout("auto_pile", table, params)
+    acts = build_instances(spec, parse_base("a", {}), params)
+    assert all(p["gap_b_m"] > spec.pile.gap_b_m for p in acts.site)  # widened for the noise
+    for sign in (1.0, -1.0):
+        assert _approach_hits(acts, pos, yaw, sign, clear) == []
+    # the same pile with the gaps as asked: clear nominally, not with the clearance kept
+    plain = dataclasses.replace(params, pile_noise_pos_m=0.0, pile_noise_yaw_deg=0.0,
+                                pile_finger_clear_m=0.0)
+    acts0 = build_instances(parse_layout("auto_pile", table, plain), parse_base("a", {}), plain)
+    assert all(p["gap_b_m"] == spec.pile.gap_b_m for p in acts0.site)
+    assert _approach_hits(acts0, 0.0, 0.0, 1.0) == []
+    hits = _approach_hits(acts0, pos, yaw, 1.0, clear)
+    assert hits and "finger" in hits[0], hits

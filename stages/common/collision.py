@@ -423,6 +423,59 @@ class CollisionChecker:
         return Hit(h.robot_body, h.scene_body, r, r / max(len(Q) - 1, 1), h.q)
 
 
+def tool_reach_in_obj(T_obj_tcp: Array, finger_m: float, size_m: Sequence[float],
+                      tol_m: float = 1e-4) -> Array:
+    """How far the open hand reaches sideways around a grasped object, within the object's
+    height: the distance from the object's centre, along its x and y, of the nearest face
+    of a neighbour (an object of the same size, level with it) that the hand and fingers
+    (open by ``finger_m``) at the grasp do not touch. A vertical approach only lowers the
+    tool onto this pose, so it brings nothing nearer the neighbour. Found by bisection with
+    the collision model itself (the finger pads are not boxes aligned with the object).
+
+    Args:
+        T_obj_tcp: (4, 4) the grasp.
+        finger_m: opening of each finger [m].
+        size_m: the object's (l, b, h) [m].
+        tol_m: bisection tolerance [m].
+
+    Returns:
+        (2,) reach along the object's x and y [m] (half the object's size where the tool
+        stays within it).
+
+    Example:
+        >>> from stages.common import grasp
+        >>> size = (0.1016, 0.0508, 0.0508)
+        >>> r = tool_reach_in_obj(grasp.T_obj_tcp("brick", size), 0.035, size)
+        >>> bool(size[1] / 2 + 0.02 < r[1] < size[1] / 2 + 0.04), float(r[0]) == size[0] / 2
+        (True, True)
+    """
+    geo = robot_geometry()
+    size = np.asarray(size_m, dtype=float)
+    T_tcp = np.asarray(T_obj_tcp, dtype=float)  # the object at the origin
+    reach = size[:2] / 2.0
+    for axis in (0, 1):
+        for sign in (1.0, -1.0):
+            d = np.zeros(3)
+            d[axis] = sign * size[axis]  # the neighbour touching the object
+            chk = CollisionChecker(geo, np.eye(4), [Body("n", se3.trans(*d), size)],
+                                   finger_m=finger_m, ground_z_m=None)
+
+            def hits(face: float, axis: int = axis, sign: float = sign,
+                     chk: CollisionChecker = chk) -> bool:
+                back = np.zeros(3)  # the neighbour's face at ``face``: move the tool back
+                back[axis] = -sign * (face - size[axis] / 2.0)
+                return chk.check_tool_at(se3.trans(*back) @ T_tcp) is not None
+
+            lo, hi = size[axis] / 2.0, size[axis] / 2.0 + 0.15
+            if not hits(lo):
+                continue
+            while hi - lo > tol_m:
+                mid = (lo + hi) / 2.0
+                lo, hi = (mid, hi) if hits(mid) else (lo, mid)
+            reach[axis] = max(reach[axis], hi)
+    return reach
+
+
 def densify(Q: Array, T_tool: Array, step_m: float, step_rad: float) -> tuple[Array, Array]:
     """Joint path ``Q`` refined so that between rows the tool moves at most ``step_m`` and
     turns at most ``step_rad`` and no joint moves more than ``step_rad``.

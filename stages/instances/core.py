@@ -100,9 +100,33 @@ def _tool_targets(spec: LayoutSpec, T_world_O: Array) -> Array:
     return np.einsum("nij,jk->nik", T_world_O, grasp.T_obj_tcp(spec.kind, spec.object_size_m))
 
 
+def auto_pile_spec(spec: LayoutSpec, params: Params, finger_open_m: float | None = None):
+    """The layout's pile pattern with the gaps an automatic pile gets
+    (:func:`stages.instances.site.pile_gaps`: the open fingers, the site noise
+    ``params.pile_noise_*`` and ``params.pile_finger_clear_m``; ``finger_open_m``: the plan
+    stage's finger opening, None: its default)."""
+    import dataclasses
+
+    from stages.common import grasp
+    from stages.common.collision import tool_reach_in_obj
+    from stages.instances.site import pile_gaps
+
+    if finger_open_m is None:
+        from stages.plan.params import Params as PlanParams
+
+        finger_open_m = PlanParams().finger_open_m
+    size = spec.object_size_m
+    reach = tool_reach_in_obj(grasp.T_obj_tcp("brick", size), finger_open_m, size)
+    gl, gb = pile_gaps(size, reach, params.pile_noise_pos_m,
+                       float(np.radians(params.pile_noise_yaw_deg)), params.pile_finger_clear_m,
+                       (spec.pile.gap_l_m, spec.pile.gap_b_m))
+    return dataclasses.replace(spec.pile, gap_l_m=gl, gap_b_m=gb)
+
+
 def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, params: Params,
              T_goal: Array | None = None, carry_dir_obj: Array | None = None,
-             site: list[dict] | None = None) -> tuple[Array, list[str], list[Box], Array]:
+             site: list[dict] | None = None, finger_open_m: float | None = None
+             ) -> tuple[Array, list[str], list[Box], Array]:
     """O1' per instance, source labels, the source's static boxes, and the distinct source
     objects (for the overlap check: a magazine's coinciding tiles count once). Automatic
     piles (:mod:`stages.instances.site`) are recorded in ``site``."""
@@ -118,7 +142,7 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
 
         from stages.instances.site import place_piles
 
-        pl = spec.pile
+        pl = auto_pile_spec(spec, params, finger_open_m)
         try:
             placed = place_piles(T_goal, stops, T_world_stop, spec.object_size_m, pl.rows,
                                  pl.cols, pl.gap_l_m, pl.gap_b_m, pl.max_layers,
@@ -136,6 +160,7 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
                              "yaw_deg": round(float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))), 2),
                              "bricks": len(p.members), "rows": p.rows, "cols": p.cols,
                              "layers": int(-(-len(p.members) // (p.rows * p.cols))),
+                             "gap_l_m": round(pl.gap_l_m, 4), "gap_b_m": round(pl.gap_b_m, 4),
                              "carry_axis_clear_m": round(p.axis_clear_m, 4), "rule": p.rule})
     elif src_frame == "world":
         groups = [(np.arange(n), spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T)]
@@ -211,6 +236,7 @@ def build_instances(
     params: Params,
     reach: base_policies.ReachFn | None = None,
     carry_dir_obj: Array | None = None,
+    finger_open_m: float | None = None,
 ) -> ActivityInstances:
     """All task instances of an activity, checked.
 
@@ -222,6 +248,8 @@ def build_instances(
             :func:`stages.instances.base.panda_reach`).
         carry_dir_obj: (2,) the demonstration's carry direction in the pile object's frame
             (automatic piles face it at the wall; default +y, the bundled demonstrations').
+        finger_open_m: the plan stage's finger opening (automatic piles leave room for the
+            open fingers); None: the plan stage's default.
 
     Returns:
         The instances in build order with their base poses, sources and the static scene.
@@ -259,7 +287,7 @@ def build_instances(
     site: list[dict] = []
     T_O1, labels, src_boxes, src_objects = _sources(spec, assignment.stop,
                                                     assignment.base_poses, params, T_O2,
-                                                    carry_dir_obj, site)
+                                                    carry_dir_obj, site, finger_open_m)
     unreachable = list(assignment.unreachable)
     if reach is not None and base.policy == "auto" and src_frame != "world":
         local = _tool_targets(spec, se3.inv(assignment.T_world_base) @ T_O1)

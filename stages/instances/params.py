@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.config import ROBUSTNESS_DEFAULTS
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
 
@@ -76,6 +77,12 @@ class Params:
             and the largest joint margin.
         symmetry_margin_gain_rad: keep the pose as drawn unless a symmetric equivalent with
             the same carry rotation has this much more joint margin [rad].
+        pile_noise_pos_m, pile_noise_yaw_deg: how far a real pile's bricks may lie off their
+            slots (x, y [m] and yaw [deg]; default: the robustness runs' bounds,
+            ``pipeline.config.ROBUSTNESS_DEFAULTS``); automatic piles space their bricks
+            for it (:func:`stages.instances.site.pile_gaps`).
+        pile_finger_clear_m: what the open fingers keep from a neighbouring pile brick
+            once both lie off their slots by the noise above, in the worst case [m].
     """
 
     brick_size_m: tuple[float, float, float] = (0.1016, 0.0508, 0.0508)
@@ -89,6 +96,9 @@ class Params:
     feasibility: bool = True
     symmetry: bool = True
     symmetry_margin_gain_rad: float = 0.05
+    pile_noise_pos_m: float = ROBUSTNESS_DEFAULTS["pile_pos_m"]
+    pile_noise_yaw_deg: float = ROBUSTNESS_DEFAULTS["pile_yaw_deg"]
+    pile_finger_clear_m: float = 0.005
 
     def __post_init__(self) -> None:
         for name in ("brick_size_m", "tile_size_m"):

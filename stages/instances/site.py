@@ -84,6 +84,36 @@ class PilePlacement:
     cols: int = 3
 
 
+def pile_gaps(size_m: tuple[float, float, float], reach_xy_m: Array, noise_pos_m: float,
+              noise_yaw_rad: float, clear_m: float, asked_m: tuple[float, float]
+              ) -> tuple[float, float]:
+    """Gaps ``(gap_l_m, gap_b_m)`` of an automatic pile: room for the open fingers between
+    two bricks that both lie off their slots by the site noise.
+
+    The open hand reaches ``reach_xy_m`` sideways around the brick it picks (object frame,
+    within the brick's height: :func:`stages.common.collision.tool_reach_in_obj`). A brick
+    off its slot by ``noise_pos_m`` in x, y and ``noise_yaw_rad`` moves a point at distance
+    ``r`` from its centre by at most ``noise_pos_m + r sin(noise_yaw_rad)`` along either
+    axis: the neighbour's face (``r`` = half the brick's diagonal) and the fingers, which
+    follow the picked brick (``r = |reach|``), close in by at most the sum. The gap along
+    each axis holds the reach beyond the brick's side, that closing and ``clear_m``; never
+    less than asked.
+
+    Example (the Panda's open fingers reach 0.0577 m from a brick's centre along its y,
+    within its length along x; 3 mm / 1 deg noise, 5 mm clearance):
+        >>> g = pile_gaps((0.1016, 0.0508, 0.0508), np.array([0.0508, 0.0577]), 0.003,
+        ...               np.radians(1.0), 0.005, (0.02, 0.04))
+        >>> [round(x, 4) for x in g]
+        [0.02, 0.0456]
+    """
+    l, b, _ = size_m
+    reach = np.asarray(reach_xy_m, dtype=float)
+    s = np.sin(abs(noise_yaw_rad))
+    closing = (noise_pos_m + 0.5 * np.hypot(l, b) * s) + (noise_pos_m + np.linalg.norm(reach) * s)
+    need = reach - np.array([l, b]) / 2.0 + closing + clear_m
+    return float(max(asked_m[0], need[0])), float(max(asked_m[1], need[1]))
+
+
 def _sectors(g_xy: Array, idx: NDArray[np.int64], base_xy: Array,
              max_deg: float = None) -> list[NDArray[np.int64]]:  # type: ignore[assignment]
     """Split a stop's instances into equal bearing sectors (seen from the base) of at most

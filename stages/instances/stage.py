@@ -38,15 +38,26 @@ def joint_margin_rad(plan_table: Mapping[str, Any] | None = None) -> float:
     return float(build_params(PlanParams, plan_table, "[stages.plan]").rmrc.eps_in_rad)
 
 
+def finger_open_m(plan_table: Mapping[str, Any] | None = None) -> float:
+    """The plan stage's finger opening ``[stages.plan] finger_open_m`` (automatic piles leave
+    room for the open fingers)."""
+    from pipeline.config import build_params
+    from stages.plan.params import Params as PlanParams
+
+    return float(build_params(PlanParams, plan_table, "[stages.plan]").finger_open_m)
+
+
 #: Random IK restarts per reach query when ``auto`` searches the plane.
 PLANE_IK_RESTARTS = 4
 
 
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
                       base: Mapping[str, Any] | None, params: Params,
-                      carry_dir_obj: Any = None, margin_rad: float | None = None) -> Any:
+                      carry_dir_obj: Any = None, margin_rad: float | None = None,
+                      finger_m: float | None = None) -> Any:
     """Parse the tables and build the activity's instances (the robot is loaded for ``auto``,
-    its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults)."""
+    its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults;
+    automatic piles leave room for fingers open by ``finger_m``, default the plan stage's)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
 
@@ -62,7 +73,7 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
                     else min(params.ik_restarts, PLANE_IK_RESTARTS))
         margin = joint_margin_rad() if margin_rad is None else margin_rad
         reach = panda_reach(load_panda(), margin, restarts)
-    return build_instances(spec, base_spec, params, reach, carry_dir_obj)
+    return build_instances(spec, base_spec, params, reach, carry_dir_obj, finger_m)
 
 
 def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
@@ -120,7 +131,8 @@ class InstancesStage(Stage):
             spec: dict[str, Any] = {"activity": name, "layout_name": act["layout"],
                                     "layout": dict(layouts.get(act["layout"], {})),
                                     "base": dict(act.get("base", {})),
-                                    "joint_margin_rad": margin}
+                                    "joint_margin_rad": margin,
+                                    "finger_open_m": finger_open_m(plan_table)}
             deps: tuple[str, ...] = ()
             if params.feasibility:
                 deps = (f"outputs/segment/{act['recording']}.mcap",)
@@ -146,7 +158,7 @@ class InstancesStage(Stage):
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params,
                                  None if seg is None else carry_direction(seg),
-                                 spec["joint_margin_rad"])
+                                 spec["joint_margin_rad"], spec.get("finger_open_m"))
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:
