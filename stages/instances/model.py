@@ -41,7 +41,9 @@ class TaskInstance:
             pile, :mod:`stages.instances.sources`) or ``"tile_stack:<stack id>:level=<q>"``
             (a tile magazine: every tile of one stack has the same O1'; spawn a tile there
             only when its instance starts) / ``"tile_stack:<stack id>:station=<s>"`` (a row
-            of stations).
+            of stations). After the feasibility analysis a brick's slot is the one it picks
+            from (an instance declared infeasible leaves its slot to the next one,
+            :mod:`stages.instances.feasibility`, "Pile slots").
     """
 
     index: int
