@@ -394,9 +394,10 @@ def check_activity(
             if objs is None:
                 return task, None
             if kind == "brick":
-                from stages.plan.repair import set_down_from_above
+                from stages.plan.repair import lift_off_vertically, set_down_from_above
 
                 task, _ = set_down_from_above(task, objs.placed, size, plan_params)
+                task, _ = lift_off_vertically(task, objs.waiting, size, T_obj_tcp, plan_params)
             return task, LegChecks(task, scene, objs, kind, T_obj_tcp, plan_params)
 
         cands = candidates(kind, object_size_m,

@@ -568,7 +568,11 @@ def plan_activity(
         The :class:`ActivityPlan`, its instances in the order they are built (after a stop,
         the remaining instances are ``not_planned``); repairs are in ``repairs``.
     """
-    from stages.plan.repair import reorder_for_clearance, set_down_from_above
+    from stages.plan.repair import (
+        lift_off_vertically,
+        reorder_for_clearance,
+        set_down_from_above,
+    )
 
     leg_planner = make_leg_planner(panda, planner, params)
     q = np.asarray(params.q_start if params.q_start is not None else ready_pose(kind), dtype=float)
@@ -598,9 +602,12 @@ def plan_activity(
                 objs = scene_objects(tasks, k, done, kind, size, scene.static)
                 if kind == "brick":
                     task, text = set_down_from_above(task, objs.placed, size, params)
-                    if text is not None:
-                        repairs[task.index] = "; ".join(
-                            x for x in (repairs.get(task.index), text) if x)
+                    task, lift = lift_off_vertically(task, objs.waiting, size, T_obj_tcp,
+                                                     params)
+                    for t in (text, lift):
+                        if t is not None:
+                            repairs[task.index] = "; ".join(
+                                x for x in (repairs.get(task.index), t) if x)
                 checks = LegChecks(task, scene, objs, kind, T_obj_tcp, params)
             p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, params, checks)
             plans.append(p)

@@ -26,6 +26,13 @@ brick goes down beside the turned brick with that motion towards it: 0.8 mm left
 guiding poses less than ``setdown_height_m`` above the goal are replaced by one pose that high
 straight above the goal: the brick is aligned above its course and goes straight down along
 the set-down direction (world z).
+
+Its mirror at the pick (:func:`lift_off_vertically`): when the transferred lift-off (the
+demonstration's, sideways or turning while the brick is still between its pile neighbours)
+would bring the hand closed on the brick, or the brick, into contact with a brick still in
+the pile, the brick is first lifted ``setdown_height_m`` straight up (issue 12: the default
+arc wall's bricks 15-19 and layout 5's demos 2 and 3 were refused for a finger touching a
+pile neighbour at 1-2 % of the first carry leg).
 """
 
 from __future__ import annotations
@@ -169,4 +176,58 @@ def set_down_from_above(task, placed: Sequence[tuple[int, Array]], size_m, param
     return dataclasses.replace(task, T_world_G=G_new), text
 
 
-__all__ = ["reorder_for_clearance", "set_down_from_above", "setdown_clearance"]
+def liftoff_hit(task, waiting: Sequence[tuple[int, Array]], size_m, T_obj_tcp: Array, params
+                ) -> tuple[str, int] | None:
+    """``(robot or held body, index of the source object)`` that the hand, closed on the
+    object, touches on the transferred lift-off (the carried path while the object is less
+    than ``setdown_height_m`` above its pick pose) among the objects still at their source
+    in its layer (a pile's other bricks); None when clear. No arm, no IK: the tool alone at
+    the sampled object poses."""
+    size = np.asarray(size_m, dtype=float)
+    O1 = np.asarray(task.T_world_O1, dtype=float)
+    z1 = float(O1[2, 3])
+    near = [(i, np.asarray(T)) for i, T in waiting if abs(float(T[2, 3]) - z1) < size[2] / 2]
+    if not near or len(task.T_world_G) == 0:
+        return None
+    S = _samples(np.concatenate([O1[None], np.asarray(task.T_world_G, dtype=float)]),
+                 task.T_world_O2)
+    low = np.flatnonzero(S[:, 2, 3] - z1 >= params.setdown_height_m)
+    S = S[: int(low[0]) if len(low) else len(S)]
+    bodies = [Body(f"brick {i}", T, tuple(size)) for i, T in near]
+    held = held_part("held", T_obj_tcp, size, params.collision_clearance_m)
+    chk = CollisionChecker(robot_geometry(), np.eye(4), bodies, [held], float(size[1] / 2.0),
+                           ground_z_m=None)
+    for A in S:
+        h = chk.check_tool_at(A @ T_obj_tcp)
+        if h is not None:
+            return h[0], int(h[1].split()[1])
+    return None
+
+
+def lift_off_vertically(task, waiting: Sequence[tuple[int, Array]], size_m, T_obj_tcp: Array,
+                        params):
+    """``(task, repair text)``: the task lifted straight up ``setdown_height_m`` off its pick
+    pose first when the demonstrated lift-off would touch a brick still in the pile
+    (:func:`liftoff_hit`; the mirror of :func:`set_down_from_above`: the demonstration's
+    lift-off moves sideways or turns the brick while it is still between its neighbours),
+    else ``(task, None)``. The guiding poses before the first one that high are dropped."""
+    import dataclasses
+
+    from stages.common import se3
+
+    hit = liftoff_hit(task, waiting, size_m, T_obj_tcp, params)
+    if hit is None:
+        return task, None
+    G = np.asarray(task.T_world_G, dtype=float)
+    O1 = np.asarray(task.T_world_O1, dtype=float)
+    high = np.flatnonzero(G[:, 2, 3] - O1[2, 3] >= params.setdown_height_m)
+    rest = G[int(high[0]):] if len(high) else G[:0]
+    G_new = np.concatenate([np.stack([O1, se3.trans(0.0, 0.0, params.setdown_height_m) @ O1]),
+                            rest])
+    text = (f"lifted {params.setdown_height_m * 1000:.0f} mm straight up off its source first: "
+            f"on the demonstrated lift-off the {hit[0]} touched brick {hit[1]} (at its source)")
+    return dataclasses.replace(task, T_world_G=G_new), text
+
+
+__all__ = ["lift_off_vertically", "liftoff_hit", "reorder_for_clearance", "set_down_from_above",
+           "setdown_clearance"]
