@@ -196,3 +196,29 @@ def test_layout5_first_brick_after_the_corner_is_placed_in_simulation(tmp_path):
     res = {x.index: x for x in read_results(
         tmp_path / "outputs/simulate/corner-brick_demo_1/sclerp_sew.mcap")}
     assert res[4].status == "success", res[4].reason
+
+
+def test_a_sideways_lift_off_between_pile_bricks_is_lifted_straight_up_first():
+    from stages.plan.repair import lift_off_vertically, liftoff_hit
+
+    size = (0.1016, 0.0508, 0.0508)
+    params = Params()
+    T_grip = T_obj_tcp("brick", size)
+    O1 = se3.trans(0.45, -0.30, 0.0254)
+    neighbour = (7, O1 @ se3.trans(0.0, 0.0908, 0.0))  # the next brick of the layer
+    below = (8, O1 @ se3.trans(0.0, 0.0, -0.0508))  # the layer below: not in the way
+    # the demonstrated lift-off slides 30 mm towards the neighbour while still low
+    G = np.stack([O1, O1 @ se3.trans(0.0, 0.03, 0.01), se3.trans(0.0, 0.0, 0.15) @ O1])
+    task = PlanTask(0, np.eye(4), O1, se3.trans(0.5, 0.3, 0.0254), G)
+    hit = liftoff_hit(task, [neighbour, below], size, T_grip, params)
+    assert hit is not None and hit[1] == 7, hit
+    fixed, text = lift_off_vertically(task, [neighbour, below], size, T_grip, params)
+    assert text is not None and "brick 7" in text
+    Gf = np.asarray(fixed.T_world_G)
+    assert np.allclose(Gf[0], O1) and np.allclose(
+        Gf[1], se3.trans(0.0, 0.0, params.setdown_height_m) @ O1)
+    assert np.allclose(Gf[2:], G[2:])  # from the first guide that high on, as demonstrated
+    assert liftoff_hit(fixed, [neighbour, below], size, T_grip, params) is None
+    # a straight demonstrated lift is left alone
+    straight = PlanTask(0, np.eye(4), O1, task.T_world_O2, G[[0, 2]])
+    assert lift_off_vertically(straight, [neighbour, below], size, T_grip, params)[1] is None
