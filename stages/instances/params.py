@@ -77,10 +77,11 @@ class Params:
             and the largest joint margin.
         symmetry_margin_gain_rad: keep the pose as drawn unless a symmetric equivalent with
             the same carry rotation has this much more joint margin [rad].
-        pile_noise_pos_m, pile_noise_yaw_deg: how far a real pile's bricks may lie off their
-            slots (x, y [m] and yaw [deg]; default: the robustness runs' bounds,
-            ``pipeline.config.ROBUSTNESS_DEFAULTS``); automatic piles space their bricks
-            for it (:func:`stages.instances.site.pile_gaps`).
+        pile_noise_pos_m: how far a real pile's bricks may lie off their slots in x and y
+            (default: the robustness runs' bound, ``pipeline.config.ROBUSTNESS_DEFAULTS``);
+            automatic piles space their bricks for it
+            (:func:`stages.instances.site.pile_gaps`) [m].
+        pile_noise_yaw_deg: ... and in yaw (default: the robustness runs' bound) [deg].
         pile_finger_clear_m: what the open fingers keep from a neighbouring pile brick
             once both lie off their slots by the noise above, in the worst case [m].
     """
