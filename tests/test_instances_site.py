@@ -7,6 +7,7 @@ import pytest
 
 from pipeline.errors import InputError
 from stages.common import se3
+from stages.common.scene import FINGER_OPEN_M
 from stages.instances.core import build_instances
 from stages.instances.params import BaseSpec, Params, parse_base, parse_layout
 from stages.instances.site import AXIS_ENOUGH_M, BASE_CLEAR_M, _seg_dist
@@ -130,7 +131,7 @@ def _approach_hits(acts, pos_m: float, yaw_rad: float, sign: float, extra_m: flo
             bodies.append(Body(f"pile brick {k}", Tn, BRICK))
         pick = Body("pick", O1n, BRICK)
         chk = CollisionChecker(robot_geometry(), np.eye(4), bodies + [pick],
-                               finger_m=pp.finger_open_m, ground_z_m=None,
+                               finger_m=FINGER_OPEN_M, ground_z_m=None,
                                allowed=[(f, "pick") for f in FINGERS])
         T_grasp = O1n @ T_obj_tcp
         for s in np.linspace(0.0, 1.0, 21):

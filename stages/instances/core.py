@@ -104,8 +104,8 @@ def _tool_targets(spec: LayoutSpec, T_world_O: Array) -> Array:
 def auto_pile_spec(spec: LayoutSpec, params: Params, finger_open_m: float | None = None):
     """The layout's pile pattern with the gaps an automatic pile gets
     (:func:`stages.instances.site.pile_gaps`: the open fingers, the site noise
-    ``params.pile_noise_*`` and ``params.pile_finger_clear_m``; ``finger_open_m``: the plan
-    stage's finger opening, None: its default)."""
+    ``params.pile_noise_*`` and ``params.pile_finger_clear_m``; ``finger_open_m``: the
+    hand's opening, None: :data:`stages.common.scene.FINGER_OPEN_M`)."""
     import dataclasses
 
     from stages.common import grasp
@@ -113,9 +113,9 @@ def auto_pile_spec(spec: LayoutSpec, params: Params, finger_open_m: float | None
     from stages.instances.site import pile_gaps
 
     if finger_open_m is None:
-        from stages.plan.params import Params as PlanParams
+        from stages.common.scene import FINGER_OPEN_M
 
-        finger_open_m = PlanParams().finger_open_m
+        finger_open_m = FINGER_OPEN_M
     size = spec.object_size_m
     reach = tool_reach_in_obj(grasp.T_obj_tcp(spec.kind, size), finger_open_m, size)
     gl, gb = pile_gaps(size, reach, params.pile_noise_pos_m,

@@ -41,8 +41,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.config import (ROBUSTNESS_DEFAULTS, check_keys, read_choice, read_int,
-                             read_number, table_error)
+from pipeline.config import (
+    ROBUSTNESS_DEFAULTS,
+    check_keys,
+    read_choice,
+    read_int,
+    read_number,
+    table_error,
+)
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
 from stages.common.task import BRICK, TASK_KINDS, TILE, task_kind

@@ -39,15 +39,6 @@ def joint_margin_rad(plan_table: Mapping[str, Any] | None = None) -> float:
     return float(build_params(PlanParams, plan_table, "[stages.plan]").rmrc.eps_in_rad)
 
 
-def finger_open_m(plan_table: Mapping[str, Any] | None = None) -> float:
-    """The plan stage's finger opening ``[stages.plan] finger_open_m`` (automatic piles leave
-    room for the open fingers)."""
-    from pipeline.config import build_params
-    from stages.plan.params import Params as PlanParams
-
-    return float(build_params(PlanParams, plan_table, "[stages.plan]").finger_open_m)
-
-
 #: Random IK restarts per reach query when ``auto`` searches the plane.
 PLANE_IK_RESTARTS = 4
 
@@ -58,7 +49,7 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
                       finger_m: float | None = None) -> Any:
     """Parse the tables and build the activity's instances (the robot is loaded for ``auto``,
     its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults;
-    automatic piles leave room for fingers open by ``finger_m``, default the plan stage's)."""
+    automatic piles leave room for fingers open by ``finger_m``, default the hand's)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
 
@@ -132,8 +123,7 @@ class InstancesStage(Stage):
             spec: dict[str, Any] = {"activity": name, "layout_name": act["layout"],
                                     "layout": dict(layouts.get(act["layout"], {})),
                                     "base": dict(act.get("base", {})),
-                                    "joint_margin_rad": margin,
-                                    "finger_open_m": finger_open_m(plan_table)}
+                                    "joint_margin_rad": margin}
             deps: tuple[str, ...] = ()
             if params.feasibility:
                 deps = (f"outputs/segment/{act['recording']}.mcap",)
@@ -159,7 +149,7 @@ class InstancesStage(Stage):
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params,
                                  None if seg is None else carry_direction(seg),
-                                 spec["joint_margin_rad"], spec.get("finger_open_m"))
+                                 spec["joint_margin_rad"])
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:
