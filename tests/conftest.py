@@ -32,6 +32,22 @@ def lift_carry_lower(T_world_O1=None, T_world_O2=None):
                         np.zeros(0, dtype=np.int64))
 
 
+def recording_segmentation(name: str):
+    """The segmentation of bundled recording ``name`` (the real ingest and segment cores,
+    the stages' default parameters), in process."""
+    from stages.ingest.core import ingest
+    from stages.ingest.params import Params as IngestParams
+    from stages.ingest.readers import read_stream
+    from stages.ingest.sidecar import read_sidecar
+    from stages.segment.core import segment_demonstration
+    from stages.segment.params import Params as SegmentParams
+
+    sc = read_sidecar(ROOT / "recordings" / name)
+    d = ingest(sc, read_stream(sc.source), IngestParams()).demo
+    return segment_demonstration(d.name, d.task_kind, d.t_s, d.T_world_obj,
+                                 {"O1": d.T_world_O1, "O2": d.T_world_O2}, SegmentParams())
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _quiet_home(tmp_path_factory: pytest.TempPathFactory) -> None:
     home = tmp_path_factory.mktemp("home")

@@ -78,20 +78,6 @@ def test_a_station_the_carry_sweeps_through_is_refused_before_planning(panda, se
     assert f.message.startswith(f"{robot_body} hits tile_stack {RAIL}"), f.message
 
 
-def _tile_segmentation(name: str):
-    from stages.ingest.core import ingest
-    from stages.ingest.params import Params as IngestParams
-    from stages.ingest.readers import read_stream
-    from stages.ingest.sidecar import read_sidecar
-    from stages.segment.core import segment_demonstration
-    from stages.segment.params import Params as SegmentParams
-
-    sc = read_sidecar(ROOT / "recordings" / name)
-    d = ingest(sc, read_stream(sc.source), IngestParams()).demo
-    return segment_demonstration(d.name, d.task_kind, d.t_s, d.T_world_obj,
-                                 {"O1": d.T_world_O1, "O2": d.T_world_O2}, SegmentParams())
-
-
 @pytest.mark.slow
 def test_an_auto_station_gives_a_collision_free_feasible_1x2_ceiling(panda):
     from pipeline.config import build_params
@@ -103,7 +89,9 @@ def test_an_auto_station_gives_a_collision_free_feasible_1x2_ceiling(panda):
     from stages.plan.stage import build_tasks, grasp_for, scene_for
 
     cfg = tomllib.loads((ROOT / "pipeline.toml").read_text())
-    seg = _tile_segmentation("tile_demo_1")
+    from conftest import recording_segmentation
+
+    seg = recording_segmentation("tile_demo_1")
     table = {"kind": "tile", "shape": "ceiling", "n": 1, "m": 2, "stack": "auto",
              "frame_pose": {"x": 0.38, "y": 0.06, "z": 0.84, "yaw_deg": 0.0}}
     ip = Params()

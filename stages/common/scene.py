@@ -51,12 +51,16 @@ class Box:
         T_world_box: (4, 4) pose of the box centre in the world frame.
         size_m: full extents (x, y, z) along the box frame's axes [m].
         role: one of :data:`BOX_ROLES`.
+        stop: the base stop (index into the activity's ``base_poses``) the box travels with
+            (a tile station mounted on the mobile base: it is in the scene only while the
+            base stands at that stop); -1: fixed in the world.
     """
 
     id: str
     T_world_box: Array
     size_m: tuple[float, float, float]
     role: str
+    stop: int = -1
 
     def __post_init__(self) -> None:
         if self.role not in BOX_ROLES:

@@ -162,8 +162,8 @@ MIN_PLANAR_REACH_M = 0.25
 MAX_PLANAR_REACH_M = 0.855
 
 
-def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
-               ) -> BaseAssignment:
+def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn,
+               goals_m: Array | None = None) -> BaseAssignment:
     """Fewest base moves so every instance is reachable with margin.
 
     Candidates are :func:`candidate_offsets` (the gantry line, or the plane grid for walls
@@ -178,6 +178,8 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
         T_world_tcp: per instance, the tool poses that must be reachable (grasp at O1' when
             the source does not move with the base, grasp at O2').
         reach: reachability of a tool pose in the base frame.
+        goals_m: (N, 3) goal positions; with ``spec.max_span_m`` a group also closes when
+            the next goal is farther than that from one of the group's.
 
     Returns:
         The assignment; ``unreachable`` lists instances no candidate reaches, with the
@@ -230,8 +232,14 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
                 -float(np.linalg.norm(offs[c] - prev))))
         group_cand.append(best)
 
+    def spans(idx: int) -> bool:
+        if spec.max_span_m is None or goals_m is None:
+            return True
+        d = np.linalg.norm(np.asarray(goals_m)[members] - np.asarray(goals_m)[idx], axis=1)
+        return bool(d.max() <= spec.max_span_m)
+
     for idx in range(len(T_world_tcp)):
-        if members:
+        if members and spans(idx):
             still = [c for c in feasible if at(c, idx).ok]
             if still:
                 feasible = still

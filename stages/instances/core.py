@@ -102,15 +102,18 @@ def _tool_targets(spec: LayoutSpec, T_world_O: Array) -> Array:
 
 def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, params: Params,
              T_goal: Array | None = None, carry_dir_obj: Array | None = None,
-             site: list[dict] | None = None) -> tuple[Array, list[str], list[Box], Array]:
-    """O1' per instance, source labels, the source's static boxes, and the distinct source
-    objects (for the overlap check: a magazine's coinciding tiles count once). Automatic
-    piles (:mod:`stages.instances.site`) are recorded in ``site``."""
+             site: list[dict] | None = None
+             ) -> tuple[Array, list[str], list[Box], Array, NDArray[np.int64]]:
+    """O1' per instance, source labels, the source's static boxes, the distinct source
+    objects (for the overlap check: a magazine's coinciding tiles count once) and the base
+    stop each travels with (-1: fixed). Automatic piles (:mod:`stages.instances.site`) are
+    recorded in ``site``."""
     n = len(stops)
     T_O1 = np.zeros((n, 4, 4))
     labels = [""] * n
     boxes: list[Box] = []
     objects: list[Array] = []
+    object_stops: list[int] = []
     src_frame = spec.pile.frame if spec.kind == "brick" else spec.stack.frame
     pile_specs: list = []
     if spec.kind == "brick" and spec.pile.auto and T_goal is not None:
@@ -143,6 +146,10 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
         local = spec.pile.pose.T if spec.kind == "brick" else spec.stack.pose.T
         groups = [(np.flatnonzero(stops == s), T_world_stop[s] @ local)
                   for s in range(len(T_world_stop)) if np.any(stops == s)]
+    # a tile station given in the base frame is mounted on the mobile base: it travels with
+    # it, so it is in the scene only while the base stands at its stop (docs/DECISIONS.md)
+    carried = spec.kind == "tile" and src_frame == "base"
+    stop_of_group = [int(stops[idx[0]]) if carried and len(idx) else -1 for idx, _ in groups]
     for g, (idx, T_world_src) in enumerate(groups):
         name = f"pile{g}" if spec.kind == "brick" else f"stack{g}"
         if spec.kind == "brick":
@@ -152,18 +159,21 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
             boxes += sources.pile_pallet(pile, T_world_src, spec.object_size_m,
                                          f"{name}_pallet", params.plinth_min_height_m)
             objects += list(T)
+            object_stops += [-1] * len(T)
         else:
             T_src_obj, lab = sources.station_poses(spec.stack, len(idx))
             T = np.einsum("ij,njk->nik", T_world_src, T_src_obj)
             distinct = T[:1] if spec.stack.mode == "magazine" else T
             for s, T_st in enumerate(distinct):
                 boxes += sources.station_rails(spec.stack, T_st, spec.object_size_m,
-                                               f"{name}_station{s}")
+                                               f"{name}_station{s}", stop_of_group[g])
             objects += list(distinct)
+            object_stops += [stop_of_group[g]] * len(distinct)
         T_O1[idx] = T
         for q, i in enumerate(idx.tolist()):
             labels[i] = f"{'pile' if spec.kind == 'brick' else 'tile_stack'}:{name}:{lab[q]}"
-    return T_O1, labels, boxes, np.asarray(objects).reshape(-1, 4, 4)
+    return (T_O1, labels, boxes, np.asarray(objects).reshape(-1, 4, 4),
+            np.asarray(object_stops, dtype=np.int64))
 
 
 def _plinths(spec: LayoutSpec, goals: layouts.Goals, params: Params) -> list[Box]:
@@ -182,8 +192,10 @@ def _plinths(spec: LayoutSpec, goals: layouts.Goals, params: Params) -> list[Box
 
 
 def _check_scene(spec: LayoutSpec, T_goal: Array, T_src: Array, boxes: list[Box],
-                 params: Params) -> None:
-    """No goal, source object (all piles / stations) or static box may overlap another."""
+                 params: Params, src_stops: NDArray[np.int64] | None = None) -> None:
+    """No goal, source object (all piles / stations) or static box may overlap another
+    (stations that travel with the base, and their tiles, ``src_stops``, only what stands
+    at the same stop)."""
     size = np.asarray(spec.object_size_m, dtype=float)
     names = ([f"goal {i}" for i in range(len(T_goal))] + [f"source object {i}"
                                                            for i in range(len(T_src))]
@@ -198,6 +210,11 @@ def _check_scene(spec: LayoutSpec, T_goal: Array, T_src: Array, boxes: list[Box]
     pairs = checks.find_overlaps(T, S, params.overlap_tol_m)
     if len(pairs):  # goal-goal pairs were checked (with indices) by check_goals
         pairs = pairs[(kind[pairs[:, 0]] != 0) | (kind[pairs[:, 1]] != 0)]
+    stop = np.concatenate([np.full(len(T_goal), -1), np.full(len(T_src), -1) if src_stops is None
+                           else np.asarray(src_stops), [b.stop for b in boxes]]).astype(int)
+    if len(pairs):  # never at the same time: carried by the base to different stops
+        sa, sb = stop[pairs[:, 0]], stop[pairs[:, 1]]
+        pairs = pairs[(sa < 0) | (sb < 0) | (sa == sb)]
     if len(pairs):
         a, b = (int(v) for v in pairs[0])
         raise InputError(CONFIG_FILE, spec.where,
@@ -211,6 +228,7 @@ def build_instances(
     params: Params,
     reach: base_policies.ReachFn | None = None,
     carry_dir_obj: Array | None = None,
+    T_goal_tcp: Array | None = None,
 ) -> ActivityInstances:
     """All task instances of an activity, checked.
 
@@ -222,6 +240,10 @@ def build_instances(
             :func:`stages.instances.base.panda_reach`).
         carry_dir_obj: (2,) the demonstration's carry direction in the pile object's frame
             (automatic piles face it at the wall; default +y, the bundled demonstrations').
+        T_goal_tcp: (K, 4, 4) tool poses in the goal object's frame that ``auto`` base stops
+            must reach with margin besides the grasp at the goal: the demonstration's
+            guiding poses attached to the goal (a tile's tilted passage through the grid),
+            with the grasp; None: the grasp at the goal only.
 
     Returns:
         The instances in build order with their base poses, sources and the static scene.
@@ -248,16 +270,20 @@ def build_instances(
         if reach is None:
             raise InputError(CONFIG_FILE, spec.where, "base policy 'auto' needs a robot model")
         targets = _tool_targets(spec, T_O2)
+        near = (np.zeros((0, 4, 4)) if T_goal_tcp is None
+                else np.asarray(T_goal_tcp, dtype=float).reshape(-1, 4, 4))
         if src_frame == "world":
-            T_O1_world, _, _, _ = _sources(spec, np.zeros(n, dtype=np.int64),
+            T_O1_world, _, _, _, _ = _sources(spec, np.zeros(n, dtype=np.int64),
                                            base.T_world_base0[None], params)
             picks = _tool_targets(spec, T_O1_world)
             per = [[picks[i], targets[i]] for i in range(n)]
         else:
             per = [[targets[i]] for i in range(n)]
-        assignment = base_policies.auto_bases(base, per, reach)
+        for i in range(n):  # and the demonstrated motion near the goal
+            per[i] += list(np.einsum("ij,njk->nik", T_O2[i], near))
+        assignment = base_policies.auto_bases(base, per, reach, T_O2[:, :3, 3])
     site: list[dict] = []
-    T_O1, labels, src_boxes, src_objects = _sources(spec, assignment.stop,
+    T_O1, labels, src_boxes, src_objects, src_stops = _sources(spec, assignment.stop,
                                                     assignment.base_poses, params, T_O2,
                                                     carry_dir_obj, site)
     unreachable = list(assignment.unreachable)
@@ -276,7 +302,7 @@ def build_instances(
                  "T_world_frame": spec.frame_pose.T.tolist()}
     auto_stations = spec.kind == "tile" and spec.stack.auto
     if not auto_stations:
-        _check_scene(spec, T_O2, src_objects, boxes, params)
+        _check_scene(spec, T_O2, src_objects, boxes, params, src_stops)
     size = (float(spec.object_size_m[0]), float(spec.object_size_m[1]),
             float(spec.object_size_m[2]))
     ijk = goals.ijk.tolist()
@@ -298,7 +324,9 @@ def build_instances(
             acts = place_stations(acts, spec.stack, StationSearch(), params.overlap_tol_m, None)
         except ValueError as exc:
             raise InputError(CONFIG_FILE, spec.where + ".stack", str(exc)) from None
-        src = np.stack(list({np.asarray(i.T_world_O1).round(9).tobytes(): i.T_world_O1
-                             for i in acts.instances}.values()))
-        _check_scene(spec, T_O2, src, acts.static_boxes, params)
+        distinct = {np.asarray(i.T_world_O1).round(9).tobytes(): (i.T_world_O1, int(s))
+                    for i, s in zip(acts.instances, assignment.stop, strict=True)}
+        src = np.stack([T for T, _ in distinct.values()])
+        _check_scene(spec, T_O2, src, acts.static_boxes, params,
+                     np.array([s for _, s in distinct.values()], dtype=np.int64))
     return acts

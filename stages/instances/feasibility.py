@@ -297,7 +297,7 @@ def check_activity(
         if collide:
             seq = [tasks[i] for i in order]
             objs = scene_objects(seq, pos, [feasible[i] for i in order[:pos]], kind, size,
-                                 scene.static)
+                                 scene.static_at(T_world_base[idx]), scene.sources_travel)
 
         def checks_for(task: Any, objs: Any = objs) -> Any:
             if objs is None:

@@ -96,7 +96,9 @@ def to_dict(acts: ActivityInstances) -> dict[str, Any]:
                       for i in acts.instances],
         "site": list(acts.site), "warnings": list(acts.warnings),
         "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box, dtype=float),
-                          "size_m": list(b.size_m), "role": b.role} for b in acts.static_boxes],
+                          "size_m": list(b.size_m), "role": b.role,
+                          **({"stop": int(b.stop)} if b.stop >= 0 else {})}
+                         for b in acts.static_boxes],
         "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
         "base_poses": np.asarray(acts.base_poses, dtype=float),
     }
@@ -123,7 +125,7 @@ def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInst
             object_size_m=_size3(r["object_size_m"]), source=str(r["source"]),
         ) for r in d["instances"]]
         boxes = [Box(str(b["id"]), np.asarray(b["T_world_box"], dtype=float),
-                     _size3(b["size_m"]), str(b["role"]))
+                     _size3(b["size_m"]), str(b["role"]), int(b.get("stop", -1)))
                  for b in d["static_boxes"]]
         return ActivityInstances(
             kind=str(d["kind"]), instances=instances, static_boxes=boxes,

@@ -231,6 +231,8 @@ class BaseSpec:
       grid in the floor plane (offsets within ``range_m`` along the line and across it,
       every ``search_step_m``): walls of any shape (arcs, polylines, U walls) get stops
       where their parts are, and a later course reuses an earlier stop that reaches it.
+      ``max_span_m`` bounds how far apart the goals of one stop may be (a ceiling: 0.35 m,
+      a pair of neighbouring cells per stop, the geometry its stations were chosen on).
 
     Attributes:
         policy: "fixed", "every_k" or "auto".
@@ -241,6 +243,8 @@ class BaseSpec:
         range_m: (lo, hi) offsets along the line (auto).
         search_step_m: sampling step along the line (auto).
         search: "line" (the gantry) or "plane" (a grid around (x, y); auto).
+        max_span_m: the goals one stop serves lie within this distance of each other (auto;
+            None: no bound) [m].
     """
 
     policy: str = "fixed"
@@ -253,6 +257,7 @@ class BaseSpec:
     range_m: tuple[float, float] = (-0.5, 0.5)
     search_step_m: float = 0.05
     search: str = "line"
+    max_span_m: float | None = None
 
     @property
     def T_world_base0(self) -> Array:
@@ -561,6 +566,9 @@ def parse_base(activity: str, table: Mapping[str, Any] | None) -> BaseSpec:
     step = table.get("step_m")
     if step is not None:
         step = _num(table, "step_m", 0.0, where)
+    span = table.get("max_span_m")
+    if span is not None:
+        span = _num(table, "max_span_m", 0.0, where, minimum=0.0, strict=True)
     rng = table.get("range_m", list(d.range_m))
     if (not isinstance(rng, (list, tuple)) or len(rng) != 2
             or not all(isinstance(r, (int, float)) for r in rng) or rng[0] > rng[1]):
@@ -577,4 +585,5 @@ def parse_base(activity: str, table: Mapping[str, Any] | None) -> BaseSpec:
         search_step_m=_num(table, "search_step_m", d.search_step_m, where, minimum=0.0,
                            strict=True),
         search=_choice(table, "search", d.search, BASE_SEARCHES, where),
+        max_span_m=span,
     )

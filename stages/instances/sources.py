@@ -89,7 +89,7 @@ def station_poses(spec: TileStackSpec, count: int) -> tuple[Array, list[str]]:
 
 
 def station_rails(spec: TileStackSpec, T_world_tile: Array, size_m: tuple[float, float, float],
-                  box_id: str) -> list[Box]:
+                  box_id: str, stop: int = -1) -> list[Box]:
     """A station's rack: two rails under the tile's +-x edges (along its y), carried by two
     posts at the rails' back (+y) ends; the bottom face and the space under the tile's front
     (-y) part stay free for the vacuum pad, the hand and the arm, which come in from the front.
@@ -98,6 +98,8 @@ def station_rails(spec: TileStackSpec, T_world_tile: Array, size_m: tuple[float,
     forearm (panda_link5) pushed against the rail on its side on the way in (PyBullet). Put
     the station with its front (-y) towards the robot; the tile grasp's trailing edge is the
     tile's -y edge (stages.common.grasp), so the pad is the part nearest the robot.
+    ``stop``: the base stop the station travels with (:class:`stages.common.scene.Box`;
+    -1: fixed in the world).
     """
     l, b, h = size_m
     height = float(T_world_tile[2, 3]) - h / 2.0
@@ -108,9 +110,9 @@ def station_rails(spec: TileStackSpec, T_world_tile: Array, size_m: tuple[float,
     for name, sx in (("a", -1.0), ("b", 1.0)):
         x = sx * (l / 2.0 - w / 2.0)
         T = T_world_tile @ se3.trans(x, 0.0, -h / 2.0 - rail_h / 2.0)
-        out.append(Box(f"{box_id}_rail_{name}", T, (w, b, rail_h), "tile_stack"))
+        out.append(Box(f"{box_id}_rail_{name}", T, (w, b, rail_h), "tile_stack", stop))
         post_h = height - rail_h
         if post_h > 0.0:
             T = T_world_tile @ se3.trans(x, b / 2.0 + w / 2.0, -h / 2.0 - rail_h - post_h / 2.0)
-            out.append(Box(f"{box_id}_post_{name}", T, (w, w, post_h), "tile_stack"))
+            out.append(Box(f"{box_id}_post_{name}", T, (w, w, post_h), "tile_stack", stop))
     return out

@@ -42,11 +42,47 @@ def joint_margin_rad(plan_table: Mapping[str, Any] | None = None) -> float:
 PLANE_IK_RESTARTS = 4
 
 
+#: Screening poses along the demonstrated motion near the goal closer than this to one
+#: already kept (in position and in rotation) are left out [m], [rad].
+GOAL_POSE_SPACING_M = 0.05
+GOAL_POSE_SPACING_RAD = 0.3
+
+
+def goal_tool_poses(segmentation: Any, kind: str, object_size_m: Any,
+                    plan_table: Mapping[str, Any] | None = None) -> Any:
+    """(K, 4, 4) the tool poses, in the goal object's frame, along the demonstration's
+    guiding poses attached to the goal (O2), with the plan stage's grasp (``plan_table``:
+    ``[stages.plan]``): what ``auto`` base stops of a ceiling must reach besides the seated
+    tile (the tilted passage through the grid)."""
+    import numpy as np
+
+    from pipeline.config import build_params
+    from stages.plan.params import Params as PlanParams
+    from stages.plan.stage import grasp_for
+
+    pp = build_params(PlanParams, plan_table, "[stages.plan]")
+    T_obj_tcp = grasp_for(kind, object_size_m, segmentation, pp)
+    G = [np.asarray(g.T_obj_G, dtype=float) for g in segmentation.groups if g.object_id == "O2"]
+    if not G:
+        return np.zeros((0, 4, 4))
+    from stages.common import se3
+
+    kept: list[Any] = []
+    for T in np.einsum("nij,jk->nik", np.concatenate(G), T_obj_tcp):
+        # poses this close to one kept already add little but IK time to the screening
+        if all(np.linalg.norm(T[:3, 3] - K[:3, 3]) >= GOAL_POSE_SPACING_M
+               or se3.angle_distance(T, K) >= GOAL_POSE_SPACING_RAD for K in kept):
+            kept.append(T)
+    return np.stack(kept)
+
+
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
                       base: Mapping[str, Any] | None, params: Params,
-                      carry_dir_obj: Any = None, margin_rad: float | None = None) -> Any:
+                      carry_dir_obj: Any = None, margin_rad: float | None = None,
+                      T_goal_tcp: Any = None) -> Any:
     """Parse the tables and build the activity's instances (the robot is loaded for ``auto``,
-    its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults)."""
+    its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults,
+    at the grasp at each goal and at ``T_goal_tcp``, tool poses in the goal's frame)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
 
@@ -62,7 +98,7 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
                     else min(params.ik_restarts, PLANE_IK_RESTARTS))
         margin = joint_margin_rad() if margin_rad is None else margin_rad
         reach = panda_reach(load_panda(), margin, restarts)
-    return build_instances(spec, base_spec, params, reach, carry_dir_obj)
+    return build_instances(spec, base_spec, params, reach, carry_dir_obj, T_goal_tcp)
 
 
 def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
@@ -143,10 +179,16 @@ class InstancesStage(Stage):
             from stages.segment.io import read_segmentation
 
             seg = read_segmentation(io.dep(unit.deps[0]))
+        layout = parse_layout(spec["layout_name"], spec["layout"], params)
+        near = None
+        if seg is not None and layout.kind == "tile" and spec["base"].get("policy") == "auto":
+            # ceilings: base stops must reach the whole passage through the grid
+            near = goal_tool_poses(seg, layout.kind, layout.object_size_m,
+                                   spec.get("plan_params"))
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params,
                                  None if seg is None else carry_direction(seg),
-                                 spec["joint_margin_rad"])
+                                 spec["joint_margin_rad"], near)
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:

@@ -141,11 +141,13 @@ def candidate_poses(T_world_stop: Array, T_world_goals: Array, search: StationSe
 
 
 def station_boxes(stack: Any, T_world_station: Array, size_m: tuple[float, float, float],
-                  group: int) -> list:
-    """The rails and posts of station ``group`` (ids ``stack<g>_station0_*``)."""
+                  group: int, stop: int = -1) -> list:
+    """The rails and posts of station ``group`` (ids ``stack<g>_station0_*``), travelling
+    with base stop ``stop`` (-1: fixed in the world)."""
     from stages.instances import sources
 
-    return sources.station_rails(stack, T_world_station, size_m, f"stack{group}_station0")
+    return sources.station_rails(stack, T_world_station, size_m, f"stack{group}_station0",
+                                 stop)
 
 
 def clear_of(T_world_station: Array, boxes: Sequence[Any], size_m: tuple[float, float, float],
@@ -181,12 +183,13 @@ def stop_groups(acts: Any) -> list[tuple[int, list[int]]]:
 
 
 def with_station(acts: Any, group: int, members: Sequence[int], T_world_station: Array,
-                 stack: Any) -> Any:
-    """``acts`` with station ``group`` at ``T_world_station`` (its tiles' O1' and boxes)."""
+                 stack: Any, stop: int = -1) -> Any:
+    """``acts`` with station ``group`` at ``T_world_station`` (its tiles' O1' and boxes),
+    travelling with base stop ``stop``."""
     size = acts.instances[members[0]].object_size_m
     prefix = f"stack{group}_"
     boxes = [b for b in acts.static_boxes if not b.id.startswith(prefix)]
-    boxes += station_boxes(stack, T_world_station, size, group)
+    boxes += station_boxes(stack, T_world_station, size, group, stop)
     insts = list(acts.instances)
     for i in members:
         insts[i] = dataclasses.replace(insts[i], T_world_O1=np.asarray(T_world_station).copy())
@@ -236,10 +239,13 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
     for g, (stop, members) in enumerate(groups):
         T_stop = np.asarray(acts.base_poses[stop], dtype=float)
         size = acts.instances[members[0]].object_size_m
-        others = [b for b in acts.static_boxes if not b.id.startswith(f"stack{g}_")]
+        # what stands there while the base is at this stop: the fixed boxes (the stations of
+        # the other stops travel with the base, so they are elsewhere then)
+        others = [b for b in acts.static_boxes
+                  if not b.id.startswith(f"stack{g}_") and b.stop in (-1, stop)]
         clear = []
         for pose, T in candidate_poses(T_stop, goals[members], search):
-            if clear_of(T, station_boxes(stack, T, size, g), size, others, goals,
+            if clear_of(T, station_boxes(stack, T, size, g, stop), size, others, goals,
                         overlap_tol_m):
                 clear.append((pose, T))
         if not clear:
@@ -248,7 +254,7 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
         if evaluate is None:  # the clear candidate nearest the provisional pose
             pose, T = min(clear, key=lambda c: float(np.hypot(c[0].x - PROVISIONAL_POSE.x,
                                                                c[0].y - PROVISIONAL_POSE.y)))
-            acts = with_station(acts, g, members, T, stack)
+            acts = with_station(acts, g, members, T, stack, stop)
             site.append(_record(g, stop, pose, T, "nearest clear candidate (not checked)",
                                 candidates=len(clear)))
             continue
@@ -257,7 +263,7 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
         tried = 0
         scores: list[list[Any]] = []
         for k, (pose, T) in enumerate(clear):
-            trial = with_station(acts, g, members, T, stack)
+            trial = with_station(acts, g, members, T, stack, stop)
             # the instances up to this stop's last, without the stations not chosen yet
             later = tuple(f"stack{h}_" for h in range(g + 1, len(groups)))
             prefix = dataclasses.replace(
@@ -279,7 +285,7 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
                 best = (key, k, pose, T, q_end)
         assert best is not None
         (ok, margin), k, pose, T, q_end = best
-        acts = with_station(acts, g, members, T, stack)
+        acts = with_station(acts, g, members, T, stack, stop)
         q = q_end
         rule = (f"{ok} of {len(members)} tiles feasible, mean joint margin "
                 f"{margin:.3f} rad" if ok == len(members) else

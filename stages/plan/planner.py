@@ -89,10 +89,24 @@ class Scene:
     Attributes:
         static: fixed boxes (frame flanges and webs, stations, supports).
         tool_parts: boxes carried on the tool besides the object (the tile tool's pad rod).
+        carried: ``(T_world_base of a stop, box)``: boxes that travel with the base (a tile
+            station on the mobile base), in the scene only while the base is at that stop.
+        sources_travel: the objects' sources travel with the base too (a carried station's
+            magazine): an object waiting for another stop is not in the scene.
     """
 
     static: tuple[Body, ...] = ()
     tool_parts: tuple[Part, ...] = ()
+    carried: tuple[tuple[Array, Body], ...] = ()
+    sources_travel: bool = False
+
+    def static_at(self, T_world_base: Array) -> tuple[Body, ...]:
+        """The fixed boxes and those carried to the stop ``T_world_base``."""
+        if not self.carried:
+            return self.static
+        B = np.asarray(T_world_base, dtype=float)
+        return self.static + tuple(b for T, b in self.carried
+                                   if np.max(np.abs(np.asarray(T) - B)) <= 1e-9)
 
 
 #: Robot bodies that may touch the object being picked or just released (open fingers).
@@ -159,16 +173,20 @@ class LegChecks:
 
 
 def scene_objects(tasks: Sequence[PlanTask], k: int, done: Sequence[bool], kind: str,
-                  size_m: tuple[float, float, float], static: Sequence[Body] = ()
-                  ) -> SceneObjects:
+                  size_m: tuple[float, float, float], static: Sequence[Body] = (),
+                  sources_travel: bool = False) -> SceneObjects:
     """What lies around while ``tasks[k]`` is worked on: the objects of the earlier
     successful instances at their goals, every other object at its source (one per source
-    slot, none in the slot being picked from: :func:`stages.common.collision.same_slot`)."""
+    slot, none in the slot being picked from: :func:`stages.common.collision.same_slot`;
+    with ``sources_travel`` only those whose source is at the current base stop)."""
     placed = tuple((t.index, np.asarray(t.T_world_O2)) for t, ok in zip(tasks[:k], done[:k],
                                                                           strict=True) if ok)
     here = np.asarray(tasks[k].T_world_O1)
     waiting: list[tuple[int, Array]] = []
     rest = [t for t, ok in zip(tasks[:k], done[:k], strict=True) if not ok] + list(tasks[k + 1:])
+    if sources_travel:
+        B = np.asarray(tasks[k].T_world_base, dtype=float)
+        rest = [t for t in rest if np.max(np.abs(np.asarray(t.T_world_base) - B)) <= 1e-9]
     for t in rest:
         T = np.asarray(t.T_world_O1)
         if same_slot(here, T, size_m) or any(same_slot(w, T, size_m) for _, w in waiting):
@@ -595,7 +613,8 @@ def plan_activity(
         else:
             checks = None
             if check:
-                objs = scene_objects(tasks, k, done, kind, size, scene.static)
+                objs = scene_objects(tasks, k, done, kind, size,
+                                     scene.static_at(task.T_world_base), scene.sources_travel)
                 if kind == "brick":
                     task, text = set_down_from_above(task, objs.placed, size, params)
                     if text is not None:

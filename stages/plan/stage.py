@@ -79,11 +79,17 @@ def scene_for(acts, T_obj_tcp: np.ndarray, size) -> Any:
     from stages.common.collision import Body, tile_tool_parts
     from stages.plan.planner import Scene
 
-    static = tuple(Body(f"{b.role} {b.id}", np.asarray(b.T_world_box, dtype=float),
-                        tuple(float(x) for x in b.size_m)) for b in acts.static_boxes)
+    def body(b: Any) -> Body:
+        return Body(f"{b.role} {b.id}", np.asarray(b.T_world_box, dtype=float),
+                    tuple(float(x) for x in b.size_m))
+
+    static = tuple(body(b) for b in acts.static_boxes if b.stop < 0)
+    # boxes that travel with the base (tile stations on the mobile base): only at their stop
+    carried = tuple((np.asarray(acts.base_poses[b.stop], dtype=float), body(b))
+                    for b in acts.static_boxes if b.stop >= 0)
     tool = (tuple(tile_tool_parts(grasp.pad_in_tcp(T_obj_tcp, size)))
             if acts.kind == "tile" else ())
-    return Scene(static, tool)
+    return Scene(static, tool, carried, sources_travel=bool(carried))
 
 
 class PlanStage(Stage):

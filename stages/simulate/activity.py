@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from stages.common import grasp
+from stages.common import grasp, se3
 from stages.common.robot import Q_NEUTRAL
 from stages.common.task import task_kind
 from stages.simulate import metrics
@@ -87,8 +87,28 @@ def object_id(kind: str, index: int) -> str:
 
 def _static(boxes: Sequence[Any]) -> tuple[StaticBox, ...]:
     return tuple(StaticBox(str(b.id), np.asarray(b.T_world_box, dtype=float),
-                           tuple(float(s) for s in b.size_m), str(b.role))  # type: ignore[arg-type]
+                           tuple(float(s) for s in b.size_m), str(b.role),  # type: ignore[arg-type]
+                           int(getattr(b, "stop", -1)))
                  for b in boxes)
+
+
+#: Where a box that travels with the base waits while the base is at another stop: this far
+#: along the world x, out of every contact [m].
+PARKED_OFFSET_M = 1000.0
+
+
+def _mount(world: Any, statics: Sequence[StaticBox], base_poses: Sequence[Array],
+           T_world_base: Array) -> None:
+    """Boxes that travel with the base (``stop >= 0``) at their poses while the base is at
+    their stop, parked far away otherwise (the station is on the mobile base)."""
+    B = np.asarray(T_world_base, dtype=float)
+    for b in statics:
+        if b.stop < 0:
+            continue
+        here = (b.stop < len(base_poses)
+                and np.max(np.abs(np.asarray(base_poses[b.stop], dtype=float) - B)) <= 1e-9)
+        world.move_box(b.id, b.T_world_box if here else
+                       se3.trans(PARKED_OFFSET_M, 0.0, 0.0) @ b.T_world_box)
 
 
 def simulate_activity(
@@ -100,6 +120,7 @@ def simulate_activity(
     params: Params,
     on_result: Callable[[PlacementResult], None] | None = None,
     T_tcp_pad: Array | None = None,
+    base_poses: Sequence[Array] = (),
 ) -> ActivityRun:
     """Run every planned placement of an activity in one PyBullet world and judge each.
 
@@ -117,6 +138,8 @@ def simulate_activity(
             :func:`stages.common.grasp.pad_in_tcp`); None: the default tile grasp's. The pad
             extension rod runs along tool z from the TCP to ``PAD_CUP_M`` short of the pad
             face (the cup).
+        base_poses: the activity's base stops; a static box with ``stop >= 0`` travels with
+            the base and is in the world only while the base stands at ``base_poses[stop]``.
 
     Returns:
         The :class:`ActivityRun`.
@@ -154,6 +177,7 @@ def simulate_activity(
     rod_m = float(T_tcp_pad[2, 3]) - PAD_CUP_M
     with SimWorld(spec, params, with_pad_extension=(tk.hold == "vacuum"),
                   pad_extension_m=rod_m) as world:
+        _mount(world, statics, base_poses, world.T_world_base)
         for inst in instances:
             i = int(inst.index)
             oid = ids[i]
@@ -167,6 +191,7 @@ def simulate_activity(
             T_base = np.asarray(inst.T_world_base, dtype=float)
             if np.max(np.abs(T_base - world.T_world_base)) > 1e-9:
                 world.set_base(T_base)
+                _mount(world, statics, base_poses, T_base)
             bases[i] = T_base
             world.spawn(oid)
             t_start = world.time_s

@@ -131,7 +131,8 @@ class SimulateStage(Stage):
             rank = {int(p.index): k for k, p in enumerate(plan.instances)}
             order = sorted(acts.instances, key=lambda i: rank.get(int(i.index), len(rank)))
             run = simulate_activity(acts.kind, order, acts.static_boxes, motions,
-                                    reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad)
+                                    reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad,
+                                    base_poses=list(acts.base_poses))
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
                             dataclasses.asdict(params))
         log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run,

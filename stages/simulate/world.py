@@ -288,6 +288,12 @@ class SimWorld:
         self.kinds[obj_id] = o.kind
         return self._add_box(o.id, o.kind, o.size_m, o.T_world_obj, o.mass_kg, o.friction)
 
+    def move_box(self, obj_id: str, T_world: Array) -> None:
+        """Put a box of the world (e.g. a tile station carried with the base) at ``T_world``."""
+        pos, quat = pq_from_pose(se3.check_pose(np.asarray(T_world, dtype=float), obj_id))
+        self.pb.resetBasePositionAndOrientation(self.bodies[obj_id], pos, quat,
+                                                physicsClientId=self.cid)
+
     # ------------------------------------------------------------------ robot state
     def set_base(self, T_world_base: Array) -> None:
         """Move the Panda base (the gantry / mobile base between instances)."""
