@@ -10,8 +10,8 @@ vertices typed to 3 decimals, ``pile = "auto"``):
   0.15 m of the base, 1 course; more than :data:`ARC_MAX_BRICKS` bricks are spread out
   (open joints) to bound the run time;
 * ceilings of 1 x 1 to 4 x 4 cells, the frame 0.78-0.85 m high and turned up to 45 degrees,
-  the base following the rows (``every_k``, the bundled 2 x 2's rule), the tile station
-  carried with the base.
+  base stops searched in the plane under the grid (``auto``, at most two neighbouring cells
+  per stop), a station per stop chosen automatically and carried with the base.
 
 Drawn layouts the geometry check refuses (overlaps, corners sharper than 135 degrees) are
 redrawn and counted. The activities run with both planners and ``failure_policy = "skip"``
@@ -22,14 +22,14 @@ in simulation, with the causes of the rest.
 
 Walls get ``auto`` base stops searched in the floor plane around the drawn base pose
 (``--wall-base auto``, the default; ``--wall-base fixed`` keeps the drawn pose, as measured
-before base stops existed); ceilings follow their rows (``every_k``).
+before base stops existed); ceilings get ``auto`` stops in the plane (:func:`ceiling`).
 
 Seeds: 0-99 are the development seeds (used while building the feasibility analysis, the
 symmetry rule, the automatic piles and the plane base stops: seed 0, ``--n 9``); report on
 seeds 1000 and up (README).
 
     python bench/bench_generalization.py --n 20 --seed 1000 [--workdir DIR] [-j 1]
-        [--wall-base auto|fixed]
+        [--wall-base auto|fixed] [--only polyline|arc|ceiling]
 """
 
 from __future__ import annotations
@@ -104,16 +104,29 @@ def arc(rng: np.random.Generator) -> dict[str, Any]:
     return table
 
 
+#: Ceilings: the base-stop search starts this far (per cell beyond the first, along the
+#: frame's x) in front of the drawn base pose, under the grid [m].
+CEILING_SEARCH_AHEAD_M = 0.157
+
+
 def ceiling(rng: np.random.Generator) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A ceiling grid of 1x1..4x4 cells and its moving-base rule (base coordinates)."""
+    """A ceiling grid of 1x1..4x4 cells and its base rule (base coordinates).
+
+    The frame's centre is ``0.40 + 0.157 (n - 1)`` m in front of the drawn base pose; the
+    base stops are searched in the plane (``auto``, ``search = "plane"``, at most two
+    neighbouring cells per stop: ``max_span_m``) around a point ``0.157 (n - 1)`` m ahead
+    of the drawn pose (the layout is drawn relative to that start pose), and every stop gets
+    its own station (``stack = "auto"``), which travels with the base.
+    """
     n, m = int(rng.integers(1, 5)), int(rng.integers(1, 5))
+    ahead = CEILING_SEARCH_AHEAD_M * (n - 1)
     table = {"kind": "tile", "shape": "ceiling", "coordinates": "base", "n": n, "m": m,
-             "frame_pose": {"x": _r3(0.40 + 0.157 * (n - 1)), "y": 0.0,
+             "frame_pose": {"x": _r3(0.40 + 0.157 * (n - 1) - ahead), "y": 0.0,
                             "z": _r3(rng.uniform(0.78, 0.85)),
                             "yaw_deg": _r3(rng.uniform(-45, 45))},
-             "stack": {"pose": {"x": 0.30, "y": 0.50, "z": 0.55, "yaw_deg": 0.0},
-                       "frame": "base"}}
-    return table, {"policy": "every_k", "k": 1, "step_m": 0.314}
+             "stack": "auto"}
+    return table, {"policy": "auto", "search": "plane", "range_m": [-0.6, 0.6],
+                   "search_step_m": 0.2, "max_span_m": 0.35, "ahead_m": ahead}
 
 
 def draw(rng: np.random.Generator, i: int) -> dict[str, Any]:
@@ -133,8 +146,10 @@ def draw(rng: np.random.Generator, i: int) -> dict[str, Any]:
     if kind == "arc":
         return {"layout": arc(rng), "base": wall_base, "recording": "brick_demo_1"}
     table, policy = ceiling(rng)
-    policy.update(x=base["x"], y=base["y"], yaw_deg=base["yaw_deg"],
-                  line_yaw_deg=base["yaw_deg"])
+    ahead = policy.pop("ahead_m")
+    yaw = np.radians(base["yaw_deg"])
+    policy.update(x=_r3(base["x"] + ahead * np.cos(yaw)), y=_r3(base["y"] + ahead * np.sin(yaw)),
+                  yaw_deg=base["yaw_deg"], line_yaw_deg=base["yaw_deg"])
     return {"layout": table, "base": policy, "recording": "tile_demo_1"}
 
 
@@ -252,12 +267,17 @@ def main() -> None:
     ap.add_argument("--wall-base", choices=("auto", "fixed"), default=WALL_BASE,
                     help="walls' base policy: base stops searched in the plane (auto) or the "
                          "drawn pose (fixed)")
+    ap.add_argument("--only", choices=("polyline", "arc", "ceiling"), default=None,
+                    help="run only the drawn activities of this shape (the same draws as the "
+                         "full run of the seed)")
     args = ap.parse_args()
     globals()["WALL_BASE"] = args.wall_base
     from pipeline import runner
 
     t0 = time.perf_counter()
     acts, refused = generate(args.n, args.seed)
+    if args.only:
+        acts = [a for a in acts if a["layout"]["shape"] == args.only]
     tmp = None
     if args.workdir is None:
         tmp = tempfile.TemporaryDirectory()
