@@ -162,7 +162,12 @@ def simulate_activity(
     T_base0 = (np.asarray(instances[0].T_world_base, dtype=float) if instances
                else np.eye(4))
     statics = _static(static_boxes)
-    spec = WorldSpec(statics, objects, T_base0, q_init, deferred_objects(objects))
+    deferred = deferred_objects(objects)
+    if any(b.stop >= 0 for b in statics):
+        # stations travel with the base: a tile is in the world from its instance on (the
+        # magazine presents it then), never on a station parked at another stop
+        deferred = tuple(o.id for o in objects)
+    spec = WorldSpec(statics, objects, T_base0, q_init, deferred)
     ids = {int(i.index): object_id(kind, i.index) for i in instances}
     goals = {ids[int(i.index)]: np.asarray(i.T_world_O2, dtype=float) for i in instances}
     sizes = {o.id: o.size_m for o in objects}
