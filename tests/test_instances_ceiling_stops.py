@@ -78,6 +78,27 @@ def test_every_tile_of_a_4x4_ceiling_gets_a_stop_that_reaches_its_passage(ceilin
             assert r.ok and r.margin_rad >= margin, (inst.index, k, r.reason)
 
 
+def test_a_stop_reused_by_a_later_cell_keeps_within_the_span():
+    """3 x 3: a row's third cell may be reachable from the stop of the row's first two; that
+    stop then serves no goals farther apart than max_span_m (its one station)."""
+    from conftest import recording_segmentation
+
+    from stages.instances.params import Params
+    from stages.instances.stage import build_from_tables, carry_direction, goal_tool_poses
+
+    seg = recording_segmentation("tile_demo_1")
+    near = goal_tool_poses(seg, "tile", Params().tile_size_m)
+    table = {**TABLE_4X4, "n": 3, "m": 3, "frame_pose": {**TABLE_4X4["frame_pose"], "x": 0.714}}
+    acts = build_from_tables("c33", "c33", table, BASE_AUTO, Params(), carry_direction(seg),
+                             None, near)
+    assert acts.unreachable == []
+    stops = np.array([_stop_of(acts, i) for i in acts.instances])
+    goals = np.stack([i.T_world_O2[:3, 3] for i in acts.instances])
+    for s in set(stops.tolist()):
+        P = goals[stops == s]
+        assert np.linalg.norm(P[:, None] - P[None], axis=2).max() <= BASE_AUTO["max_span_m"]
+
+
 def test_stations_travel_with_the_base(ceiling_4x4):
     from stages.common import grasp
     from stages.instances.io import from_dict, to_dict

@@ -219,15 +219,26 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn,
     members: list[int] = []
     feasible: list[int] = []
 
+    def fits(c: int) -> bool:
+        """The goals candidate ``c`` serves already and the group's within max_span_m."""
+        if spec.max_span_m is None or goals_m is None:
+            return True
+        served = [i for i, g in enumerate(group_of)
+                  if 0 <= g < len(group_cand) and group_cand[g] == c] + members
+        P = np.asarray(goals_m)[served]
+        return bool(np.linalg.norm(P[:, None] - P[None], axis=2).max() <= spec.max_span_m)
+
     def close_group() -> None:
         if not members:
             return
         if not plane:
             best = max(feasible, key=lambda c: min(at(c, i).margin_rad for i in members))
         else:
-            reuse = [c for c in feasible if c in group_cand]
+            # a stop serves goals within max_span_m of each other, over all its groups
+            usable = [c for c in feasible if c not in group_cand or fits(c)] or feasible
+            reuse = [c for c in usable if c in group_cand]
             prev = offs[group_cand[-1]] if group_cand else np.zeros(2)
-            best = max(reuse or feasible, key=lambda c: (
+            best = max(reuse or usable, key=lambda c: (
                 round(min(at(c, i).margin_rad for i in members), 2),
                 -float(np.linalg.norm(offs[c] - prev))))
         group_cand.append(best)
