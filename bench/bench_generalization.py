@@ -159,8 +159,11 @@ def geometry_ok(act: dict[str, Any]) -> str:
     from stages.instances.params import Params
     from stages.instances.stage import build_from_tables
 
+    base = act["base"]
+    if act["layout"]["shape"] == "ceiling":  # the grid's geometry, without the stop search
+        base = {k: base[k] for k in ("x", "y", "yaw_deg")}
     try:
-        build_from_tables("probe", "probe", act["layout"], act["base"], Params(feasibility=False))
+        build_from_tables("probe", "probe", act["layout"], base, Params(feasibility=False))
     except InputError as exc:
         return str(exc)
     return ""
