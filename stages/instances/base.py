@@ -162,8 +162,8 @@ MIN_PLANAR_REACH_M = 0.25
 MAX_PLANAR_REACH_M = 0.855
 
 
-def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
-               ) -> BaseAssignment:
+def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn,
+               goals_m: Array | None = None) -> BaseAssignment:
     """Fewest base moves so every instance is reachable with margin.
 
     Candidates are :func:`candidate_offsets` (the gantry line, or the plane grid for walls
@@ -178,6 +178,8 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
         T_world_tcp: per instance, the tool poses that must be reachable (grasp at O1' when
             the source does not move with the base, grasp at O2').
         reach: reachability of a tool pose in the base frame.
+        goals_m: (N, 3) goal positions; with ``spec.max_span_m`` a group also closes when
+            the next goal is farther than that from one of the group's.
 
     Returns:
         The assignment; ``unreachable`` lists instances no candidate reaches, with the
@@ -217,21 +219,38 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn
     members: list[int] = []
     feasible: list[int] = []
 
+    def fits(c: int) -> bool:
+        """The goals candidate ``c`` serves already and the group's within max_span_m."""
+        if spec.max_span_m is None or goals_m is None:
+            return True
+        served = [i for i, g in enumerate(group_of)
+                  if 0 <= g < len(group_cand) and group_cand[g] == c] + members
+        P = np.asarray(goals_m)[served]
+        return bool(np.linalg.norm(P[:, None] - P[None], axis=2).max() <= spec.max_span_m)
+
     def close_group() -> None:
         if not members:
             return
         if not plane:
             best = max(feasible, key=lambda c: min(at(c, i).margin_rad for i in members))
         else:
-            reuse = [c for c in feasible if c in group_cand]
+            # a stop serves goals within max_span_m of each other, over all its groups
+            usable = [c for c in feasible if c not in group_cand or fits(c)] or feasible
+            reuse = [c for c in usable if c in group_cand]
             prev = offs[group_cand[-1]] if group_cand else np.zeros(2)
-            best = max(reuse or feasible, key=lambda c: (
+            best = max(reuse or usable, key=lambda c: (
                 round(min(at(c, i).margin_rad for i in members), 2),
                 -float(np.linalg.norm(offs[c] - prev))))
         group_cand.append(best)
 
+    def spans(idx: int) -> bool:
+        if spec.max_span_m is None or goals_m is None:
+            return True
+        d = np.linalg.norm(np.asarray(goals_m)[members] - np.asarray(goals_m)[idx], axis=1)
+        return bool(d.max() <= spec.max_span_m)
+
     for idx in range(len(T_world_tcp)):
-        if members:
+        if members and spans(idx):
             still = [c for c in feasible if at(c, idx).ok]
             if still:
                 feasible = still
