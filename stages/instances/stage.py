@@ -184,7 +184,8 @@ class InstancesStage(Stage):
             seg = read_segmentation(io.dep(unit.deps[0]))
         layout = parse_layout(spec["layout_name"], spec["layout"], params)
         near = None
-        if seg is not None and task_kind(layout.kind).in_frame and spec["base"].get("policy") == "auto":
+        if (seg is not None and task_kind(layout.kind).in_frame
+                and spec["base"].get("policy") == "auto"):
             # ceilings: base stops must reach the whole passage through the grid
             near = goal_tool_poses(seg, layout.kind, layout.object_size_m,
                                    spec.get("plan_params"))
