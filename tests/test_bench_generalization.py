@@ -55,9 +55,9 @@ def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
     from stages.instances.feasibility import FeasibilityOptions, assess_instances
     from stages.instances.params import Params
     from stages.instances.stage import build_from_tables
+    from stages.plan.inputs import build_tasks, scene_for
     from stages.plan.params import Params as PlanParams
     from stages.plan.planner import plan_activity
-    from stages.plan.stage import build_tasks, scene_for
 
     acts_cfg, _ = gen.generate(1, 1)
     act = acts_cfg[0]

@@ -103,8 +103,8 @@ def test_stations_travel_with_the_base(ceiling_4x4):
     from stages.common import grasp
     from stages.instances.io import from_dict, to_dict
     from stages.instances.stations import stop_groups
+    from stages.plan.inputs import build_tasks, scene_for
     from stages.plan.planner import scene_objects
-    from stages.plan.stage import build_tasks, scene_for
 
     acts, _ = ceiling_4x4
     stations = [b for b in acts.static_boxes if b.role == "tile_stack"]

@@ -79,8 +79,8 @@ def test_a_180_degree_carry_is_turned_into_a_small_one(panda, seg):
 
 
 def test_the_planner_skips_infeasible_instances_and_agrees_on_the_rest(panda, seg):
+    from stages.plan.inputs import build_tasks
     from stages.plan.planner import plan_activity
-    from stages.plan.stage import build_tasks
 
     h = BRICK[2]
     goals = [se3.trans(0.50, 0.20, h / 2), se3.trans(1.20, 0.0, h / 2),
@@ -133,7 +133,7 @@ def _pile_acts(O2s):
 
 def test_an_infeasible_brick_leaves_its_pile_slot_to_the_next(panda, seg):
     from stages.instances.feasibility import pile_of
-    from stages.plan.stage import scene_for
+    from stages.plan.inputs import scene_for
     from stages.segment.transfer import transfer
 
     h = BRICK[2]

@@ -52,8 +52,8 @@ def _acts(boxes):
 
 
 def test_a_station_the_carry_sweeps_through_is_refused_before_planning(panda, seg):
+    from stages.plan.inputs import build_tasks, scene_for
     from stages.plan.planner import plan_activity
-    from stages.plan.stage import build_tasks, scene_for
 
     params = PlanParams()
     opts = FeasibilityOptions()
@@ -85,8 +85,8 @@ def test_an_auto_station_gives_a_collision_free_feasible_1x2_ceiling(panda):
     from stages.instances.params import Params, parse_layout
     from stages.instances.stage import build_from_tables, carry_direction
     from stages.instances.stations import StationSearch, place_stations
+    from stages.plan.inputs import build_tasks, grasp_for, scene_for
     from stages.plan.planner import plan_activity
-    from stages.plan.stage import build_tasks, grasp_for, scene_for
 
     cfg = tomllib.loads((ROOT / "pipeline.toml").read_text())
     from conftest import recording_segmentation

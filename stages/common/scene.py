@@ -69,6 +69,9 @@ class Box:
 
 # ------------------------------------------------------------------------------ time
 NS_PER_S = 1_000_000_000
+#: Rerun timelines of a demonstration (ingest and segment recordings): its time and sample.
+DEMO_TIMELINE = "demo_time"
+SAMPLE_TIMELINE = "sample"
 
 
 def ns(t_s: float) -> int:

@@ -14,14 +14,14 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.config import RECORDINGS_DIR
 from pipeline.stage import Project, Stage, Unit, UnitIO
+from stages.common.scene import DEMO_TIMELINE, SAMPLE_TIMELINE
 from stages.ingest.params import Params
 
-#: Folder of the bundled recordings (project-relative).
-RECORDINGS_DIR = "recordings"
-#: Rerun timelines.
-TIMELINE_TIME = "demo_time"
-TIMELINE_SAMPLE = "sample"
+#: Rerun timelines (one definition: :mod:`stages.common.scene`).
+TIMELINE_TIME = DEMO_TIMELINE
+TIMELINE_SAMPLE = SAMPLE_TIMELINE
 
 
 class IngestReport(dict):

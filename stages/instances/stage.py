@@ -58,8 +58,8 @@ def goal_tool_poses(segmentation: Any, kind: str, object_size_m: Any,
     import numpy as np
 
     from pipeline.config import build_params
+    from stages.plan.inputs import grasp_for
     from stages.plan.params import Params as PlanParams
-    from stages.plan.stage import grasp_for
 
     pp = build_params(PlanParams, plan_table, "[stages.plan]")
     T_obj_tcp = grasp_for(kind, object_size_m, segmentation, pp)

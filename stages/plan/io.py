@@ -24,11 +24,15 @@ each instance is in the MCAP).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from stages.common.scene import ns as _ns
 from stages.common.task import task_kind
+
+if TYPE_CHECKING:
+    from stages.plan.params import Params
 from stages.plan.model import ActivityPlan, InstancePlan
 
 TOPIC_ACTIVITY = "/plan/activity"
@@ -171,3 +175,164 @@ def write_csv(path: str | Path, plan: ActivityPlan) -> int:
     fmt = ["%.4f"] + ["%.9f"] * 14 + ["%d", "%d"]
     np.savetxt(path, table, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt=fmt)
     return len(table)
+
+
+#: The plan recording's timeline (one step per planned configuration).
+TIMELINE = "plan_step"
+
+
+def blueprint(planner: str, scene_points_m: Any = None) -> object:
+    """The plan view: the 3D scene large on the left; joint margins, SEW angle / mode and the
+    events stacked on the right; the ``plan_step`` timeline."""
+    import rerun.blueprint as rrb
+
+    from stages.common.scene import eye_on, view_background
+
+    root = f"/{planner}/plan"
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"plan {planner}", origin="/", background=view_background(),
+                              eye_controls=eye_on(scene_points_m) if scene_points_m is not None
+                              else None,
+                              contents=[f"/{planner}/**", f"- {root}/margin/**",
+                                        f"- {root}/sew_psi", f"- {root}/mode"]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="joint margin [rad]", origin=f"{root}/margin"),
+                rrb.TimeSeriesView(name="SEW angle [rad] and mode", contents=[
+                    f"{root}/sew_psi", f"{root}/mode"]),
+                rrb.TextLogView(name="events", origin=f"{root}/events"),
+                row_shares=[2, 1, 1]),
+            column_shares=[3, 1]),
+        rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
+
+
+def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Params) -> None:
+    """Write the plan's ``.rrd`` (see the module docstring).
+
+    The scene (static boxes, goals, sources) and the robot at its first base are logged even
+    when nothing was planned; on ``plan_step`` only the current instance's tool path is drawn,
+    and the carried object (plus the vacuum pad rod for tiles) rides on the tool.
+    """
+    import rerun as rr
+
+    from pipeline.artifacts import open_rrd
+    from stages.common import grasp, scene, se3
+    from stages.plan.rmrc import RmrcPlanner
+
+    planner = plan.planner
+    root = f"/{planner}/plan"
+    kin = RmrcPlanner(panda, params.rmrc)
+    kind = acts.kind
+    T_tcp_obj = se3.inv(np.asarray(plan.T_obj_tcp))
+
+    # every planned configuration, instance after instance, on one plan_step counter
+    Q_parts, base_parts, mode_parts, events = [], [], [], []
+    spans = []  # (instance, first step, n steps, status)
+    carry = []  # (first step, end step) while the object is held (guide legs)
+    step = 0
+    for p in plan.instances:
+        first = step
+        for g in p.legs:
+            if len(g.q) == 0:
+                continue
+            Q_parts.append(g.q)
+            base_parts.append(np.repeat(p.T_world_base[None], len(g.q), axis=0))
+            mode = g.mode if len(g.mode) == len(g.q) else np.ones(len(g.q), dtype=np.int8)
+            mode_parts.append(mode)
+            if g.name.startswith("guide"):
+                if carry and carry[-1][1] == step:
+                    carry[-1] = (carry[-1][0], step + len(g.q))
+                else:
+                    carry.append((step, step + len(g.q)))
+            for a, b in g.episodes:
+                events.append((step + int(a), rr.TextLogLevel.INFO,
+                               f"instance {p.index} {g.name}: Mode 2 (SEW self-motion) rows "
+                               f"{int(a)}-{int(b)}"))
+            if g.failure is not None:
+                f = g.failure
+                events.append((step + len(g.q) - 1, rr.TextLogLevel.ERROR,
+                               f"{planner}: instance {f.instance} {f.leg}: {f.kind} "
+                               f"{list(f.joints)}: {f.message}"))
+            step += len(g.q)
+        spans.append((p.index, first, step - first, p.status))
+        if p.failure is not None and step == first:  # failed before moving: still say so
+            f = p.failure
+            events.append((first, rr.TextLogLevel.ERROR,
+                           f"{planner}: instance {f.instance} {f.leg}: {f.kind}: {f.message}"))
+    # the camera frames the scene and the arm's reach above each base
+    pts = [np.asarray(T)[:3, 3] + dz for i in acts.instances
+           for T, dz in ((i.T_world_O1, 0.0), (i.T_world_O2, 0.0), (i.T_world_base, 0.0),
+                         (i.T_world_base, np.array([0.0, 0.0, 0.9])))]
+    with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
+        rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        robot = scene.RerunRobot(rec, planner, "plan")
+        if acts.static_boxes:
+            rec.log(f"{root}/scene", scene.rr_scene_boxes(acts.static_boxes, scene.ROLE_RGBA),
+                    static=True)
+        for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances],
+                                scene.GOAL_RGBA[kind]),
+                               ("sources", [i.T_world_O1 for i in acts.instances],
+                                scene.SOURCE_RGBA[kind])):
+            if Ts:
+                rec.log(f"{root}/{name}", scene.rr_boxes(
+                    np.stack(Ts), [i.object_size_m for i in acts.instances], rgba,
+                    labels=[f"{name[:-1]} {i.index}" for i in acts.instances],
+                    solid=name == "sources"), static=True)
+        # the robot where it starts, whether or not anything was planned
+        rec.set_time(TIMELINE, sequence=0)
+        T_b0 = (np.asarray(acts.instances[0].T_world_base) if acts.instances else np.eye(4))
+        q0 = Q_parts[0][0] if Q_parts else panda.q_neutral
+        robot.pose(T_b0, q0, panda.joint_names)
+        size = np.asarray(plan.object_size_m, dtype=float)
+        # the vacuum tool: a rod from the flange's TCP to the pad
+        if task_kind(kind).hold == "vacuum":
+            T_tcp_pad = grasp.pad_in_tcp(plan.T_obj_tcp, plan.object_size_m)
+            rec.log(f"{root}/tcp/pad_rod", rr.LineStrips3D(
+                [[[0.0, 0.0, 0.0], T_tcp_pad[:3, 3].tolist()]], radii=[0.006],
+                colors=[(90, 90, 100)]), static=True)
+            rec.log(f"{root}/tcp/pad", rr.Ellipsoids3D(
+                centers=[T_tcp_pad[:3, 3]], half_sizes=[[0.02, 0.02, 0.004]],
+                colors=[(40, 40, 40)], fill_mode="solid"), static=True)
+        if not Q_parts:
+            rec.set_time(TIMELINE, sequence=0)
+            for _s, level, text in events:
+                rec.log(f"{root}/events", rr.TextLog(text, level=level))
+            return
+        Q = np.concatenate(Q_parts)
+        B = np.concatenate(base_parts)
+        mode = np.concatenate(mode_parts)
+        steps = rr.TimeColumn(TIMELINE, sequence=np.arange(len(Q)))
+        robot.send([steps], B, Q, panda.joint_names)
+        margin = np.minimum(Q - panda.lower, panda.upper - Q)
+        for c in range(Q.shape[1]):
+            rec.send_columns(f"{root}/margin/joint{c + 1}", indexes=[steps],
+                             columns=rr.Scalars.columns(scalars=margin[:, c]))
+        rec.send_columns(f"{root}/sew_psi", indexes=[steps],
+                         columns=rr.Scalars.columns(scalars=kin.sew_angles(Q)))
+        rec.send_columns(f"{root}/mode", indexes=[steps],
+                         columns=rr.Scalars.columns(scalars=mode.astype(float)))
+        T_world_tcp = B @ kin.tool_poses(Q)
+        rec.send_columns(f"{root}/tcp", indexes=[steps], columns=rr.Transform3D.columns(
+            translation=T_world_tcp[:, :3, 3],
+            quaternion=se3.quat_xyzw_from_R(T_world_tcp[:, :3, :3])))
+        # only the current instance's tool path: each replaces the one before
+        for index, first, n, status in spans:
+            rec.set_time(TIMELINE, sequence=first)
+            if n:
+                rec.log(f"{root}/tool_path", rr.LineStrips3D(
+                    [T_world_tcp[first:first + n, :3, 3]], radii=[0.002],
+                    colors=[(40, 120, 255) if status == "success" else (230, 60, 60)],
+                    labels=[f"instance {index} ({status})"], show_labels=False))
+            else:
+                rec.log(f"{root}/tool_path", rr.Clear(recursive=False))
+        # the carried object rides on the tool between grasp and release
+        for a, b in carry:
+            rec.set_time(TIMELINE, sequence=a)
+            rec.log(f"{root}/tcp/carried", scene.rr_boxes(
+                T_tcp_obj[None], size[None], scene.OBJECT_RGBA[kind], solid=True))
+            rec.set_time(TIMELINE, sequence=b)
+            rec.log(f"{root}/tcp/carried", rr.Clear(recursive=False))
+        for s, level, text in sorted(events, key=lambda e: e[0]):
+            rec.set_time(TIMELINE, sequence=s)
+            rec.log(f"{root}/events", rr.TextLog(text, level=level))
+        rec.reset_time()
