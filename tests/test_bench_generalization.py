@@ -24,6 +24,7 @@ def gen():
     return mod
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, seed):
     a, refused_a = gen.generate(3, seed)

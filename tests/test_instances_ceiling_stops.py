@@ -51,6 +51,7 @@ def _stop_of(acts, inst) -> int:
     return int(np.argmin([np.abs(T - inst.T_world_base).max() for T in acts.base_poses]))
 
 
+@pytest.mark.slow
 def test_every_tile_of_a_4x4_ceiling_gets_a_stop_that_reaches_its_passage(ceiling_4x4):
     from stages.common import grasp
     from stages.common.robot import load_panda
@@ -78,6 +79,7 @@ def test_every_tile_of_a_4x4_ceiling_gets_a_stop_that_reaches_its_passage(ceilin
             assert r.ok and r.margin_rad >= margin, (inst.index, k, r.reason)
 
 
+@pytest.mark.slow
 def test_a_stop_reused_by_a_later_cell_keeps_within_the_span():
     """3 x 3: a row's third cell may be reachable from the stop of the row's first two; that
     stop then serves no goals farther apart than max_span_m (its one station)."""
@@ -99,6 +101,7 @@ def test_a_stop_reused_by_a_later_cell_keeps_within_the_span():
         assert np.linalg.norm(P[:, None] - P[None], axis=2).max() <= BASE_AUTO["max_span_m"]
 
 
+@pytest.mark.slow
 def test_stations_travel_with_the_base(ceiling_4x4):
     from stages.common import grasp
     from stages.instances.io import from_dict, to_dict

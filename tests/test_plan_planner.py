@@ -87,7 +87,6 @@ def test_brick_instances_from_the_bundled_demo_reach_their_goals(panda):
         np.testing.assert_array_equal(b_.q_start, a_.q_end)
 
 
-@pytest.mark.slow
 def test_tile_demo_needs_self_motion(panda):
     """The paper's tile result on position 1 (the first cell, from the station of
     pipeline.toml): the baseline stops at a joint limit, sclerp_sew installs the tile."""

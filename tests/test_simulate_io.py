@@ -51,7 +51,6 @@ def test_same_inputs_give_byte_identical_mcap(artifacts):
     assert hashlib.sha256(a.read_bytes()).hexdigest() == hashlib.sha256(b.read_bytes()).hexdigest()
 
 
-@pytest.mark.slow
 def test_results_read_back_one_record_per_placement(artifacts):
     (a, _), _, run = artifacts
     res = io.read_results(a)
@@ -78,7 +77,6 @@ def test_damaged_results_file_is_an_input_error(tmp_path):
         io.read_results(p)
 
 
-@pytest.mark.slow
 def test_rrd_has_robot_objects_ghosts_and_events(artifacts):
     from rerun.chunk import RrdReader
 
