@@ -360,12 +360,7 @@ def check_activity(
     # what the scene holds, as the planner will see it (poses replaced once chosen)
     tasks = [PlanTask(i, np.asarray(T_world_base[i]), np.asarray(T_world_O1[i]),
                       np.asarray(T_world_O2[i]), np.zeros((0, 4, 4))) for i in range(n)]
-    order = list(range(n))
-    if collide and task_kind(kind).stacked and getattr(plan_params, "reorder_corners", False):
-        from stages.plan.repair import reorder_for_clearance
-
-        order = [t.index for t in reorder_for_clearance(tasks, kind, size, T_obj_tcp, scene,
-                                                        plan_params)[0]]
+    order = _build_order(tasks, kind, size, T_obj_tcp, scene, plan_params, collide)
     out_by: dict[int, Checked] = {}
     feasible: dict[int, bool] = {}
     wanted = None if only is None else set(int(i) for i in only)
@@ -404,64 +399,30 @@ def check_activity(
                            T_world_O2[idx], options.symmetry)
         blocked = [s for s in (supports or {}).get(idx, ()) if not feasible.get(s, True)]
         if blocked:
-            c = cands[0]
-            v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {blocked}, declared "
-                        "infeasible", "support", "support", candidates=0,
-                        carry_rotation_deg=float(np.degrees(c.rotation_rad)))
-            out_by[idx] = Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
+            out_by[idx] = _resting_on_infeasible(kind, idx, cands[0], blocked, q)
             feasible[idx] = False
             if progress is not None:
                 progress.advance()
             continue
-        rotations = sorted({round(c.rotation_rad / max(options.rotation_tie_rad, 1e-12))
-                            for c in cands})
-        tried = 0
-        pick_failed = False
-        pre_ik = None
-        first_fail: tuple[Candidate, Any, float] | None = None
-        chosen: tuple[Candidate, Any, float] | None = None
-        for r in rotations:
-            group = [c for c in cands
-                     if round(c.rotation_rad / max(options.rotation_tie_rad, 1e-12)) == r]
-            ok: list[tuple[Candidate, Any, float]] = []
-            for c in group:
-                G = guides(c.T_O1, c.T_O2)
-                task, chk = checks_for(PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1,
-                                                c.T_O2, G))
-                if pre_ik is None:  # one pick for every candidate: one IK
-                    pre_ik = pre_grasp_ik(panda, pre_grasp(task, T_obj_tcp, plan_params), q,
-                                          plan_params)
-                p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, plan_params,
-                                  checks=chk, timed=False, contact_time=False, pre_ik=pre_ik)
-                tried += 1
-                m = _min_margin(p, lower, upper)
-                if p.status == "success":
-                    ok.append((c, p, m))
-                elif first_fail is None:
-                    first_fail = (c, p, m)
-                if p.status != "success" and p.failure.leg in PICK_LEGS:
-                    pick_failed = True  # the pick does not depend on the goal's turn
-                    break
-            if pick_failed:
-                break
-            if ok:
-                best = ok[0]
-                for cand in ok[1:]:
-                    gain = options.prefer_margin_gain_rad if best[0] is cands[0] else 0.0
-                    if cand[2] > best[2] + gain:
-                        best = cand
-                chosen = best
-                break
+
+        def plan_candidate(c: Candidate, pre_ik: Any, idx: int = idx, q: Array = q,
+                           checks_for: Any = checks_for) -> tuple[Any, Any]:
+            task, chk = checks_for(PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2,
+                                            guides(c.T_O1, c.T_O2)))
+            if pre_ik is None:  # one pick for every candidate: one IK
+                pre_ik = pre_grasp_ik(panda, pre_grasp(task, T_obj_tcp, plan_params), q,
+                                      plan_params)
+            return plan_instance(panda, leg_planner, task, T_obj_tcp, q, plan_params,
+                                 checks=chk, timed=False, contact_time=False,
+                                 pre_ik=pre_ik), pre_ik
+
+        chosen, first_fail, tried = _first_feasible(cands, options, plan_candidate,
+                                                    lower, upper)
         if chosen is not None:
             c, p, m = chosen
-            v = Verdict(idx, True, margin_rad=m, pick_turn_deg=float(np.degrees(c.pick_turn)),
-                        place_turn_deg=float(np.degrees(c.place_turn)),
-                        carry_rotation_deg=float(np.degrees(c.rotation_rad)), candidates=tried,
-                        guided_margin_rad=_min_margin(p, lower, upper, guided_only=True),
-                        mean_margin_rad=_min_margin(p, lower, upper, True, mean=True))
+            v = _feasible_verdict(idx, c, p, m, tried, lower, upper)
             q = p.q_end
         else:
-            assert first_fail is not None
             c, p, m = first_fail
             text, leg, pose, margin, axis = _reason(kind, idx, p, m, eps_in)
             v = Verdict(idx, False, text, leg, pose, margin, axis,
@@ -476,14 +437,91 @@ def check_activity(
         if progress is not None:
             progress.advance()
     if slots is not None:  # the bricks of infeasible instances stay in the bottom slots
-        slots.assign()
-        for i, chk in out_by.items():
-            if slots.pile[i] is not None:
-                T_O1 = slots.O1(i) @ se3.rot_z(chk.verdict.pick_turn_deg * np.pi / 180.0) \
-                    if chk.verdict.pick_turn_deg else slots.O1(i)
-                out_by[i] = Checked(T_O1, chk.T_world_O2, chk.verdict, chk.q_end,
-                                    slots.slot[i])
+        _final_slots(slots, out_by)
     return [out_by[i] for i in range(n) if i in out_by]
+
+
+def _build_order(tasks: Sequence[Any], kind: str, size: Sequence[float], T_obj_tcp: Array,
+                 scene: Any, plan_params: Any, collide: bool) -> list[int]:
+    """The order the planner will build in: the layout's, or with ``reorder_corners`` (walls,
+    collision checks on) the planner's clearance reordering."""
+    if collide and task_kind(kind).stacked and getattr(plan_params, "reorder_corners", False):
+        from stages.plan.repair import reorder_for_clearance
+
+        return [t.index for t in reorder_for_clearance(tasks, kind, size, T_obj_tcp,
+                                                        scene, plan_params)[0]]
+    return list(range(len(tasks)))
+
+
+def _resting_on_infeasible(kind: str, idx: int, c: Candidate, blocked: Sequence[int],
+                           q: Array) -> Checked:
+    """An instance whose support was declared infeasible: infeasible, not planned."""
+    v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {list(blocked)}, declared "
+                "infeasible", "support", "support", candidates=0,
+                carry_rotation_deg=float(np.degrees(c.rotation_rad)))
+    return Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
+
+
+def _first_feasible(cands: Sequence[Candidate], options: FeasibilityOptions,
+                    plan_candidate: Callable[[Candidate, Any], tuple[Any, Any]],
+                    lower: Array, upper: Array
+                    ) -> tuple[tuple[Candidate, Any, float] | None,
+                               tuple[Candidate, Any, float], int]:
+    """Plan the symmetric candidates by carry rotation, smallest first; among those of the
+    first rotation that plans, the one with the largest joint margin (the pose as drawn
+    kept unless another gains ``prefer_margin_gain_rad``). A failed pick ends the search
+    (it does not depend on the goal's turn).
+
+    Returns:
+        (candidate, plan, margin) chosen or None; the first failure (candidate, plan, margin);
+        how many candidates were planned.
+    """
+    tie = max(options.rotation_tie_rad, 1e-12)
+    tried, pre_ik = 0, None
+    first_fail: tuple[Candidate, Any, float] | None = None
+    for r in sorted({round(c.rotation_rad / tie) for c in cands}):
+        ok: list[tuple[Candidate, Any, float]] = []
+        for c in (c for c in cands if round(c.rotation_rad / tie) == r):
+            p, pre_ik = plan_candidate(c, pre_ik)
+            tried += 1
+            m = _min_margin(p, lower, upper)
+            if p.status == "success":
+                ok.append((c, p, m))
+                continue
+            if first_fail is None:
+                first_fail = (c, p, m)
+            if p.failure.leg in PICK_LEGS:
+                return None, first_fail, tried
+        if ok:
+            best = ok[0]
+            for cand in ok[1:]:
+                gain = options.prefer_margin_gain_rad if best[0] is cands[0] else 0.0
+                if cand[2] > best[2] + gain:
+                    best = cand
+            return best, first_fail, tried  # type: ignore[return-value]
+    assert first_fail is not None
+    return None, first_fail, tried
+
+
+def _feasible_verdict(idx: int, c: Candidate, p: Any, m: float, tried: int, lower: Array,
+                      upper: Array) -> Verdict:
+    """The verdict of an instance whose candidate ``c`` planned (``p``, margin ``m``)."""
+    return Verdict(idx, True, margin_rad=m, pick_turn_deg=float(np.degrees(c.pick_turn)),
+                   place_turn_deg=float(np.degrees(c.place_turn)),
+                   carry_rotation_deg=float(np.degrees(c.rotation_rad)), candidates=tried,
+                   guided_margin_rad=_min_margin(p, lower, upper, guided_only=True),
+                   mean_margin_rad=_min_margin(p, lower, upper, True, mean=True))
+
+
+def _final_slots(slots: _PileSlots, out_by: dict[int, Checked]) -> None:
+    """The bricks of infeasible instances go to the bottom slots; every pile instance's
+    ``T_world_O1`` (with its chosen pick turn) and slot as assigned at the end."""
+    slots.assign()
+    for i, chk in out_by.items():
+        if slots.pile[i] is not None:
+            T_O1 = slots.O1(i) @ se3.rot_z(chk.verdict.pick_turn_deg * np.pi / 180.0) \
+                if chk.verdict.pick_turn_deg else slots.O1(i)
+            out_by[i] = Checked(T_O1, chk.T_world_O2, chk.verdict, chk.q_end, slots.slot[i])
 
 
 def supports_of(T_world_O2: Array, size_m: Sequence[float], ijk: Array, gap_h_m: float,
