@@ -135,6 +135,12 @@ class PlanarPose:
         return se3.trans(self.x, self.y, self.z) @ se3.rot_z(np.radians(self.yaw_deg))
 
 
+#: An automatic tile station's provisional pose in a stop's base frame, before the choice
+#: (:mod:`stages.instances.stations`): the bundled layouts' hand-placed station, on the
+#: robot's left.
+PROVISIONAL_STATION_POSE = PlanarPose(0.30, 0.50, 0.55, 0.0)
+
+
 @dataclass(frozen=True)
 class PileSpec:
     """A pile of bricks: layers of ``rows x cols`` bricks, columns aligned, picked top first.
@@ -517,12 +523,11 @@ def _stack(table: Any, where: str) -> TileStackSpec:
     if not isinstance(auto, bool):
         raise _err(where, f"auto must be true or false, got {auto!r}")
     if auto:
-        from stages.instances.stations import PROVISIONAL_POSE
-
         if "pose" in table and "auto" in table:
             raise _err(where, "give either pose or auto = true, not both")
         return TileStackSpec(
-            pose=PROVISIONAL_POSE, mode=_choice(table, "mode", d.mode, ("magazine",), where),
+            pose=PROVISIONAL_STATION_POSE,
+            mode=_choice(table, "mode", d.mode, ("magazine",), where),
             rail_width_m=_num(table, "rail_width_m", d.rail_width_m, where, minimum=0.0,
                               strict=True),
             rail_height_m=_num(table, "rail_height_m", d.rail_height_m, where, minimum=0.0,

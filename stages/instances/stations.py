@@ -45,13 +45,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
-from stages.instances.params import PlanarPose
+from stages.instances.params import PROVISIONAL_STATION_POSE, PlanarPose
 
 Array = NDArray[np.float64]
 
-#: The provisional station in a stop's base frame (before the choice): the bundled layouts'
-#: hand-placed station, on the robot's left.
-PROVISIONAL_POSE = PlanarPose(0.30, 0.50, 0.55, 0.0)
+#: The provisional station in a stop's base frame (before the choice): defined with the layout
+#: tables that record it (:data:`stages.instances.params.PROVISIONAL_STATION_POSE`).
+PROVISIONAL_POSE = PROVISIONAL_STATION_POSE
 
 
 @dataclass(frozen=True)
