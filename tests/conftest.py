@@ -130,3 +130,11 @@ from hypothesis import settings as _hyp_settings  # noqa: E402
 _hyp_settings.register_profile("ci", derandomize=True, database=None)
 if os.environ.get("CI"):
     _hyp_settings.load_profile("ci")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files with ``slow`` tests first (each keeps its own order): with two xdist workers
+    (``--dist loadfile``) the long files start at once on both and the short ones fill in
+    after, instead of the long ones meeting at the end."""
+    slow_files = {i.nodeid.split("::")[0] for i in items if i.get_closest_marker("slow")}
+    items.sort(key=lambda i: i.nodeid.split("::")[0] not in slow_files)
