@@ -2,17 +2,31 @@
 
 Two clones on one machine agree byte for byte (tests/test_e2e_smoke.py, the Ray test); another
 machine does not: its CPU picks other SIMD kernels in numpy (AVX-512 or plain SSE instead of
-AVX2), numba compiles for another target, BLAS splits work over other thread counts, so floats
-differ in their last bits. What must not differ is the *result*. This test runs the smoke
-suite as if on such a machine (numpy restricted to its baseline kernels, numba compiled for a
-generic x86-64, one BLAS thread) with every layout coordinate moved by one ULP, and compares
-with this machine's run by decoded value: the same Table I, the same placements, errors within
-a tolerance. Byte identity is asserted nowhere here.
+AVX2), its BLAS picks another kernel for its core and splits work over other thread counts, so
+floats differ in their last bits. What must not differ is the *result*. This test runs the
+smoke suite as if on such a machine (numpy restricted to its baseline kernels, OpenBLAS told
+it runs on a Sandy Bridge core: AVX without FMA, another dgemm kernel than this machine's, one
+BLAS thread) with every layout coordinate moved by one ULP, and compares with this machine's
+run by decoded value: the same Table I, the same placements, errors within a tolerance. Byte
+identity is asserted nowhere here.
 
-On the AVX2 machines of this kind the environment alone changes no bit of the outputs (numpy's
-AVX2 and baseline float64 kernels agree; AVX-512 machines use other ones, which is where the
-bundled recordings' last bits came from): the one-ULP nudge of the inputs is what moves every
-number downstream, so the test asserts that it did.
+On the AVX2 machines of this kind the numpy and numba environment alone changed no bit of
+the outputs (numpy's AVX2 and baseline float64 kernels agree; AVX-512 machines use other ones,
+which is where the bundled recordings' last bits came from). The BLAS core does change last
+bits: ``a @ a`` of a random 64 x 64 matrix differs by one ULP between OpenBLAS's SkylakeX
+kernel (what it picks on this 2-core Xeon) and ``OPENBLAS_CORETYPE=Sandybridge``. The one-ULP
+nudge of the inputs moves every number downstream, so the test asserts that it did.
+
+What it proves, and what it no longer pays for: issue 14 item 4 asks for "a test that perturbs
+inputs by 1 ULP (or runs with a different thread count / BLAS kernel)" and the same Table I
+for the smoke suite; this run has all three. It used to compile every numba kernel for a
+generic x86-64 as well (``NUMBA_CPU_NAME=generic``): about 120 s of CPU (a cache entry no
+other test uses) for a difference that changed no bit (numba contracts to FMA and reassociates
+only under fastmath, which the kernels do not use). The run now loads the kernels the smoke
+reference compiled, and the other BLAS kernel is the "other machine"'s compiled-code
+difference. Cost, measured as CPU seconds (``/usr/bin/time`` around ``pytest -n 0`` of this
+test, children included, on the loaded 2-core machine): before, 307 s wall in session 5's
+--durations (loaded); after: to be measured.
 """
 
 from __future__ import annotations
@@ -30,7 +44,7 @@ SUITE = "smoke"
 #: The environment of "another machine of this kind" (see the module docstring).
 OTHER_MACHINE_ENV = {
     "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4",
-    "NUMBA_CPU_NAME": "generic",
+    "OPENBLAS_CORETYPE": "Sandybridge",
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
 }
@@ -63,7 +77,7 @@ def _placements(project: Path) -> pd.DataFrame:
     return df.sort_values(["activity", "planner", "instance"]).reset_index(drop=True)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=190)
 def test_smoke_results_survive_another_machine_and_one_ulp(smoke_reference: Path,
                                                             tmp_path: Path) -> None:
     other = copy_project(tmp_path / "other")
