@@ -24,11 +24,28 @@ def gen():
     return mod
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
-def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, seed):
-    a, refused_a = gen.generate(3, seed)
-    b, _ = gen.generate(3, seed)
+#: The one seed the tests draw from (its first polyline has a pile and feasible instances).
+SEED = 1
+
+
+@pytest.fixture(scope="module")
+def drawn(gen):
+    """``gen.generate(3, SEED)``: a polyline, an arc and a ceiling, and the refusals."""
+    return gen.generate(3, SEED)
+
+
+@pytest.mark.slow(seconds=40)
+def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, drawn):
+    """Slimmed in session 6: it drew seeds 0 and 1 (each twice), and the end-to-end test
+    drew seed 1's first polyline a third time; the draws are the cost (each wall's base
+    search builds the layout several times). Now one seed is drawn once for both tests and
+    once more here for the same-seed check: the checks per drawn layout are unchanged (one
+    polyline, one arc and one ceiling, each re-checked by the instances core), one seed's
+    sample fewer. CPU seconds of the file (``/usr/bin/time`` around ``pytest -n 0``, loaded
+    2-core machine): before, 63 + 56 s wall in session 5's --durations (loaded); after: to be
+    measured."""
+    a, refused_a = drawn
+    b, _ = gen.generate(3, SEED)
     assert a == b  # same seed, same layouts
     assert [x["layout"]["shape"] for x in a] == ["polyline", "arc", "ceiling"]
     for act in a:
@@ -45,9 +62,9 @@ def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, seed):
     assert all(isinstance(r, str) and r for r in refused_a)
 
 
-@pytest.mark.slow
-def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
-    """Seed 1's first polyline (random base pose, automatic pile): every instance declared
+@pytest.mark.slow(seconds=30)
+def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen, drawn):
+    """The seed's first polyline (random base pose, automatic pile): every instance declared
     feasible is planned by sclerp_sew, the rest are not attempted."""
     from conftest import lift_carry_lower
 
@@ -60,8 +77,8 @@ def test_a_generated_wall_end_to_end_the_verdict_and_the_planner_agree(gen):
     from stages.plan.params import Params as PlanParams
     from stages.plan.planner import plan_activity
 
-    acts_cfg, _ = gen.generate(1, 1)
-    act = acts_cfg[0]
+    act = drawn[0][0]
+    assert act["layout"]["shape"] == "polyline"
     acts = build_from_tables("g", "g", act["layout"], act["base"], Params(feasibility=False))
     assert acts.site and acts.site[0]["what"] == "pile"
     seg = lift_carry_lower()
