@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from conftest import copy_project, run_suite_subprocess, smoke_reference_run
+from conftest import run_suite_subprocess, smoke_reference_run
 
 from pipeline.cli import cli
 
@@ -113,19 +113,71 @@ def test_smoke_suite_end_to_end(project: Path, smoke_reference: Path) -> None:
     assert v.exit_code == 0, v.output
 
 
-@pytest.mark.slow
+#: The Ray test's suite: one activity of the smoke suite, as the smoke suite defines it.
+RAY_SUITE, RAY_ACTIVITY = "ray_one", "smoke_wall-brick_demo_1"
+
+
+def one_activity_project(dst: Path, suite: str, activity: str) -> tuple[Path, dict]:
+    """A fresh project at ``dst`` whose suite ``suite`` is the smoke suite's ``activity`` alone,
+    with only that activity's recording: every unit it runs is a unit of the smoke run (same
+    id, same spec, same parameters), so its outputs must be the smoke reference's bytes."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pipeline.toml").read_text())
+    act = next(a for a in cfg["suites"][SUITE]["activities"] if a["name"] == activity)
+
+    def toml(v: object) -> str:
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {toml(x)}" for k, x in v.items()) + " }"
+        return json.dumps(v)  # strings and lists of strings: JSON is TOML here
+
+    dst.mkdir(parents=True)
+    shutil.copytree(ROOT / "recordings" / act["recording"],
+                    dst / "recordings" / act["recording"])
+    (dst / "pipeline.toml").write_text(
+        (ROOT / "pipeline.toml").read_text()
+        + f'\n[suites.{suite}]\ndescription = "{activity} alone"\n'
+        + f"[[suites.{suite}.activities]]\n"
+        + "".join(f"{k} = {toml(v)}\n" for k, v in act.items()))
+    return dst, act
+
+
+@pytest.mark.slow(seconds=130)
 def test_smoke_suite_through_ray_is_byte_identical(smoke_reference: Path,
                                                    tmp_path: Path) -> None:
-    """The reduced suite on a local Ray instance (2 CPUs) gives the local executor's bytes
-    (same machine: byte identity is the claim here)."""
+    """One activity of the reduced suite (the short wall, both planners: every stage, two
+    plan and two simulate units side by side) on a local Ray instance (2 CPUs) gives the
+    local executor's bytes (same machine: byte identity is the claim here), and its report
+    the reference's rows.
+
+    Slimmed in session 6: it ran the whole smoke suite (27 units, 8 recordings) through Ray
+    for the same claim; it now runs the 8 units of one activity (its recording only, so 1
+    ingest and 1 segment unit instead of 8 + 8) and compares each with the same unit of the
+    session's smoke reference; the report (its own suite here) is compared by its rows for
+    the activity. Every stage still runs on Ray; the Ray executor's failures (task error,
+    worker death, other code) are tests/test_ray_executor.py's. Cost: CPU seconds of the
+    call (``/usr/bin/time`` around ``pytest -n 0``, children included, loaded 2-core
+    machine): before, 267 s wall in session 5's --durations (loaded); after: to be measured."""
     pytest.importorskip("ray")
-    remote = copy_project(tmp_path / "ray")
-    run_suite_subprocess(remote, SUITE, "--executor", "ray", "-j", "2")
+    remote, act = one_activity_project(tmp_path / "ray", RAY_SUITE, RAY_ACTIVITY)
+    run_suite_subprocess(remote, RAY_SUITE, "--executor", "ray", "-j", "2")
 
     def mcaps(p: Path) -> dict[str, bytes]:
         return {f.relative_to(p).as_posix(): f.read_bytes()
                 for f in sorted((p / "outputs").rglob("*.mcap"))}
 
+    rec, planners = act["recording"], act["planners"]
     a, b = mcaps(smoke_reference), mcaps(remote)
-    assert a.keys() == b.keys() and len(a) >= 15
-    assert [k for k in a if a[k] != b[k]] == []
+    units = {f"outputs/ingest/{rec}.mcap", f"outputs/segment/{rec}.mcap",
+             f"outputs/instances/{RAY_ACTIVITY}.mcap",
+             *(f"outputs/{s}/{RAY_ACTIVITY}/{p}.mcap" for s in ("plan", "simulate")
+               for p in planners)}
+    assert b.keys() == units | {f"outputs/report/{RAY_SUITE}/report.mcap"}
+    assert len(planners) == 2 and units <= a.keys()
+    assert [k for k in sorted(units) if a[k] != b[k]] == []
+    for name, read in (("summary.csv", pd.read_csv), ("placements.parquet", pd.read_parquet)):
+        ref = read(smoke_reference / "outputs/report" / SUITE / name)
+        ref = ref[ref["activity"] == RAY_ACTIVITY].reset_index(drop=True)
+        got = read(remote / "outputs/report" / RAY_SUITE / name)
+        assert len(ref) >= len(planners), name
+        pd.testing.assert_frame_equal(got, ref)
