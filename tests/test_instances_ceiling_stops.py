@@ -135,7 +135,7 @@ def test_stations_travel_with_the_base(ceiling_4x4):
     assert [b.stop for b in back.static_boxes] == [b.stop for b in acts.static_boxes]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=73)
 def test_a_1x2_ceiling_from_two_stops_end_to_end(tmp_path):
     from conftest import copy_project, run_suite_subprocess
 

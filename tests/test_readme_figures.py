@@ -21,7 +21,7 @@ def test_block_round_trip() -> None:
     assert readme.extract_block("no markers", "x") is None
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=250)
 def test_readme_default_figures_are_what_the_default_run_gives(tmp_path: Path) -> None:
     block = readme.extract_block((ROOT / "README.md").read_text(), "default")
     assert block is not None, "README.md has no generated default-suite block"

@@ -48,7 +48,7 @@ def record(cfg: dict, scene: dict, recordings: Path, through: bool) -> tuple[dic
     return result, stats
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=76)
 def test_pick_and_place_in_vr_becomes_a_wall(cfg: dict, layout1_scene: dict,
                                              tmp_path: Path) -> None:
     project = tmp_path / "project"
@@ -83,7 +83,7 @@ def test_pick_and_place_in_vr_becomes_a_wall(cfg: dict, layout1_scene: dict,
     assert len(res) == 2 and len(placed) >= 1, [(r.status, r.reason) for r in res]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=58)
 def test_pushing_through_the_reference_is_shown_and_recorded(cfg: dict, layout1_scene: dict,
                                                              tmp_path: Path) -> None:
     result, stats = record(cfg, layout1_scene, tmp_path, through=True)

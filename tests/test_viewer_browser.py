@@ -199,7 +199,7 @@ def _plan_failure_view(proj: Path, tmp_path: Path) -> tuple[list[Path], str]:
     return [_optimize(rrd, tmp_path / "plan.rrd"), rbl], r["planner"]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=280)
 @pytest.mark.timeout(2400)
 def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
                                                     tmp_path: Path) -> None:
