@@ -57,14 +57,32 @@ def _quiet_home(tmp_path_factory: pytest.TempPathFactory) -> None:
     os.environ["XDG_DATA_HOME"] = str(home / ".local" / "share")
 
 
-def copy_project(dst: Path) -> Path:
-    """A fresh project at ``dst``: this checkout's pipeline.toml and recordings (no outputs)."""
+def suite_recordings(suite: str) -> tuple[str, ...]:
+    """The recordings the activities of this checkout's suite ``suite`` name."""
+    from pipeline import config
+
+    _, acts = config.select_suite(config.load(ROOT), suite)
+    return tuple(sorted({a["recording"] for a in acts}))
+
+
+def copy_project(dst: Path, recordings: tuple[str, ...] | None = None) -> Path:
+    """A fresh project at ``dst``: this checkout's pipeline.toml and recordings (no outputs);
+    with ``recordings``, only those folders. A suite's run needs only the recordings its
+    activities name (``suite_recordings``): ingest and segment make a unit per recording in
+    the folder, and nothing downstream of the others reaches the suite's report, so leaving
+    them out saves 2 units per recording (about 5 s of CPU each) and changes no output of the
+    suite's units (same ids, specs and parameters: tests/test_e2e_smoke.py's Ray test
+    compares such a run with the smoke reference byte for byte)."""
     import shutil
 
     dst.mkdir(parents=True)
     shutil.copy(ROOT / "pipeline.toml", dst / "pipeline.toml")
-    shutil.copytree(ROOT / "recordings", dst / "recordings",
-                    ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+    ignore = shutil.ignore_patterns("*.py", "__pycache__")
+    if recordings is None:
+        shutil.copytree(ROOT / "recordings", dst / "recordings", ignore=ignore)
+    else:
+        for rec in recordings:
+            shutil.copytree(ROOT / "recordings" / rec, dst / "recordings" / rec, ignore=ignore)
     return dst
 
 
@@ -94,7 +112,8 @@ def shared_tmp(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def smoke_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The ``smoke`` suite run once per session in a fresh process (local executor, this
-    machine's defaults): the reference that other executors and "other machines" must match.
+    machine's defaults; a project with the suite's two recordings): the reference that other
+    executors and "other machines" must match.
     Run once for all xdist workers: the first to ask runs it under a file lock, the others
     wait for it and then only read it."""
     import fcntl
@@ -109,7 +128,7 @@ def smoke_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
         if not done.exists():
             if proj.exists():  # a worker that failed half-way left it
                 shutil.rmtree(proj)
-            copy_project(proj)
+            copy_project(proj, suite_recordings("smoke"))
             out = run_suite_subprocess(proj, "smoke")
             (root / "run.json").write_text(json.dumps(out))
             done.touch()

@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from conftest import run_suite_subprocess, smoke_reference_run
+from conftest import copy_project, run_suite_subprocess, smoke_reference_run
 
 from pipeline.cli import cli
 
@@ -131,14 +131,11 @@ def one_activity_project(dst: Path, suite: str, activity: str) -> tuple[Path, di
             return "{ " + ", ".join(f"{k} = {toml(x)}" for k, x in v.items()) + " }"
         return json.dumps(v)  # strings and lists of strings: JSON is TOML here
 
-    dst.mkdir(parents=True)
-    shutil.copytree(ROOT / "recordings" / act["recording"],
-                    dst / "recordings" / act["recording"])
-    (dst / "pipeline.toml").write_text(
-        (ROOT / "pipeline.toml").read_text()
-        + f'\n[suites.{suite}]\ndescription = "{activity} alone"\n'
-        + f"[[suites.{suite}.activities]]\n"
-        + "".join(f"{k} = {toml(v)}\n" for k, v in act.items()))
+    copy_project(dst, (act["recording"],))
+    with (dst / "pipeline.toml").open("a") as f:
+        f.write(f'\n[suites.{suite}]\ndescription = "{activity} alone"\n'
+                f"[[suites.{suite}.activities]]\n"
+                + "".join(f"{k} = {toml(v)}\n" for k, v in act.items()))
     return dst, act
 
 

@@ -143,7 +143,7 @@ def test_a_1x2_ceiling_from_two_stops_end_to_end(tmp_path):
     from stages.plan.io import read_plan
     from stages.simulate.io import read_results
 
-    proj = copy_project(tmp_path / "p")
+    proj = copy_project(tmp_path / "p", ("tile_demo_1",))
     with (proj / "pipeline.toml").open("a") as f:
         f.write('''
 [layouts.test_1x2_two_stops]

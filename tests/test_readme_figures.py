@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import copy_project, run_suite_subprocess
+from conftest import copy_project, run_suite_subprocess, suite_recordings
 
 from stages.report import readme
 
@@ -25,7 +25,7 @@ def test_block_round_trip() -> None:
 def test_readme_default_figures_are_what_the_default_run_gives(tmp_path: Path) -> None:
     block = readme.extract_block((ROOT / "README.md").read_text(), "default")
     assert block is not None, "README.md has no generated default-suite block"
-    proj = copy_project(tmp_path / "project")
+    proj = copy_project(tmp_path / "project", suite_recordings("default"))
     run_suite_subprocess(proj, "default", "-j", "2")
     summary = pd.read_csv(proj / "outputs" / "report" / "default" / "summary.csv")
     table = readme.results_table(summary)

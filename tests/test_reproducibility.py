@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import copy_project, run_suite_subprocess
+from conftest import copy_project, run_suite_subprocess, suite_recordings
 
 SUITE = "smoke"
 #: The environment of "another machine of this kind" (see the module docstring).
@@ -80,7 +80,7 @@ def _placements(project: Path) -> pd.DataFrame:
 @pytest.mark.slow(seconds=190)
 def test_smoke_results_survive_another_machine_and_one_ulp(smoke_reference: Path,
                                                             tmp_path: Path) -> None:
-    other = copy_project(tmp_path / "other")
+    other = copy_project(tmp_path / "other", suite_recordings(SUITE))
     cfg = other / "pipeline.toml"
     text = cfg.read_text()
     nudged = nudge_layout_numbers(text, ("wall_smoke_short", "ceiling_smoke_1x1"))
