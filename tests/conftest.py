@@ -109,8 +109,58 @@ def shared_tmp(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
 
+def _compile_segment_kernels() -> None:
+    recording_segmentation("brick_demo_1")
+
+
+def _compile_plan_kernels() -> None:
+    import numpy as np
+
+    from stages.common import se3
+    from stages.common.robot import load_panda
+    from stages.plan.params import RmrcParams
+    from stages.plan.rmrc import RmrcPlanner
+
+    panda = load_panda()
+    pl = RmrcPlanner(panda, RmrcParams())
+    q0 = np.array([0.1, -0.4, 0.1, -2.2, 0.05, 1.9, 0.8])
+    r = pl.plan(q0, panda.fk(q0) @ se3.trans(0.0, 0.0, -0.05))
+    pl.sew_angles(r.q)
+    pl.tool_poses(r.q)
+
+
+#: The numba kernel sets, each compiled by one entry point's first call (everything a kernel
+#: calls is compiled with it).
+KERNEL_SETS = {"segment": _compile_segment_kernels, "plan": _compile_plan_kernels}
+
+
 @pytest.fixture(scope="session")
-def smoke_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def compiled_kernels(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Every numba kernel compiled into numba's on-disk cache (next to the kernel modules),
+    once per session, before the suite runs that need it start: each process that meets a
+    cold kernel compiles it itself, so the first suite runs on both xdist workers (one with
+    ``-j 2``: two more processes) compiled the same kernels three or four times at once
+    (about 120 s of CPU each time in a fresh clone). A worker takes the first set no one has
+    taken (a file lock each), so the two workers compile the two sets side by side, then
+    waits for the other; on a warm cache each set costs its entry point's call (a few s)."""
+    import fcntl
+
+    root = shared_tmp(tmp_path_factory) / "compiled_kernels"
+    root.mkdir(exist_ok=True)
+    for blocking in (False, True):  # first the sets no one holds, then wait for the rest
+        for name, compile_set in KERNEL_SETS.items():
+            with open(root / f"{name}.lock", "w") as lock:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+                except BlockingIOError:
+                    continue  # another worker is compiling it: wait for it in the second pass
+                if not (root / f"{name}.done").exists():
+                    compile_set()
+                    (root / f"{name}.done").touch()
+
+
+@pytest.fixture(scope="session")
+def smoke_reference(tmp_path_factory: pytest.TempPathFactory, compiled_kernels: None) -> Path:
     """The ``smoke`` suite run once per session in a fresh process (local executor, this
     machine's defaults; a project with the suite's two recordings): the reference that other
     executors and "other machines" must match.

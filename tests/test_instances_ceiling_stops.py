@@ -136,7 +136,7 @@ def test_stations_travel_with_the_base(ceiling_4x4):
 
 
 @pytest.mark.slow(seconds=73)
-def test_a_1x2_ceiling_from_two_stops_end_to_end(tmp_path):
+def test_a_1x2_ceiling_from_two_stops_end_to_end(tmp_path, compiled_kernels):
     from conftest import copy_project, run_suite_subprocess
 
     from stages.instances.io import read_instances

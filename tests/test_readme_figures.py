@@ -22,7 +22,8 @@ def test_block_round_trip() -> None:
 
 
 @pytest.mark.slow(seconds=250)
-def test_readme_default_figures_are_what_the_default_run_gives(tmp_path: Path) -> None:
+def test_readme_default_figures_are_what_the_default_run_gives(tmp_path: Path,
+                                                               compiled_kernels: None) -> None:
     block = readme.extract_block((ROOT / "README.md").read_text(), "default")
     assert block is not None, "README.md has no generated default-suite block"
     proj = copy_project(tmp_path / "project", suite_recordings("default"))

@@ -242,6 +242,7 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
                                  (plan_files, {"drawn": MIN_DRAWN, "robot": MIN_ROBOT}),
                                  ([seg], {"drawn": MIN_DRAWN})):
                 rrd = files[0]
+                t0 = time.monotonic()
                 viewer = Viewer(files, home)
                 png = tmp_path / f"{rrd.stem}.png"
                 try:
@@ -249,7 +250,8 @@ def test_recordings_and_report_render_in_a_browser(smoke_reference: Path,
                     shares = _wait_drawn(page, needs, LOAD_TIMEOUT_S, png)
                 finally:
                     viewer.close()
-                print(f"{rrd.name}: 3D view pixel shares {shares}")  # shown with -s
+                print(f"{rrd.name}: 3D view pixel shares {shares} after "  # shown with -s
+                      f"{time.monotonic() - t0:.0f} s")
                 assert shares.get("background", 0.0) >= 0.2, ("3D view not shown", shares, png)
                 for k, v in needs.items():
                     assert shares[k] >= v, (rrd.name, k, shares, png)
