@@ -41,9 +41,10 @@ def test_generator_is_seeded_and_draws_layouts_the_stage_accepts(gen, drawn):
     search builds the layout several times). Now one seed is drawn once for both tests and
     once more here for the same-seed check: the checks per drawn layout are unchanged (one
     polyline, one arc and one ceiling, each re-checked by the instances core), one seed's
-    sample fewer. CPU seconds of the file (``/usr/bin/time`` around ``pytest -n 0``, loaded
-    2-core machine): before, 63 + 56 s wall in session 5's --durations (loaded); after: to be
-    measured."""
+    sample fewer. CPU seconds (user + sys of the pytest process and its children per test
+    phase, ``pytest -n 0`` of this file, on the 2-core machine loaded by a benchmark; the end
+    to end test compiled the plan kernels both times): before 169 (seed 0: 36.5, seed 1:
+    37.5, end to end 95.1), after 112 (the draw 14.4, this test 26.2, end to end 71.3)."""
     a, refused_a = drawn
     b, _ = gen.generate(3, SEED)
     assert a == b  # same seed, same layouts
