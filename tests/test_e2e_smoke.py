@@ -152,9 +152,11 @@ def test_smoke_suite_through_ray_is_byte_identical(smoke_reference: Path,
     ingest and 1 segment unit instead of 8 + 8) and compares each with the same unit of the
     session's smoke reference; the report (its own suite here) is compared by its rows for
     the activity. Every stage still runs on Ray; the Ray executor's failures (task error,
-    worker death, other code) are tests/test_ray_executor.py's. Cost: CPU seconds of the
-    call (``/usr/bin/time`` around ``pytest -n 0``, children included, loaded 2-core
-    machine): before, 267 s wall in session 5's --durations (loaded); after: to be measured."""
+    worker death, other code) are tests/test_ray_executor.py's. Cost: 267 s wall in session
+    5's --durations of the suite (loaded machine) for 27 units; now 8, two of them the plan
+    and simulate units of the activity that are 4 of the smoke run's 8. How to measure it:
+    CPU seconds (user + sys, children included) of ``pytest -n 0 --timeout 0`` of this test
+    (Ray's raylet and workers are children of the CLI process it starts)."""
     pytest.importorskip("ray")
     remote, act = one_activity_project(tmp_path / "ray", RAY_SUITE, RAY_ACTIVITY)
     run_suite_subprocess(remote, RAY_SUITE, "--executor", "ray", "-j", "2")

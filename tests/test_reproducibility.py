@@ -24,9 +24,12 @@ generic x86-64 as well (``NUMBA_CPU_NAME=generic``): about 120 s of CPU (a cache
 other test uses) for a difference that changed no bit (numba contracts to FMA and reassociates
 only under fastmath, which the kernels do not use). The run now loads the kernels the smoke
 reference compiled, and the other BLAS kernel is the "other machine"'s compiled-code
-difference. Cost, measured as CPU seconds (``/usr/bin/time`` around ``pytest -n 0`` of this
-test, children included, on the loaded 2-core machine): before, 307 s wall in session 5's
---durations (loaded); after: to be measured.
+difference; the other project holds the suite's two recordings only (``copy_project``).
+Cost: 307 s wall in session 5's --durations of the suite (loaded machine), of which about
+120 s of CPU was the generic compile (a cold compile of both kernel sets, the same work as a
+fresh clone's first run); what is left is one smoke run with the kernels loaded from the
+cache. How to measure it: CPU seconds (user + sys, children included) of ``pytest -n 0
+--timeout 0`` of this test; wall times on a loaded machine are not speed figures.
 """
 
 from __future__ import annotations
