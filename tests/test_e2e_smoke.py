@@ -153,8 +153,9 @@ def test_smoke_suite_through_ray_is_byte_identical(smoke_reference: Path,
     session's smoke reference; the report (its own suite here) is compared by its rows for
     the activity. Every stage still runs on Ray; the Ray executor's failures (task error,
     worker death, other code) are tests/test_ray_executor.py's. Cost: 267 s wall in session
-    5's --durations of the suite (loaded machine) for 27 units; now 8, two of them the plan
-    and simulate units of the activity that are 4 of the smoke run's 8. How to measure it:
+    5's --durations of the suite (loaded machine) for 27 units; now 8 (1 ingest, 1 segment,
+    1 instances, 2 plan, 2 simulate, 1 report: half the smoke run's plan and simulate units,
+    1 of its 8 recordings). How to measure it:
     CPU seconds (user + sys, children included) of ``pytest -n 0 --timeout 0`` of this test
     (Ray's raylet and workers are children of the CLI process it starts)."""
     pytest.importorskip("ray")
