@@ -180,4 +180,11 @@ def test_smoke_suite_through_ray_is_byte_identical(smoke_reference: Path,
         ref = ref[ref["activity"] == RAY_ACTIVITY].reset_index(drop=True)
         got = read(remote / "outputs/report" / RAY_SUITE / name)
         assert len(ref) >= len(planners), name
-        pd.testing.assert_frame_equal(got, ref)
+        # by value: a column empty in this activity's rows (no failure cause) reads back as
+        # float NaN alone but as text beside the other activity's causes
+        pd.testing.assert_frame_equal(report_values(got), report_values(ref), check_exact=True)
+
+
+def report_values(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` as Python values, every missing one None (dtypes left out of the comparison)."""
+    return df.astype(object).where(df.notna(), None)
