@@ -221,7 +221,7 @@ def _short(cause: str) -> str:
 
 def collect(proj: Path, acts: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per planner: counts and causes."""
-    from stages.instances.io import read_instances
+    from stages.common.activity import read_instances
     from stages.plan.io import read_plan
     from stages.simulate.io import read_results
 

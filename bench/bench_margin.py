@@ -72,7 +72,7 @@ def run_one(root: Path, unit: str, params, first: int = 0, slow: float = 1.0,
     """Simulate one ``activity/planner`` from its MCAPs under ``root``; brick records.
 
     ``first`` > 0 simulates only the first placements; ``slow`` stretches every motion."""
-    from stages.instances.io import read_instances
+    from stages.common.activity import read_instances
     from stages.plan.io import read_plan
     from stages.simulate.activity import simulate_activity
     from stages.simulate.stage import plan_to_motions

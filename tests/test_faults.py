@@ -202,9 +202,9 @@ def test_real_stages_hash_their_whole_import_closure() -> None:
 
     code = {s.name: set(cache.stage_code_hashes(s)) for s in _load(STAGES)}
     assert {"stages/ingest/io.py", "stages/ingest/model.py"} <= code["segment"]
-    assert {"stages/instances/io.py", "stages/segment/io.py",
+    assert {"stages/common/activity.py", "stages/segment/io.py",
             "stages/segment/model.py"} <= code["plan"]
-    assert {"stages/instances/io.py", "stages/plan/io.py", "stages/simulate/io.py",
+    assert {"stages/common/activity.py", "stages/plan/io.py", "stages/simulate/io.py",
             "stages/common/robot.py", "stages/common/sew.py"} <= code["report"]
     for name, files in code.items():
         assert "pipeline/artifacts.py" in files, name  # the MCAP writer shapes every byte

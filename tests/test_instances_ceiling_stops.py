@@ -104,7 +104,7 @@ def test_a_stop_reused_by_a_later_cell_keeps_within_the_span():
 @pytest.mark.slow
 def test_stations_travel_with_the_base(ceiling_4x4):
     from stages.common import grasp
-    from stages.instances.io import from_dict, to_dict
+    from stages.common.activity import from_dict, to_dict
     from stages.instances.stations import stop_groups
     from stages.plan.inputs import build_tasks, scene_for
     from stages.plan.planner import scene_objects
@@ -139,7 +139,7 @@ def test_stations_travel_with_the_base(ceiling_4x4):
 def test_a_1x2_ceiling_from_two_stops_end_to_end(tmp_path):
     from conftest import copy_project, run_suite_subprocess
 
-    from stages.instances.io import read_instances
+    from stages.common.activity import read_instances
     from stages.plan.io import read_plan
     from stages.simulate.io import read_results
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from stages.common import grasp, se3
+from stages.common.activity import ActivityInstances, TaskInstance
 from stages.instances.feasibility import (
     FeasibilityOptions,
     assess_instances,
     check_activity,
     supports_of,
 )
-from stages.instances.model import ActivityInstances, TaskInstance
 from stages.plan.params import Params as PlanParams
 
 BRICK = (0.1016, 0.0508, 0.0508)

@@ -13,14 +13,13 @@ import pytest
 from pipeline.artifacts import McapReader
 from pipeline.errors import InputError
 from pipeline.stage import Project, UnitIO
+from stages.common.activity import TOPIC_ALL, read_instances
 from stages.instances.io import (
-    TOPIC_ALL,
     TOPIC_BASE,
     TOPIC_GOALS,
     TOPIC_INSTANCES,
     TOPIC_SOURCES,
     TOPIC_STATIC,
-    read_instances,
 )
 from stages.instances.params import Params
 from stages.instances.stage import InstancesStage

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from stages.common import grasp, se3
+from stages.common.activity import ActivityInstances, Box, TaskInstance
 from stages.instances.feasibility import FeasibilityOptions, assess_instances
-from stages.instances.model import ActivityInstances, Box, TaskInstance
 from stages.plan.params import Params as PlanParams
 
 ROOT = Path(__file__).resolve().parents[1]

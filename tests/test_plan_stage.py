@@ -22,8 +22,8 @@ def _write_inputs(root: Path) -> None:
     from conftest import lift_carry_lower
 
     from pipeline.artifacts import McapWriter
+    from stages.common.activity import ActivityInstances, TaskInstance
     from stages.instances.io import write_instances_mcap
-    from stages.instances.model import ActivityInstances, TaskInstance
     from stages.segment.io import TOPIC_SEGMENTATION, segmentation_record
 
     O1 = se3.trans(0.45, -0.3, 0.0254)

@@ -11,7 +11,7 @@ from stages.common import scene, se3
 
 
 def test_one_box_type_for_instances_and_simulate():
-    from stages.instances.model import Box as InstancesBox
+    from stages.common.activity import Box as InstancesBox
     from stages.simulate.model import StaticBox
 
     assert InstancesBox is scene.Box and StaticBox is scene.Box

@@ -9,7 +9,7 @@ import pytest
 from test_simulate_support import BRICK_SIZE_M, brick_pick_place
 
 from stages.common import se3
-from stages.instances.model import TaskInstance
+from stages.common.activity import TaskInstance
 from stages.simulate.activity import PlannedMotion, simulate_activity
 from stages.simulate.params import Params
 

@@ -11,7 +11,7 @@ from test_simulate_support import BRICK_SIZE_M, brick_pick_place
 from pipeline.artifacts import McapReader
 from pipeline.errors import InputError
 from stages.common import se3
-from stages.instances.model import TaskInstance
+from stages.common.activity import TaskInstance
 from stages.plan.model import ActivityPlan, Failure, InstancePlan, TimedTrajectory
 from stages.simulate import io
 from stages.simulate.activity import PlannedMotion, simulate_activity

@@ -16,10 +16,10 @@ from test_simulate_support import brick_pick_place
 
 from pipeline.stage import Project, UnitIO
 from stages.common import se3
+from stages.common.activity import ActivityInstances, TaskInstance
 from stages.common.grasp import T_obj_tcp
 from stages.common.panda_assets import ARM_JOINTS
 from stages.instances.io import write_instances_mcap
-from stages.instances.model import ActivityInstances, TaskInstance
 from stages.plan.io import write_plan_mcap
 from stages.plan.model import ActivityPlan, Failure, InstancePlan, TimedTrajectory
 from stages.simulate.io import read_results

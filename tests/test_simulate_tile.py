@@ -9,7 +9,7 @@ import pytest
 from test_simulate_support import TILE_SIZE_M, tile_lift
 
 from stages.common import ceiling, se3
-from stages.instances.model import TaskInstance
+from stages.common.activity import TaskInstance
 from stages.simulate import metrics
 from stages.simulate.activity import PlannedMotion, simulate_activity
 from stages.simulate.params import Params

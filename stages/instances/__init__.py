@@ -4,7 +4,8 @@ Modules: :mod:`.layouts` (the paper's T_{i,j,k} equations: straight, arc, corner
 walls and ceiling grids), :mod:`.checks` (level, overlap, support), :mod:`.sources` (the brick
 pile and the tile station), :mod:`.base` (fixed / every_k / auto base policies),
 :mod:`.core` (``build_instances``), :mod:`.params` (``Params`` and the ``[layouts.*]``
-schema), :mod:`.io` (MCAP / .rrd, ``read_instances``), :mod:`.stage` (the shell).
+schema), :mod:`.io` (MCAP / .rrd writers; the data types and ``read_instances``
+are in :mod:`stages.common.activity`), :mod:`.stage` (the shell).
 
 Workspace choices of the bundled layouts (pipeline.toml [layouts.*]; all are parameters):
 

@@ -16,10 +16,10 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from stages.common import ceiling, se3
+from stages.common.activity import ActivityInstances, Box, TaskInstance
 from stages.common.task import task_kind
 from stages.instances import base as base_policies
 from stages.instances import checks, layouts, sources
-from stages.instances.model import ActivityInstances, Box, TaskInstance
 from stages.instances.params import CONFIG_FILE, BaseSpec, LayoutSpec, Params
 
 Array = NDArray[np.float64]

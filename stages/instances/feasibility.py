@@ -54,13 +54,14 @@ it would cost a time scaling per candidate).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
+from stages.common.activity import Verdict
 from stages.common.task import task_kind
 
 Array = NDArray[np.float64]
@@ -70,66 +71,6 @@ ORACLE_PLANNER = "sclerp_sew"
 #: Legs that depend only on the start and the pick (not on the goal): when one fails, every
 #: symmetric candidate (only the goal is turned) fails the same way, so the rest are skipped.
 PICK_LEGS = ("transit", "approach")
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """Feasibility of one task instance, decided before planning.
-
-    Attributes:
-        index: task instance index.
-        feasible: the method's planner plans the whole transferred motion.
-        reason: why not (one line, names the object and the failing pose); empty if feasible.
-        leg: the planner leg that failed (``transit``, ``approach``, ``guide_k``, ``place``,
-            ``retreat``, ``time_scaling``, ``support``), empty if feasible.
-        pose: the failing pose in words (``"pre-grasp"``, ``"transferred guiding pose 3"``).
-        margin_rad: smallest joint margin along the motion (feasible) or at the stop [rad].
-        base_axis_m: distance of the tool from the base z axis at the failing pose [m] (NaN).
-        pick_turn_deg: symmetric turn applied to the pick pose O1' about its z [deg].
-        place_turn_deg: symmetric turn applied to the goal pose O2' about its z [deg].
-        carry_rotation_deg: rotation of the object between pick and place [deg].
-        candidates: symmetric candidates planned for this instance.
-        guided_margin_rad: smallest joint margin along the guided (ScLERP) legs alone, the
-            free transit left out [rad] (NaN).
-        mean_margin_rad: mean over the guided legs' configurations of their smallest joint
-            margin [rad] (NaN): how far the motion keeps from the limits overall (the
-            smallest is often the planner's outer margin ``eps_out``, where Mode 2 holds a
-            joint, for every candidate alike).
-        source_drawn: the pile slot the layout assigned, when the instance picks from
-            another one (an earlier instance of its pile was declared infeasible); else "".
-    """
-
-    index: int
-    feasible: bool
-    reason: str = ""
-    leg: str = ""
-    pose: str = ""
-    margin_rad: float = float("nan")
-    base_axis_m: float = float("nan")
-    pick_turn_deg: float = 0.0
-    place_turn_deg: float = 0.0
-    carry_rotation_deg: float = 0.0
-    candidates: int = 0
-    guided_margin_rad: float = float("nan")
-    mean_margin_rad: float = float("nan")
-    source_drawn: str = ""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> Verdict:
-        def f(key: str, default: float = float("nan")) -> float:
-            v = d.get(key)
-            return default if v is None else float(v)
-
-        return cls(int(d["index"]), bool(d["feasible"]), str(d.get("reason", "")),
-                   str(d.get("leg", "")), str(d.get("pose", "")), f("margin_rad"),
-                   f("base_axis_m"), f("pick_turn_deg", 0.0), f("place_turn_deg", 0.0),
-                   f("carry_rotation_deg", 0.0), int(d.get("candidates", 0)),
-                   f("guided_margin_rad"), f("mean_margin_rad"),
-                   str(d.get("source_drawn") or ""))
 
 
 @dataclass(frozen=True, eq=False)
@@ -598,7 +539,7 @@ def assess_instances(panda: Any, acts: Any, segmentation: Any, plan_params: Any,
 
     Args:
         panda: the robot model.
-        acts: :class:`stages.instances.model.ActivityInstances` (geometry checked).
+        acts: :class:`stages.common.activity.ActivityInstances` (geometry checked).
         segmentation: the recording's :class:`stages.segment.model.Segmentation`.
         plan_params: the plan stage's ``Params``.
         options: symmetry options.

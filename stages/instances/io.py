@@ -5,8 +5,9 @@ MCAP topics (log time = instance index in seconds, so Foxglove's timeline steps 
 * ``/instances`` - one JSON record per instance: index, i, j, k, ``T_world_O1``,
   ``T_world_O2``, ``T_world_base`` (4x4 nested lists), ``object_size_m``, ``source``,
   ``unreachable`` (reason or null) and, for reading at a glance, xyz + yaw of O1', O2'.
-* ``/activity_instances`` - one JSON message holding everything :func:`read_instances`
-  needs (the :class:`ActivityInstances` fields, the layout and base tables).
+* ``/activity_instances`` - one JSON message holding everything
+  :func:`stages.common.activity.read_instances` needs (the :class:`ActivityInstances`
+  fields, the layout and base tables; record and reader in :mod:`stages.common.activity`).
 * ``/scene/goals`` - ``foxglove.SceneUpdate``: the goal bricks / tiles (translucent).
 * ``/scene/sources`` - the objects at their sources (pile bricks, tile stations).
 * ``/scene/static`` - the static boxes (ceiling frame, pallets, rails, plinths).
@@ -24,118 +25,32 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import InputError
 from stages.common import scene, se3
-from stages.instances.model import ActivityInstances, Box, TaskInstance
+from stages.common.activity import (
+    INSTANCE_SCHEMA,
+    SCHEMA_ALL,
+    TOPIC_ALL,
+    ActivityInstances,
+    instance_record,
+    to_dict,
+)
 
 TOPIC_INSTANCES = "/instances"
-TOPIC_ALL = "/activity_instances"
 TOPIC_GOALS = "/scene/goals"
 TOPIC_SOURCES = "/scene/sources"
 TOPIC_STATIC = "/scene/static"
 TOPIC_BASE = "/base"
 SCHEMA_INSTANCE = "construction_pipeline.TaskInstance"
-SCHEMA_ALL = "construction_pipeline.ActivityInstances"
 #: Rerun timeline.
 TIMELINE = "instance"
 NS_PER_INSTANCE = 1_000_000_000
 
-_MAT44 = {"type": "array", "items": {"type": "array", "items": {"type": "number"}}}
-INSTANCE_SCHEMA: dict[str, Any] = {
-    "type": "object",
-    "properties": {
-        "index": {"type": "integer"}, "i": {"type": "integer"}, "j": {"type": "integer"},
-        "k": {"type": "integer"}, "T_world_O1": _MAT44, "T_world_O2": _MAT44,
-        "T_world_base": _MAT44,
-        "object_size_m": {"type": "array", "items": {"type": "number"}},
-        "source": {"type": "string"}, "unreachable": {"type": ["string", "null"]},
-        "feasible": {"type": ["boolean", "null"]},
-        "infeasible_reason": {"type": ["string", "null"]},
-        "verdict": {"type": ["object", "null"]},
-    },
-}
-
 GOAL_RGBA = {"brick": (0.80, 0.30, 0.20, 0.35), "tile": (0.85, 0.85, 0.80, 0.45)}
 SOURCE_RGBA = {"brick": (0.75, 0.15, 0.10, 1.0), "tile": (0.90, 0.90, 0.85, 1.0)}
+
 STATIC_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75, 1.0),
                "pile": (0.45, 0.35, 0.25, 1.0), "tile_stack": (0.3, 0.3, 0.35, 1.0),
                "table": (0.5, 0.45, 0.4, 1.0), "ground": (0.4, 0.4, 0.4, 1.0)}
-
-
-def _xyz_yaw(T: np.ndarray) -> list[float]:
-    return [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]),
-            float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))]
-
-
-def instance_record(inst: TaskInstance, unreachable: str | None, verdict: Any = None
-                    ) -> dict[str, Any]:
-    """The ``/instances`` record of one instance (poses as arrays: the MCAP writer's JSON
-    conversion turns a whole array into lists in one call)."""
-    return {
-        "feasible": None if verdict is None else bool(verdict.feasible),
-        "infeasible_reason": None if verdict is None or verdict.feasible else verdict.reason,
-        "verdict": None if verdict is None else verdict.to_dict(),
-        "index": inst.index, "i": inst.i, "j": inst.j, "k": inst.k,
-        "T_world_O1": np.asarray(inst.T_world_O1, dtype=float),
-        "T_world_O2": np.asarray(inst.T_world_O2, dtype=float),
-        "T_world_base": np.asarray(inst.T_world_base, dtype=float),
-        "object_size_m": list(inst.object_size_m), "source": inst.source,
-        "unreachable": unreachable,
-        "O1_xyz_yaw_deg": _xyz_yaw(inst.T_world_O1), "O2_xyz_yaw_deg": _xyz_yaw(inst.T_world_O2),
-    }
-
-
-def to_dict(acts: ActivityInstances) -> dict[str, Any]:
-    """Everything in :class:`ActivityInstances` as a dict of JSON-able values and arrays
-    (``pipeline.artifacts.to_jsonable`` makes it plain JSON)."""
-    reasons = dict(acts.unreachable)
-    verdicts = {v.index: v for v in acts.verdicts}
-    return {
-        "kind": acts.kind, "layout": acts.layout, "frame": acts.frame,
-        "instances": [instance_record(i, reasons.get(i.index), verdicts.get(i.index))
-                      for i in acts.instances],
-        "site": list(acts.site), "warnings": list(acts.warnings),
-        "static_boxes": [{"id": b.id, "T_world_box": np.asarray(b.T_world_box, dtype=float),
-                          "size_m": list(b.size_m), "role": b.role,
-                          **({"stop": int(b.stop)} if b.stop >= 0 else {})}
-                         for b in acts.static_boxes],
-        "unreachable": [[int(i), str(r)] for i, r in acts.unreachable],
-        "base_poses": np.asarray(acts.base_poses, dtype=float),
-    }
-
-
-def _size3(v: Any) -> tuple[float, float, float]:
-    x, y, z = (float(a) for a in v)
-    return (x, y, z)
-
-
-def from_dict(d: Mapping[str, Any], path: str | Path = "<dict>") -> ActivityInstances:
-    """Inverse of :func:`to_dict` (raises ``InputError`` naming the missing field)."""
-    from stages.instances.feasibility import Verdict
-
-    try:
-        verdicts = [Verdict.from_dict(r["verdict"]) for r in d["instances"]
-                    if r.get("verdict") is not None]
-        instances = [TaskInstance(
-            index=int(r["index"]), i=int(r["i"]), j=int(r["j"]), k=int(r["k"]),
-            T_world_O1=se3.check_pose(np.asarray(r["T_world_O1"], dtype=float), "T_world_O1"),
-            T_world_O2=se3.check_pose(np.asarray(r["T_world_O2"], dtype=float), "T_world_O2"),
-            T_world_base=se3.check_pose(np.asarray(r["T_world_base"], dtype=float),
-                                        "T_world_base"),
-            object_size_m=_size3(r["object_size_m"]), source=str(r["source"]),
-        ) for r in d["instances"]]
-        boxes = [Box(str(b["id"]), np.asarray(b["T_world_box"], dtype=float),
-                     _size3(b["size_m"]), str(b["role"]), int(b.get("stop", -1)))
-                 for b in d["static_boxes"]]
-        return ActivityInstances(
-            kind=str(d["kind"]), instances=instances, static_boxes=boxes,
-            unreachable=[(int(i), str(r)) for i, r in d["unreachable"]],
-            layout=str(d.get("layout", "")), frame=d.get("frame"),
-            base_poses=np.asarray(d["base_poses"], dtype=float).reshape(-1, 4, 4),
-            verdicts=verdicts, site=list(d.get("site", [])),
-            warnings=[str(x) for x in d.get("warnings", [])])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(path, TOPIC_ALL, f"bad activity instances record: {exc!r}") from None
 
 
 def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str, Any],
@@ -177,17 +92,6 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         w.boxes(TOPIC_GOALS, last, "world", [
             {"id": f"goal_{i.index}", "T": i.T_world_O2, "size_m": i.object_size_m,
              "rgba": GOAL_RGBA[acts.kind]} for i in acts.instances])
-
-
-def read_instances(path: str | Path) -> ActivityInstances:
-    """Read an instances MCAP back into :class:`ActivityInstances`.
-
-    Raises:
-        InputError: missing / damaged file or a bad record.
-    """
-    from pipeline.artifacts import McapReader
-
-    return from_dict(McapReader(path).one_json(TOPIC_ALL), path)
 
 
 def _rr_boxes(rr: Any, T: np.ndarray, size: np.ndarray, rgba: tuple[float, ...]) -> Any:
@@ -272,18 +176,3 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
                 f"{inst.source}" + (f": INFEASIBLE {reasons[inst.index]}"
                                     if inst.index in reasons else ""),
                 level=rr.TextLogLevel.ERROR if inst.index in reasons else rr.TextLogLevel.INFO))
-
-
-def scene_points(root: Path, activity: str) -> list[Any] | None:
-    """What the plan / simulate views frame: every instance's source, goal and base, and the
-    arm's reach above each base (world frame, m), from the instances output of ``activity``
-    under ``root``; None when it cannot be read (the camera then falls back to Rerun's own)."""
-    try:
-        acts = read_instances(Path(root) / "outputs" / "instances" / f"{activity}.mcap")
-    except Exception:  # noqa: BLE001 - a missing / damaged output: no framing
-        return None
-    up = np.array([0.0, 0.0, 0.9])
-    pts = [np.asarray(T)[:3, 3] + dz for i in acts.instances
-           for T, dz in ((i.T_world_O1, 0.0), (i.T_world_O2, 0.0), (i.T_world_base, 0.0),
-                         (i.T_world_base, up))]
-    return pts or None

@@ -50,7 +50,7 @@ def perturb_instances(acts: Any, perturb: Mapping[str, Any]) -> Any:
     """The activity's instances (``ActivityInstances``) under the perturbation ``perturb``.
 
     Args:
-        acts: :class:`stages.instances.model.ActivityInstances`.
+        acts: :class:`stages.common.activity.ActivityInstances`.
         perturb: the activity's ``perturb`` table (``seed`` and the bounds of
             ``pipeline.config.ROBUSTNESS_DEFAULTS``).
 
@@ -58,7 +58,7 @@ def perturb_instances(acts: Any, perturb: Mapping[str, Any]) -> Any:
         A new ``ActivityInstances`` (the input is not changed).
 
     Example:
-        >>> from stages.instances.model import ActivityInstances, TaskInstance
+        >>> from stages.common.activity import ActivityInstances, TaskInstance
         >>> t = TaskInstance(0, 1, 1, 1, se3.trans(0.4, 0, 0.02), se3.trans(0.5, 0.3, 0.02),
         ...                  np.eye(4), (0.1, 0.05, 0.05), "pile:p:layer=1,slot=1")
         >>> a = ActivityInstances("brick", [t], [])

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stages.common import se3
-from stages.instances.model import Box
+from stages.common.activity import Box
 from stages.instances.params import PileSpec, TileStackSpec
 
 Array = NDArray[np.float64]

@@ -214,7 +214,7 @@ def place_stations(acts: Any, stack: Any, search: StationSearch, overlap_tol_m: 
     """Choose every stop's station (see the module docstring).
 
     Args:
-        acts: :class:`stages.instances.model.ActivityInstances` of a tile activity whose
+        acts: :class:`stages.common.activity.ActivityInstances` of a tile activity whose
             stations are provisional (one per stop, ``stack<g>_station0_*`` boxes).
         stack: the layout's :class:`~stages.instances.params.TileStackSpec` (rails).
         search: the candidate set.

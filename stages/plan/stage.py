@@ -60,7 +60,7 @@ class PlanStage(Stage):
                      ) -> tuple[object | None, float | None]:
         """The plan view of ``activity/planner`` and its last ``plan_step`` (every planned row
         of every leg on one counter, as :func:`write_rerun` logs it; None when unreadable)."""
-        from stages.instances.io import scene_points
+        from stages.common.activity import scene_points
         from stages.plan.io import read_plan
 
         layout = blueprint(planner, scene_points(root, activity))
@@ -96,8 +96,8 @@ class PlanStage(Stage):
         return units
 
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
+        from stages.common.activity import read_instances
         from stages.common.robot import load_panda
-        from stages.instances.io import read_instances
         from stages.plan.io import write_csv, write_plan_mcap, write_timing
         from stages.plan.planner import plan_activity
         from stages.segment.io import read_segmentation

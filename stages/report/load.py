@@ -42,7 +42,7 @@ def _plan_cause(failure: Any) -> str:
 def placements_for(root: Path, activity: Mapping[str, Any], planner: str
                    ) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
     """Placement rows of one activity/planner, and its joint-margin / SEW series."""
-    from stages.instances.io import read_instances
+    from stages.common.activity import read_instances
     from stages.plan.io import read_plan
     from stages.simulate.io import read_results
 

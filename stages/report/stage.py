@@ -118,7 +118,7 @@ class ReportStage(Stage):
 
 def _site_markdown(io: UnitIO, activities: list[dict[str, Any]]) -> str:
     """Each activity's base stops and automatically placed piles (its instances artifact)."""
-    from stages.instances.io import read_instances
+    from stages.common.activity import read_instances
     from stages.instances.site import site_markdown
     from stages.report.paths import unit_paths
 

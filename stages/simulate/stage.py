@@ -1,7 +1,7 @@
 """The simulate stage shell: plan + instances -> ``outputs/simulate/<activity>/<planner>.mcap``.
 
 One unit per activity and planner (``<activity>/<planner>``). It reads the instances MCAP
-(``stages.instances.io.read_instances``) and the plan MCAP (``stages.plan.io.read_plan``),
+(``stages.common.activity.read_instances``) and the plan MCAP (``stages.plan.io.read_plan``),
 turns every successfully planned instance into a :class:`PlannedMotion` (plain arrays) and
 every other one into a "not attempted" reason, runs :func:`simulate_activity` (one PyBullet
 DIRECT world per unit, started and closed here), and writes the MCAP and the ``.rrd``.
@@ -70,7 +70,7 @@ class SimulateStage(Stage):
                      ) -> tuple[object | None, float | None]:
         """The simulate view of ``activity/planner`` (its last time is not needed: a
         simulation goes on after a failed placement)."""
-        from stages.instances.io import scene_points
+        from stages.common.activity import scene_points
         from stages.simulate.io import blueprint
 
         return blueprint(planner, scene_points(root, activity)), None
@@ -93,7 +93,7 @@ class SimulateStage(Stage):
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
         from pipeline.errors import InputError
         from stages.common import grasp
-        from stages.instances.io import read_instances
+        from stages.common.activity import read_instances
         from stages.plan.io import read_plan
         from stages.simulate.activity import simulate_activity
         from stages.simulate.execute import check_trajectory
