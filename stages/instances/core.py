@@ -286,75 +286,122 @@ def build_instances(
     goals = goals_of(spec, warnings)
     check_goals(spec, goals, params)
     T_O2 = goals.T_world_obj
-    n = len(T_O2)
-    src_frame = getattr(spec, task_kind(spec.kind).source).frame
-    if task_kind(spec.kind).stacked and spec.pile.auto:
-        src_frame = "auto"
-    if base.policy == "fixed":
-        assignment = base_policies.fixed_bases(base, n)
-    elif base.policy == "every_k":
-        assignment = base_policies.every_k_bases(base, T_O2)
-    else:
-        if reach is None:
-            raise InputError(CONFIG_FILE, spec.where, "base policy 'auto' needs a robot model")
-        targets = _tool_targets(spec, T_O2)
-        near = (np.zeros((0, 4, 4)) if T_goal_tcp is None
-                else np.asarray(T_goal_tcp, dtype=float).reshape(-1, 4, 4))
-        if src_frame == "world":
-            T_O1_world, _, _, _, _ = _sources(spec, np.zeros(n, dtype=np.int64),
-                                           base.T_world_base0[None], params)
-            picks = _tool_targets(spec, T_O1_world)
-            per = [[picks[i], targets[i]] for i in range(n)]
-        else:
-            per = [[targets[i]] for i in range(n)]
-        for i in range(n):  # and the demonstrated motion near the goal
-            per[i] += list(np.einsum("ij,njk->nik", T_O2[i], near))
-        assignment = base_policies.auto_bases(base, per, reach, T_O2[:, :3, 3])
+    assignment = _assign_bases(spec, base, params, T_O2, reach, T_goal_tcp)
     site: list[dict] = []
     T_O1, labels, src_boxes, src_objects, src_stops = _sources(spec, assignment.stop,
                                                     assignment.base_poses, params, T_O2,
                                                     carry_dir_obj, site, finger_open_m)
+    unreachable = _with_unreachable_picks(spec, base, reach, assignment, T_O1)
+    boxes, frame = _static_scene(spec, goals, params, src_boxes)
+    auto_stations = task_kind(spec.kind).in_frame and spec.stack.auto
+    if not auto_stations:
+        _check_scene(spec, T_O2, src_objects, boxes, params, src_stops)
+    acts = _activity(spec, goals, T_O1, labels, assignment, boxes, unreachable, frame,
+                     warnings, site)
+    if auto_stations:
+        acts = _place_provisional_stations(acts, spec, params, T_O2, assignment.stop)
+    return acts
+
+
+def _source_frame(spec: LayoutSpec) -> str:
+    """Where the layout's source stands: ``"world"``, ``"base"`` or ``"auto"`` (automatic
+    piles, placed after the base stops)."""
+    if task_kind(spec.kind).stacked and spec.pile.auto:
+        return "auto"
+    return getattr(spec, task_kind(spec.kind).source).frame
+
+
+def _assign_bases(spec: LayoutSpec, base: BaseSpec, params: Params, T_O2: Array,
+                  reach: base_policies.ReachFn | None, T_goal_tcp: Array | None
+                  ) -> base_policies.BaseAssignment:
+    """The base stop of every instance by the activity's base policy (``auto``: every
+    instance's grasp at the goal, its pick when the source stands in the world, and the
+    demonstrated tool poses near the goal ``T_goal_tcp`` reachable with margin)."""
+    n = len(T_O2)
+    if base.policy == "fixed":
+        return base_policies.fixed_bases(base, n)
+    if base.policy == "every_k":
+        return base_policies.every_k_bases(base, T_O2)
+    if reach is None:
+        raise InputError(CONFIG_FILE, spec.where, "base policy 'auto' needs a robot model")
+    targets = _tool_targets(spec, T_O2)
+    near = (np.zeros((0, 4, 4)) if T_goal_tcp is None
+            else np.asarray(T_goal_tcp, dtype=float).reshape(-1, 4, 4))
+    if _source_frame(spec) == "world":
+        T_O1_world, _, _, _, _ = _sources(spec, np.zeros(n, dtype=np.int64),
+                                       base.T_world_base0[None], params)
+        picks = _tool_targets(spec, T_O1_world)
+        per = [[picks[i], targets[i]] for i in range(n)]
+    else:
+        per = [[targets[i]] for i in range(n)]
+    for i in range(n):  # and the demonstrated motion near the goal
+        per[i] += list(np.einsum("ij,njk->nik", T_O2[i], near))
+    return base_policies.auto_bases(base, per, reach, T_O2[:, :3, 3])
+
+
+def _with_unreachable_picks(spec: LayoutSpec, base: BaseSpec,
+                            reach: base_policies.ReachFn | None,
+                            assignment: base_policies.BaseAssignment, T_O1: Array
+                            ) -> list[tuple[int, str]]:
+    """The base policy's unreachable instances plus, for ``auto`` stops whose source was
+    placed after them (base frame, automatic piles), those whose pick the stop misses."""
     unreachable = list(assignment.unreachable)
-    if reach is not None and base.policy == "auto" and src_frame != "world":
+    if reach is not None and base.policy == "auto" and _source_frame(spec) != "world":
         local = _tool_targets(spec, se3.inv(assignment.T_world_base) @ T_O1)
-        for i in range(n):
+        for i in range(len(T_O1)):
             r = reach(local[i])
             if not r.ok:
                 unreachable.append((i, f"the pick at the source: {r.reason}"))
         unreachable.sort()
+    return unreachable
+
+
+def _static_scene(spec: LayoutSpec, goals: layouts.Goals, params: Params, src_boxes: list[Box]
+                  ) -> tuple[list[Box], dict | None]:
+    """The static boxes (plinths, sources, a ceiling's frame) and the frame record (None
+    for walls)."""
     boxes = _plinths(spec, goals, params) + src_boxes
-    frame = None
-    if task_kind(spec.kind).in_frame:
-        boxes += ceiling.frame_boxes(spec.frame, spec.n, spec.m, spec.frame_pose.T)
-        frame = {**spec.frame.to_dict(), "n": spec.n, "m": spec.m,
-                 "T_world_frame": spec.frame_pose.T.tolist()}
-    auto_stations = task_kind(spec.kind).in_frame and spec.stack.auto
-    if not auto_stations:
-        _check_scene(spec, T_O2, src_objects, boxes, params, src_stops)
+    if not task_kind(spec.kind).in_frame:
+        return boxes, None
+    boxes += ceiling.frame_boxes(spec.frame, spec.n, spec.m, spec.frame_pose.T)
+    return boxes, {**spec.frame.to_dict(), "n": spec.n, "m": spec.m,
+                   "T_world_frame": spec.frame_pose.T.tolist()}
+
+
+def _activity(spec: LayoutSpec, goals: layouts.Goals, T_O1: Array, labels: list[str],
+              assignment: base_policies.BaseAssignment, boxes: list[Box],
+              unreachable: list[tuple[int, str]], frame: dict | None, warnings: list[str],
+              site: list[dict]) -> ActivityInstances:
+    """The task instances in build order and the activity around them."""
     size = (float(spec.object_size_m[0]), float(spec.object_size_m[1]),
             float(spec.object_size_m[2]))
     ijk = goals.ijk.tolist()
-    O1, O2, bases = list(T_O1), list(T_O2), list(assignment.T_world_base)
+    O1, O2, bases = list(T_O1), list(goals.T_world_obj), list(assignment.T_world_base)
     instances = [
         TaskInstance(index=n, i=ijk[n][0], j=ijk[n][1], k=ijk[n][2], T_world_O1=O1[n],
                      T_world_O2=O2[n], T_world_base=bases[n], object_size_m=size,
                      source=labels[n])
         for n in range(len(ijk))
     ]
-    acts = ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
+    return ActivityInstances(kind=spec.kind, instances=instances, static_boxes=boxes,
                              unreachable=unreachable, layout=spec.name, frame=frame,
                              base_poses=assignment.base_poses,
                              warnings=[f"{spec.where}: {w}" for w in warnings], site=site)
-    if auto_stations:  # provisional: the first candidate clear of the scene, per stop
-        from stages.instances.stations import StationSearch, place_stations
 
-        try:
-            acts = place_stations(acts, spec.stack, StationSearch(), params.overlap_tol_m, None)
-        except ValueError as exc:
-            raise InputError(CONFIG_FILE, spec.where + ".stack", str(exc)) from None
-        distinct = {np.asarray(i.T_world_O1).round(9).tobytes(): (i.T_world_O1, int(s))
-                    for i, s in zip(acts.instances, assignment.stop, strict=True)}
-        src = np.stack([T for T, _ in distinct.values()])
-        _check_scene(spec, T_O2, src, acts.static_boxes, params,
-                     np.array([s for _, s in distinct.values()], dtype=np.int64))
+
+def _place_provisional_stations(acts: ActivityInstances, spec: LayoutSpec, params: Params,
+                                T_O2: Array, stops: NDArray[np.int64]) -> ActivityInstances:
+    """Automatic tile stations, provisionally: the first candidate clear of the scene, per
+    stop (the feasibility analysis then chooses among the candidates), scene re-checked."""
+    from stages.instances.stations import StationSearch, place_stations
+
+    try:
+        acts = place_stations(acts, spec.stack, StationSearch(), params.overlap_tol_m, None)
+    except ValueError as exc:
+        raise InputError(CONFIG_FILE, spec.where + ".stack", str(exc)) from None
+    distinct = {np.asarray(i.T_world_O1).round(9).tobytes(): (i.T_world_O1, int(s))
+                for i, s in zip(acts.instances, stops, strict=True)}
+    src = np.stack([T for T, _ in distinct.values()])
+    _check_scene(spec, T_O2, src, acts.static_boxes, params,
+                 np.array([s for _, s in distinct.values()], dtype=np.int64))
     return acts
