@@ -557,13 +557,11 @@ FINGER_OPEN_M = 0.035
 
 
 # ------------------------------------------------------------------------------ look
-#: Colours (RGBA in [0, 1]) every view uses: static boxes by role, objects, goal ghosts.
+#: Colours (RGBA in [0, 1]) every view uses for the static boxes, by role (the objects' and
+#: goals' colours are their kind's: ``stages.common.task.TaskKind.look``).
 ROLE_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75, 1.0),
              "pile": (0.55, 0.45, 0.35, 1.0), "tile_stack": (0.45, 0.45, 0.5, 1.0),
              "ground": (0.35, 0.35, 0.35, 1.0), "table": (0.5, 0.4, 0.3, 1.0)}
-OBJECT_RGBA = {"brick": (0.75, 0.2, 0.12, 1.0), "tile": (0.92, 0.92, 0.88, 1.0)}
-GOAL_RGBA = {"brick": (0.2, 0.8, 0.3, 0.25), "tile": (0.2, 0.8, 0.3, 0.25)}
-SOURCE_RGBA = {"brick": (0.75, 0.45, 0.2, 0.5), "tile": (0.75, 0.75, 0.7, 0.5)}
 
 
 # ------------------------------------------------------------------------------ blueprints

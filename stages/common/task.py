@@ -18,6 +18,28 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+RGBA = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class KindLook:
+    """How a kind's objects are drawn (RGBA in [0, 1]; Rerun and Foxglove alike).
+
+    Attributes:
+        object_rgba: the object itself (plan / simulate: held, placed).
+        goal_rgba: its goal ghost in the plan / simulate views.
+        source_rgba: the objects waiting at their source in the plan view.
+        layout_goal_rgba: a goal in the instances view (the layout: the object's colour,
+            translucent).
+        layout_source_rgba: an object at its source in the instances view.
+    """
+
+    object_rgba: RGBA
+    goal_rgba: RGBA
+    source_rgba: RGBA
+    layout_goal_rgba: RGBA
+    layout_source_rgba: RGBA
+
 
 @dataclass(frozen=True)
 class TaskKind:
@@ -44,6 +66,7 @@ class TaskKind:
         nominal_size_m: the usual (l, b, h) [m] (the ingest stage's unit-mistake check and the
             instances stage's default size).
         source_label: the word for the source in a task instance's ``source`` label.
+        look: its colours in every view (:class:`KindLook`).
     """
 
     name: str
@@ -57,6 +80,7 @@ class TaskKind:
     reference: str
     nominal_size_m: tuple[float, float, float]
     source_label: str
+    look: KindLook
 
     @property
     def fingers(self) -> bool:
@@ -88,11 +112,19 @@ class TaskKind:
 BRICK = TaskKind("brick", hold="fingers", square_symmetric=False, source="pile",
                  counts_objects=True, plural="bricks", stacked=True, in_frame=False,
                  reference="brick", nominal_size_m=(0.1016, 0.0508, 0.0508),
-                 source_label="pile")
+                 source_label="pile",
+                 look=KindLook(object_rgba=(0.75, 0.2, 0.12, 1.0), goal_rgba=(0.2, 0.8, 0.3, 0.25),
+                               source_rgba=(0.75, 0.45, 0.2, 0.5),
+                               layout_goal_rgba=(0.80, 0.30, 0.20, 0.35),
+                               layout_source_rgba=(0.75, 0.15, 0.10, 1.0)))
 TILE = TaskKind("tile", hold="vacuum", square_symmetric=True, source="stack",
                 counts_objects=False, plural="tiles", stacked=False, in_frame=True,
                 reference="ceiling_frame", nominal_size_m=(0.302, 0.302, 0.014),
-                source_label="tile_stack")
+                source_label="tile_stack",
+                look=KindLook(object_rgba=(0.92, 0.92, 0.88, 1.0), goal_rgba=(0.2, 0.8, 0.3, 0.25),
+                              source_rgba=(0.75, 0.75, 0.7, 0.5),
+                              layout_goal_rgba=(0.85, 0.85, 0.80, 0.45),
+                              layout_source_rgba=(0.90, 0.90, 0.85, 1.0)))
 #: Every task kind by name.
 KINDS: dict[str, TaskKind] = {k.name: k for k in (BRICK, TILE)}
 #: Their names, in order.

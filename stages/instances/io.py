@@ -34,6 +34,7 @@ from stages.common.activity import (
     instance_record,
     to_dict,
 )
+from stages.common.task import task_kind
 
 TOPIC_INSTANCES = "/instances"
 TOPIC_GOALS = "/scene/goals"
@@ -44,9 +45,6 @@ SCHEMA_INSTANCE = "construction_pipeline.TaskInstance"
 #: Rerun timeline.
 TIMELINE = "instance"
 NS_PER_INSTANCE = 1_000_000_000
-
-GOAL_RGBA = {"brick": (0.80, 0.30, 0.20, 0.35), "tile": (0.85, 0.85, 0.80, 0.45)}
-SOURCE_RGBA = {"brick": (0.75, 0.15, 0.10, 1.0), "tile": (0.90, 0.90, 0.85, 1.0)}
 
 STATIC_RGBA = {"frame_runner": (0.6, 0.6, 0.65, 1.0), "frame_tee": (0.7, 0.7, 0.75, 1.0),
                "pile": (0.45, 0.35, 0.25, 1.0), "tile_stack": (0.3, 0.3, 0.35, 1.0),
@@ -77,7 +75,7 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(acts.static_boxes, STATIC_RGBA))
         w.boxes(TOPIC_SOURCES, 0, "world", [
             {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
-             "rgba": SOURCE_RGBA[acts.kind]} for i in acts.instances])
+             "rgba": task_kind(acts.kind).look.layout_source_rgba} for i in acts.instances])
         seen: set[bytes] = set()
         for inst in acts.instances:
             t = inst.index * NS_PER_INSTANCE
@@ -91,7 +89,7 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         last = max(len(acts.instances) - 1, 0) * NS_PER_INSTANCE
         w.boxes(TOPIC_GOALS, last, "world", [
             {"id": f"goal_{i.index}", "T": i.T_world_O2, "size_m": i.object_size_m,
-             "rgba": GOAL_RGBA[acts.kind]} for i in acts.instances])
+             "rgba": task_kind(acts.kind).look.layout_goal_rgba} for i in acts.instances])
 
 
 def _rr_boxes(rr: Any, T: np.ndarray, size: np.ndarray, rgba: tuple[float, ...]) -> Any:
@@ -111,6 +109,7 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
     from stages.common.scene import view_background
 
     n = len(acts.instances)
+    look = task_kind(acts.kind).look
     bp = rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(name=f"instances {recording_id}", origin="/world",
@@ -156,12 +155,12 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         last_base: bytes | None = None
         for inst in acts.instances:
             rec.set_time(TIMELINE, sequence=inst.index)
-            rgba = GOAL_RGBA[acts.kind] if inst.index not in reasons else (1.0, 0.0, 0.0, 0.6)
+            rgba = look.layout_goal_rgba if inst.index not in reasons else (1.0, 0.0, 0.0, 0.6)
             rec.log(f"world/instances/goals/{inst.index:05d}",
                     _rr_boxes(rr, T_O2[inst.index][None], size[[inst.index]], rgba))
             rest = np.arange(inst.index + 1, n)
             rec.log("world/instances/sources",
-                    _rr_boxes(rr, T_O1[rest], size[rest], SOURCE_RGBA[acts.kind]))
+                    _rr_boxes(rr, T_O1[rest], size[rest], look.layout_source_rgba))
             key = np.asarray(inst.T_world_base).round(9).tobytes()
             if key != last_base:
                 last_base = key

@@ -270,9 +270,9 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
             rec.log(f"{root}/scene", scene.rr_scene_boxes(acts.static_boxes, scene.ROLE_RGBA),
                     static=True)
         for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances],
-                                scene.GOAL_RGBA[kind]),
+                                task_kind(kind).look.goal_rgba),
                                ("sources", [i.T_world_O1 for i in acts.instances],
-                                scene.SOURCE_RGBA[kind])):
+                                task_kind(kind).look.source_rgba)):
             if Ts:
                 rec.log(f"{root}/{name}", scene.rr_boxes(
                     np.stack(Ts), [i.object_size_m for i in acts.instances], rgba,
@@ -329,7 +329,7 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
         for a, b in carry:
             rec.set_time(TIMELINE, sequence=a)
             rec.log(f"{root}/tcp/carried", scene.rr_boxes(
-                T_tcp_obj[None], size[None], scene.OBJECT_RGBA[kind], solid=True))
+                T_tcp_obj[None], size[None], task_kind(kind).look.object_rgba, solid=True))
             rec.set_time(TIMELINE, sequence=b)
             rec.log(f"{root}/tcp/carried", rr.Clear(recursive=False))
         for s, level, text in sorted(events, key=lambda e: e[0]):

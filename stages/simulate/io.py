@@ -35,7 +35,8 @@ import numpy as np
 from pipeline.errors import InputError
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS
-from stages.common.scene import GOAL_RGBA, OBJECT_RGBA, ns
+from stages.common.scene import ns
+from stages.common.task import task_kind
 from stages.simulate.activity import ActivityRun
 from stages.simulate.model import PlacementResult
 
@@ -116,11 +117,11 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, scene.box_records(run.static_boxes, STATIC_RGBA))
         w.boxes(TOPIC_GOALS, 0, WORLD_FRAME, [
             dict(id=f"goal_{oid}", T=run.goals[oid], size_m=run.object_sizes[oid],
-                 rgba=GOAL_RGBA[run.kind]) for oid in run.goals])
+                 rgba=task_kind(run.kind).look.goal_rgba) for oid in run.goals])
         for oid in run.goals:  # each box in its object's own frame (moved by /sim/tf)
             w.boxes(TOPIC_OBJECTS, 0, oid, [dict(id=oid, T=np.eye(4),
                                                  size_m=run.object_sizes[oid],
-                                                 rgba=OBJECT_RGBA[run.kind])])
+                                                 rgba=task_kind(run.kind).look.object_rgba)])
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
             for part, tr in enumerate(run.traces[index]):
@@ -225,6 +226,7 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     bases = [*run.base_poses.values(), *([] if T_world_base0 is None else [T_world_base0])]
     pts = [np.asarray(T)[:3, 3] for T in run.goals.values()]
     pts += [np.asarray(T)[:3, 3] + dz for T in bases for dz in (0.0, np.array([0, 0, 0.9]))]
+    look = task_kind(run.kind).look
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
@@ -235,10 +237,10 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
             ids = list(run.goals)
             rec.log(f"{root}/goals", scene.rr_boxes(
                 np.stack([run.goals[o] for o in ids]), [run.object_sizes[o] for o in ids],
-                GOAL_RGBA[run.kind], labels=[f"goal {o}" for o in ids]), static=True)
+                look.goal_rgba, labels=[f"goal {o}" for o in ids]), static=True)
         for oid, size in run.object_sizes.items():
             rec.log(f"{root}/objects/{oid}", scene.rr_boxes(
-                np.eye(4)[None], [size], OBJECT_RGBA[run.kind], labels=[oid], solid=True),
+                np.eye(4)[None], [size], look.object_rgba, labels=[oid], solid=True),
                 static=True)
         rec.set_time(TIMELINE, duration=0.0)
         if T_world_base0 is None:
