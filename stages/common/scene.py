@@ -594,20 +594,27 @@ def eye_on(points_m: Any, distance_factor: float = 2.4) -> Any:
                              look_target=c.tolist(), eye_up=[0.0, 0.0, 1.0])
 
 
+def scene_view(name: str, points_m: Any = None, contents: Sequence[str] | None = None,
+               origin: str = "/") -> Any:
+    """The 3D view of every stage's layout: named ``name``, rooted at ``origin``, on the
+    views' background, the eye on ``points_m`` (None: Rerun's own framing), showing
+    ``contents`` (None: everything under ``origin``)."""
+    import rerun.blueprint as rrb
+
+    kw: dict[str, Any] = {} if contents is None else {"contents": list(contents)}
+    return rrb.Spatial3DView(name=name, origin=origin, background=view_background(),
+                             eye_controls=None if points_m is None else eye_on(points_m), **kw)
+
+
 def demo_blueprint(name: str, points_m: Any, timeline: str, contents: Sequence[str],
                    plots_origin: str, log_origin: str) -> Any:
     """The ingest / segment layout: a large 3D view framed on the demonstration path, the
     stage's plots and its text log stacked beside it, ``timeline`` selected."""
     import rerun.blueprint as rrb
 
-    kw: dict[str, Any] = {}
-    eye = eye_on(points_m)
-    if eye is not None:
-        kw["eye_controls"] = eye
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=name, origin="/world", contents=list(contents),
-                              background=view_background(), **kw),
+            scene_view(name, points_m, contents, origin="/world"),
             rrb.Vertical(rrb.TimeSeriesView(name="plots", origin=plots_origin),
                          rrb.TextLogView(name="log", origin=log_origin), row_shares=[2, 1]),
             column_shares=[3, 1]),

@@ -106,14 +106,13 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
     import rerun.blueprint as rrb
 
     from pipeline.artifacts import open_rrd
-    from stages.common.scene import view_background
+    from stages.common.scene import scene_view
 
     n = len(acts.instances)
     look = task_kind(acts.kind).look
     bp = rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"instances {recording_id}", origin="/world",
-                              background=view_background()),
+            scene_view(f"instances {recording_id}", origin="/world"),
             rrb.TextLogView(name="instances", origin="/world/instances/log"),
             column_shares=[3, 1]),
         rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)

@@ -186,16 +186,13 @@ def blueprint(planner: str, scene_points_m: Any = None) -> object:
     events stacked on the right; the ``plan_step`` timeline."""
     import rerun.blueprint as rrb
 
-    from stages.common.scene import eye_on, view_background
+    from stages.common.scene import scene_view
 
     root = f"/{planner}/plan"
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"plan {planner}", origin="/", background=view_background(),
-                              eye_controls=eye_on(scene_points_m) if scene_points_m is not None
-                              else None,
-                              contents=[f"/{planner}/**", f"- {root}/margin/**",
-                                        f"- {root}/sew_psi", f"- {root}/mode"]),
+            scene_view(f"plan {planner}", scene_points_m, [
+                f"/{planner}/**", f"- {root}/margin/**", f"- {root}/sew_psi", f"- {root}/mode"]),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="joint margin [rad]", origin=f"{root}/margin"),
                 rrb.TimeSeriesView(name="SEW angle [rad] and mode", contents=[

@@ -180,15 +180,12 @@ def blueprint(planner: str, scene_points_m: Any = None) -> Any:
     """The simulate view: the 3D scene large, the placement events beside it, ``sim_time``."""
     import rerun.blueprint as rrb
 
-    from stages.common.scene import eye_on, view_background
+    from stages.common.scene import scene_view
 
     root = f"/{planner}/sim"
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"simulate {planner}", origin="/", background=view_background(),
-                              eye_controls=eye_on(scene_points_m) if scene_points_m is not None
-                              else None,
-                              contents=[f"/{planner}/**"]),
+            scene_view(f"simulate {planner}", scene_points_m, [f"/{planner}/**"]),
             rrb.TextLogView(name="placements", origin=f"{root}/events"),
             column_shares=[3, 1]),
         rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
