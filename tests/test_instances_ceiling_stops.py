@@ -10,7 +10,9 @@
   in it, and the stop survives the instances artifact's round trip.
 * (slow) A 1 x 2 ceiling built from two stops (``every_k``), end to end through the real
   pipeline: two carried stations, both tiles feasible, planned and installed in simulation
-  (where each station is in the world only while the base is at its stop).
+  (where each station is in the world only while the base is at its stop); the plan and
+  simulate views (.rrd, and the simulate MCAP's scene channel) show each station only while
+  its stop is current.
 """
 
 from __future__ import annotations
@@ -173,3 +175,26 @@ planners = ["sclerp_sew"]
     assert [p.status for p in plan.instances] == ["success", "success"]
     res = read_results(proj / "outputs/simulate/two_stops/sclerp_sew.mcap")
     assert [r.status for r in res] == ["success", "success"], [r.reason for r in res]
+    # the views draw each station only while its stop is current (test_station_views.py)
+    from test_station_views import box_centres, mcap_scene_at, rrd_at
+
+    from stages.simulate.io import TOPIC_STATIC
+
+    stop = [_stop_of(acts, i) for i in acts.instances]
+    assert stop == [0, 1]
+    ids = {s: {b.id for b in acts.static_boxes if b.stop == s} for s in (0, 1)}
+    centre = {s: box_centres(acts.static_boxes, s) for s in (0, 1)}
+    first_step = [0, sum(len(g.q) for g in plan.instances[0].legs)]
+    out = proj / "outputs"
+    for k, s in enumerate(stop):
+        t_mid = 0.5 * (res[k].t_start_s + res[k].t_end_s)
+        shown = mcap_scene_at(out / "simulate/two_stops/sclerp_sew.mcap", TOPIC_STATIC,
+                              int(t_mid * 1e9))
+        assert ids[s] <= set(shown) and not ids[1 - s] & set(shown), (k, sorted(shown))
+        for view, timeline, t in (("plan", "plan_step", first_step[k] + 1),
+                                  ("sim", "sim_time", t_mid)):
+            rrd = out / f"{view if view == 'plan' else 'simulate'}/two_stops/sclerp_sew.rrd"
+            np.testing.assert_allclose(
+                rrd_at(rrd, f"/sclerp_sew/{view}/stations/stop{s}", timeline, t), centre[s],
+                atol=1e-6)
+            assert rrd_at(rrd, f"/sclerp_sew/{view}/stations/stop{1 - s}", timeline, t) is None

@@ -3,6 +3,11 @@
 * :class:`Box` is the static box of a scene (frame flange / web, pile, tile stack, plinth,
   ground). The instances stage produces them, the simulate stage builds its collision world
   from them, every view draws them.
+* Boxes that travel with the base (a tile station on the mobile base, ``Box.stop``): in a
+  scene only while the base stands at their stop (:func:`same_base`, :func:`stop_index`);
+  :func:`carried_scene` says for a view when each stop's boxes appear and go, and
+  :func:`write_carried` / :func:`rr_log_carried` draw them so (MCAP scene channel, Rerun
+  entity ``<root>/stop<k>``), as the planner and the simulator see them.
 * :func:`ns` / :func:`ns_array`: seconds -> integer nanoseconds (MCAP log times, Foxglove
   timestamps, Rerun duration columns).
 * Foxglove message builders (:func:`pose_msg`, :func:`frame_transforms_msg`,
@@ -65,6 +70,72 @@ class Box:
     def __post_init__(self) -> None:
         if self.role not in BOX_ROLES:
             raise ValueError(f"box {self.id!r}: role {self.role!r} is not one of {BOX_ROLES}")
+
+
+#: Two base poses are the same stop when no entry differs by more than this (the stops are
+#: copies of the same computed poses, so exact up to rounding).
+SAME_BASE_TOL = 1e-9
+
+
+def same_base(T_a: Any, T_b: Any) -> bool:
+    """The base poses ``T_a`` and ``T_b`` (4 x 4) are the same stop."""
+    return bool(np.max(np.abs(np.asarray(T_a, dtype=float) - np.asarray(T_b, dtype=float)))
+                <= SAME_BASE_TOL)
+
+
+def stop_index(stop_poses: Sequence[Any], T_world_base: Any) -> int:
+    """The index of the stop among ``stop_poses`` where the base stands at ``T_world_base``
+    (-1: none)."""
+    return next((s for s, T in enumerate(stop_poses) if same_base(T, T_world_base)), -1)
+
+
+@dataclass(frozen=True)
+class CarriedScene:
+    """A view's static boxes split by when they are in the scene.
+
+    Attributes:
+        fixed: the boxes always in the scene (fixed in the world, or carried to the one stop
+            the base never leaves in this view: drawn once, for the whole view).
+        carried: stop index -> the boxes that travel with the base to that stop.
+        changes: ``(time, stop left, stop reached)`` in time order, each -1 for none: the
+            boxes of the stop left go, those of the stop reached appear (at their poses).
+    """
+
+    fixed: tuple[Box, ...]
+    carried: Mapping[int, tuple[Box, ...]]
+    changes: tuple[tuple[Any, int, int], ...]
+
+
+def carried_scene(boxes: Sequence[Box], stop_poses: Sequence[Any],
+                  moments: Sequence[tuple[Any, Any]]) -> CarriedScene:
+    """When each stop's carried boxes are in a view.
+
+    Args:
+        boxes: the static boxes (``stop >= 0``: travels with the base to ``stop_poses[stop]``).
+        stop_poses: the activity's base stops.
+        moments: ``(time, T_world_base)`` in time order, every moment the view's base may
+            move (the first: where it stands at the start), on the view's own timeline; of
+            moments at the same time the last holds.
+
+    Returns:
+        No change when the view's base visits at most one stop: the boxes fixed in the world
+        and those carried to that stop are then ``fixed``, the other stops' are left out (an
+        activity of one stop keeps every box).
+    """
+    moments = [m for k, m in enumerate(moments)
+               if k + 1 == len(moments) or moments[k + 1][0] != m[0]]
+    stops = [stop_index(stop_poses, T) for _t, T in moments]
+    if len(set(stops)) <= 1:
+        return CarriedScene(tuple(b for b in boxes if b.stop < 0 or b.stop in stops), {}, ())
+    carried: dict[int, tuple[Box, ...]] = {}
+    for b in boxes:
+        if b.stop >= 0:
+            carried[b.stop] = (*carried.get(b.stop, ()), b)
+    changes = [(t, a if a in carried else -1, s if s in carried else -1)
+               for k, ((t, _T), s) in enumerate(zip(moments, stops, strict=True))
+               for a in [-1 if k == 0 else stops[k - 1]] if k == 0 or s != a]
+    return CarriedScene(tuple(b for b in boxes if b.stop < 0), carried,
+                        tuple(c for c in changes if c[1] >= 0 or c[2] >= 0))
 
 
 # ------------------------------------------------------------------------------ time
@@ -142,11 +213,13 @@ def frame_transforms_msg(log_time_ns: int,
     return FrameTransforms(transforms=frame_transform_items(log_time_ns, transforms))
 
 
-def scene_update_msg(log_time_ns: int, frame_id: str, boxes: Sequence[Any]) -> Any:
+def scene_update_msg(log_time_ns: int, frame_id: str, boxes: Sequence[Any],
+                     deleted_ids: Sequence[str] = ()) -> Any:
     """A ``foxglove.messages.SceneUpdate`` with one cube entity per box.
 
     Each box is a mapping with ``id`` (str), ``T`` (4x4 pose of the centre in ``frame_id``),
-    ``size_m`` (x, y, z) and optional ``rgba`` (four floats in [0, 1]).
+    ``size_m`` (x, y, z) and optional ``rgba`` (four floats in [0, 1]). ``deleted_ids``: the
+    entities (box ids) an earlier update drew that leave the scene now.
     """
     from foxglove.messages import Color, CubePrimitive, SceneEntity, SceneUpdate, Vector3
 
@@ -161,7 +234,13 @@ def scene_update_msg(log_time_ns: int, frame_id: str, boxes: Sequence[Any]) -> A
             timestamp=ts, frame_id=frame_id, id=str(b["id"]),
             cubes=[CubePrimitive(pose=pose_msg(T, q), size=Vector3(x=sx, y=sy, z=sz),
                                  color=Color(r=r, g=g, b=bl, a=a))]))
-    return SceneUpdate(entities=ents)
+    if not deleted_ids:
+        return SceneUpdate(entities=ents)
+    from foxglove.messages import SceneEntityDeletion, SceneEntityDeletionType
+
+    return SceneUpdate(entities=ents, deletions=[
+        SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id=str(i))
+        for i in deleted_ids])
 
 
 def box_records(boxes: Sequence[Box], rgba: Any) -> list[dict[str, Any]]:
@@ -172,6 +251,17 @@ def box_records(boxes: Sequence[Box], rgba: Any) -> list[dict[str, Any]]:
         c = rgba.get(b.role, (0.5, 0.5, 0.5, 1.0)) if isinstance(rgba, dict) else rgba
         out.append({"id": b.id, "T": b.T_world_box, "size_m": b.size_m, "rgba": c})
     return out
+
+
+def write_carried(w: Any, topic: str, frame_id: str, cs: CarriedScene, rgba: Any,
+                  log_time_ns: Any) -> None:
+    """The carried boxes of ``cs`` on the scene channel ``topic`` of a :class:`SceneWriter`:
+    at each change the stop left's boxes are deleted and the stop reached's drawn
+    (``log_time_ns(time)``: the view's time -> MCAP log time)."""
+    for t, left, reached in cs.changes:
+        w.boxes(topic, log_time_ns(t), frame_id,
+                box_records(cs.carried[reached], rgba) if reached >= 0 else [],
+                [b.id for b in cs.carried[left]] if left >= 0 else ())
 
 
 #: Topic of the robot description (one JSON message ``{"data": <URDF text>}``, the shape of
@@ -401,11 +491,11 @@ class SceneWriter(_McapWriter):
                      frame_transforms_msg(log_time_ns, transforms), log_time_ns)
 
     def boxes(self, topic: str, log_time_ns: int, frame_id: str,
-              boxes: Sequence[Mapping[str, Any]]) -> None:
-        """A ``foxglove.SceneUpdate`` with one entity per box (see
+              boxes: Sequence[Mapping[str, Any]], deleted_ids: Sequence[str] = ()) -> None:
+        """A ``foxglove.SceneUpdate`` with one entity per box, deleting ``deleted_ids`` (see
         :func:`scene_update_msg`)."""
-        self.message(topic, "SceneUpdateChannel", scene_update_msg(log_time_ns, frame_id, boxes),
-                     log_time_ns)
+        self.message(topic, "SceneUpdateChannel",
+                     scene_update_msg(log_time_ns, frame_id, boxes, deleted_ids), log_time_ns)
 
     def joint_states(self, topic: str, log_time_ns: int, names: Sequence[str],
                      positions: Sequence[float]) -> None:
@@ -473,6 +563,21 @@ def rr_scene_boxes(boxes: Sequence[Box], rgba: Any, solid: bool = True) -> Any:
     return rr_boxes(np.stack([b.T_world_box for b in boxes]),
                     np.asarray([b.size_m for b in boxes]), cols,
                     labels=[f"{b.role} {b.id}" for b in boxes], solid=solid)
+
+
+def rr_log_carried(rec: Any, root: str, cs: CarriedScene, rgba: Any, at: Any,
+                   solid: bool = True) -> None:
+    """The carried boxes of ``cs`` in a Rerun recording: stop ``k``'s boxes on
+    ``<root>/stop<k>``, logged at their poses when the base reaches the stop and cleared
+    when it leaves (``at(time)`` sets the view's timeline, the robot's)."""
+    import rerun as rr
+
+    for t, left, reached in cs.changes:
+        at(t)
+        if left >= 0:
+            rec.log(f"{root}/stop{left}", rr.Clear(recursive=False))
+        if reached >= 0:
+            rec.log(f"{root}/stop{reached}", rr_scene_boxes(cs.carried[reached], rgba, solid))
 
 
 def _ensure_ros_package_path() -> None:

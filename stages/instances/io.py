@@ -10,11 +10,14 @@ MCAP topics (log time = instance index in seconds, so Foxglove's timeline steps 
   fields, the layout and base tables; record and reader in :mod:`stages.common.activity`).
 * ``/scene/goals`` - ``foxglove.SceneUpdate``: the goal bricks / tiles (translucent).
 * ``/scene/sources`` - the objects at their sources (pile bricks, tile stations).
-* ``/scene/static`` - the static boxes (ceiling frame, pallets, rails, plinths).
+* ``/scene/static`` - the static boxes (ceiling frame, pallets, rails, plinths) at t = 0; a
+  tile station that travels with the base (``Box.stop``) of an activity with several stops
+  is added when its stop's first instance begins and deleted when the next stop's does.
 * ``/base`` - ``foxglove.PoseInFrame`` of the base at each stop (log time = first instance).
 
 The .rrd shows the same on an ``instance`` timeline that adds one goal object at a time and
-takes it off the pile; the base pose moves with it.
+takes it off the pile; the base pose moves with it, and a station that travels with the base
+is drawn on ``world/instances/stations/stop<k>`` only while its stop is the current one.
 """
 
 from __future__ import annotations
@@ -72,7 +75,10 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
                                  "infeasible": str(len(acts.infeasible())),
                                  "base_stops": str(len(acts.base_poses))})
         w.json(TOPIC_ALL, {**to_dict(acts), "extra": dict(extra)}, 0, SCHEMA_ALL)
-        w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(acts.static_boxes, STATIC_RGBA))
+        cs = carried(acts)
+        w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(cs.fixed, STATIC_RGBA))
+        scene.write_carried(w, TOPIC_STATIC, "world", cs, STATIC_RGBA,
+                            lambda index: index * NS_PER_INSTANCE)
         w.boxes(TOPIC_SOURCES, 0, "world", [
             {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
              "rgba": task_kind(acts.kind).look.layout_source_rgba} for i in acts.instances])
@@ -90,6 +96,13 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         w.boxes(TOPIC_GOALS, last, "world", [
             {"id": f"goal_{i.index}", "T": i.T_world_O2, "size_m": i.object_size_m,
              "rgba": task_kind(acts.kind).look.layout_goal_rgba} for i in acts.instances])
+
+
+def carried(acts: ActivityInstances) -> scene.CarriedScene:
+    """The static boxes by when they stand in the instances view: a station that travels
+    with the base appears at the first instance of its stop and goes at the next stop's."""
+    return scene.carried_scene(acts.static_boxes, acts.base_poses,
+                               [(i.index, i.T_world_base) for i in acts.instances])
 
 
 def _rr_boxes(rr: Any, T: np.ndarray, size: np.ndarray, rgba: tuple[float, ...]) -> Any:
@@ -118,8 +131,9 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
     with open_rrd(path, recording_id, blueprint=bp) as rec:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for role in sorted({b.role for b in acts.static_boxes}):
-            bs = [b for b in acts.static_boxes if b.role == role]
+        cs = carried(acts)
+        for role in sorted({b.role for b in cs.fixed}):
+            bs = [b for b in cs.fixed if b.role == role]
             rec.log(f"world/instances/static/{role}",
                     _rr_boxes(rr, np.stack([b.T_world_box for b in bs]),
                               np.asarray([b.size_m for b in bs]), STATIC_RGBA.get(role, (.5,) * 4)),
@@ -151,6 +165,8 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
             np.asarray(acts.base_poses)[:, :3, 3], radii=0.02, colors=[(40, 120, 255)],
             labels=[f"stop {s}" for s in range(len(acts.base_poses))], show_labels=False),
             static=True)
+        scene.rr_log_carried(rec, "world/instances/stations", cs, STATIC_RGBA,
+                             lambda index: rec.set_time(TIMELINE, sequence=index))
         last_base: bytes | None = None
         for inst in acts.instances:
             rec.set_time(TIMELINE, sequence=inst.index)

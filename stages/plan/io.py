@@ -208,7 +208,10 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
 
     The scene (static boxes, goals, sources) and the robot at its first base are logged even
     when nothing was planned; on ``plan_step`` only the current instance's tool path is drawn,
-    and the carried object (plus the vacuum pad rod for tiles) rides on the tool.
+    and the carried object (plus the vacuum pad rod for tiles) rides on the tool. A station
+    that travels with the base (``Box.stop``) is drawn on ``<planner>/plan/stations/stop<k>``
+    only while the robot stands at its stop, as the planner's scene holds it
+    (``Scene.static_at``); when the plan never leaves one stop, with the fixed boxes.
     """
     import rerun as rr
 
@@ -263,9 +266,16 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "plan")
-        if acts.static_boxes:
-            rec.log(f"{root}/scene", scene.rr_scene_boxes(acts.static_boxes, scene.ROLE_RGBA),
+        # the robot where it starts, then at the first step of every instance that moves
+        T_b0 = (np.asarray(acts.instances[0].T_world_base) if acts.instances else np.eye(4))
+        cs = scene.carried_scene(acts.static_boxes, acts.base_poses, [(0, T_b0)] + [
+            (first, p.T_world_base)
+            for p, (_i, first, n, _s) in zip(plan.instances, spans, strict=True) if n])
+        if cs.fixed:
+            rec.log(f"{root}/scene", scene.rr_scene_boxes(cs.fixed, scene.ROLE_RGBA),
                     static=True)
+        scene.rr_log_carried(rec, f"{root}/stations", cs, scene.ROLE_RGBA,
+                             lambda step: rec.set_time(TIMELINE, sequence=step))
         for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances],
                                 task_kind(kind).look.goal_rgba),
                                ("sources", [i.T_world_O1 for i in acts.instances],
@@ -277,7 +287,6 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
                     solid=name == "sources"), static=True)
         # the robot where it starts, whether or not anything was planned
         rec.set_time(TIMELINE, sequence=0)
-        T_b0 = (np.asarray(acts.instances[0].T_world_base) if acts.instances else np.eye(4))
         q0 = Q_parts[0][0] if Q_parts else panda.q_neutral
         robot.pose(T_b0, q0, panda.joint_names)
         size = np.asarray(plan.object_size_m, dtype=float)

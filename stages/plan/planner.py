@@ -42,7 +42,7 @@ from stages.common.collision import (
     robot_geometry,
     same_slot,
 )
-from stages.common.scene import FINGER_OPEN_M, GROUND_Z_M
+from stages.common.scene import FINGER_OPEN_M, GROUND_Z_M, same_base
 from stages.common.task import task_kind
 from stages.plan.model import (
     ActivityPlan,
@@ -106,9 +106,7 @@ class Scene:
         """The fixed boxes and those carried to the stop ``T_world_base``."""
         if not self.carried:
             return self.static
-        B = np.asarray(T_world_base, dtype=float)
-        return self.static + tuple(b for T, b in self.carried
-                                   if np.max(np.abs(np.asarray(T) - B)) <= 1e-9)
+        return self.static + tuple(b for T, b in self.carried if same_base(T, T_world_base))
 
 
 #: Robot bodies that may touch the object being picked or just released (open fingers).

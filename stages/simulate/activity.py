@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from stages.common import grasp, se3
 from stages.common.robot import Q_NEUTRAL
+from stages.common.scene import same_base
 from stages.common.task import TaskKind, task_kind
 from stages.simulate import metrics
 from stages.simulate.execute import execute
@@ -66,6 +67,7 @@ class ActivityRun:
         static_boxes: the static boxes of the world.
         base_poses: instance index -> (4, 4) robot base pose used.
         sim_time_s: total sim time [s]; wall_time_s: wall-clock time stepping [s].
+        stop_poses: the activity's base stops (a static box's ``stop`` indexes them).
     """
 
     kind: str
@@ -78,6 +80,7 @@ class ActivityRun:
     base_poses: dict[int, Array] = field(default_factory=dict)
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
+    stop_poses: tuple[Array, ...] = ()
 
 
 def object_id(kind: str, index: int) -> str:
@@ -105,8 +108,7 @@ def _mount(world: Any, statics: Sequence[StaticBox], base_poses: Sequence[Array]
     for b in statics:
         if b.stop < 0:
             continue
-        here = (b.stop < len(base_poses)
-                and np.max(np.abs(np.asarray(base_poses[b.stop], dtype=float) - B)) <= 1e-9)
+        here = b.stop < len(base_poses) and same_base(base_poses[b.stop], B)
         world.move_box(b.id, b.T_world_box if here else
                        se3.trans(PARKED_OFFSET_M, 0.0, 0.0) @ b.T_world_box)
 
@@ -169,7 +171,7 @@ def simulate_activity(
                 res = metrics.not_attempted(i, kind, reason, world.time_s)
             else:
                 T_base = np.asarray(inst.T_world_base, dtype=float)
-                if np.max(np.abs(T_base - world.T_world_base)) > 1e-9:
+                if not same_base(T_base, world.T_world_base):
                     world.set_base(T_base)
                     _mount(world, spec.static_boxes, base_poses, T_base)
                 bases[i] = T_base
@@ -184,7 +186,8 @@ def simulate_activity(
         sim_time = world.time_s
     return ActivityRun(kind=kind, results=results, traces=traces, object_ids=ids,
                        object_sizes=sizes, goals=goals, static_boxes=spec.static_boxes,
-                       base_poses=bases, sim_time_s=sim_time, wall_time_s=wall)
+                       base_poses=bases, sim_time_s=sim_time, wall_time_s=wall,
+                       stop_poses=tuple(np.asarray(T, dtype=float) for T in base_poses))
 
 
 def _world_spec(tk: TaskKind, instances: Sequence[Any], static_boxes: Sequence[Any],

@@ -15,13 +15,16 @@ MCAP topics (log time = sim time in integer nanoseconds):
   embedded meshes (attachment ``panda.urdf``, ``/robot_description``) and the link meshes on
   ``/robot/model``, so the 3D panel draws the arm moving with ``/sim/tf``.
 * ``/scene/objects`` (boxes in their own frames), ``/scene/goals`` (translucent goal ghosts),
-  ``/scene/static`` (frame, pile supports): ``foxglove.SceneUpdate`` at t = 0.
+  ``/scene/static`` (frame, pile supports): ``foxglove.SceneUpdate`` at t = 0; a tile
+  station that travels with the base (``Box.stop``), when the run visits several stops, is
+  added when the base reaches its stop and deleted when it leaves (the simulator parks it).
 * metadata ``simulate``: kind, planner, sim / wall time, the physics parameters.
 
 The ``.rrd`` uses the ``sim_time`` timeline and puts everything under ``/<planner>/sim``:
 the robot (Rerun's URDF loader, joint transforms per sample), every object's pose, contact
-points, goal ghosts, and one ``TextLog`` per placement (WARN for a failure, at the moment it
-went wrong, so the viewer can jump to it).
+points, goal ghosts, the stations that travel with the base on ``stations/stop<k>`` while
+the base is at their stop, and one ``TextLog`` per placement (WARN for a failure, at the
+moment it went wrong, so the viewer can jump to it).
 """
 
 from __future__ import annotations
@@ -92,7 +95,8 @@ def _moved_mask(T: np.ndarray) -> np.ndarray:
 
 
 def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
-                        meta: Mapping[str, Any], params: Mapping[str, Any]) -> None:
+                        meta: Mapping[str, Any], params: Mapping[str, Any],
+                        T_world_base0: Any = None) -> None:
     """Write the simulate MCAP (see the module docstring for the topics).
 
     Args:
@@ -101,6 +105,8 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         planner: planner name (for metadata).
         meta: the runner's ``io.meta``.
         params: the stage parameters as a dict (metadata).
+        T_world_base0: where the robot stands before the first placement (the first
+            instance's base; None: the first placement's).
     """
     from stages.common import scene
     from stages.common.scene import SceneWriter
@@ -113,8 +119,10 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
             "successes": str(n_ok), "sim_time_s": f"{run.sim_time_s:.6f}",
             "params": dict(params),
         })
-        # static scene at t = 0
-        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, scene.box_records(run.static_boxes, STATIC_RGBA))
+        # static scene at t = 0; a station on the mobile base only while it stands at its stop
+        cs = carried(run, T_world_base0)
+        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, scene.box_records(cs.fixed, STATIC_RGBA))
+        scene.write_carried(w, TOPIC_STATIC, WORLD_FRAME, cs, STATIC_RGBA, ns)
         w.boxes(TOPIC_GOALS, 0, WORLD_FRAME, [
             dict(id=f"goal_{oid}", T=run.goals[oid], size_m=run.object_sizes[oid],
                  rgba=task_kind(run.kind).look.goal_rgba) for oid in run.goals])
@@ -151,6 +159,21 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
                     w.message(TOPIC_TF, "FrameTransformsChannel", msg, t)
         for r in sorted(run.results, key=lambda r: (_t(r.t_end_s), r.index)):
             w.json(TOPIC_RESULTS, r.to_dict(), ns(_t(r.t_end_s)), SCHEMA_RESULT, RESULT_SCHEMA)
+
+
+def carried(run: ActivityRun, T_world_base0: Any = None) -> Any:
+    """The static boxes by when they stand in the simulated world (``stages.common.scene.
+    carried_scene`` on ``sim_time``): the robot starts at ``T_world_base0`` (None: the first
+    placement's base) and moves to each placement's base when that placement begins, as
+    :func:`stages.simulate.activity.simulate_activity` mounts the stations."""
+    from stages.common import scene
+
+    starts = [(float(run.traces[i][0].t_s[0]), run.base_poses[i]) for i in sorted(run.traces)
+              if run.traces[i] and len(run.traces[i][0].t_s) and i in run.base_poses]
+    if T_world_base0 is None:
+        T_world_base0 = starts[0][1] if starts else np.eye(4)
+    return scene.carried_scene(run.static_boxes, run.stop_poses,
+                               [(0.0, T_world_base0), *starts])
 
 
 def _t(v: float) -> float:
@@ -227,9 +250,12 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
-        if run.static_boxes:
-            rec.log(f"{root}/static", scene.rr_scene_boxes(run.static_boxes, STATIC_RGBA),
+        cs = carried(run, T_world_base0)
+        if cs.fixed:
+            rec.log(f"{root}/static", scene.rr_scene_boxes(cs.fixed, STATIC_RGBA),
                     static=True)
+        scene.rr_log_carried(rec, f"{root}/stations", cs, STATIC_RGBA,
+                             lambda t: rec.set_time(TIMELINE, duration=t))
         if run.goals:
             ids = list(run.goals)
             rec.log(f"{root}/goals", scene.rr_boxes(

@@ -134,10 +134,11 @@ class SimulateStage(Stage):
             run = simulate_activity(acts.kind, order, acts.static_boxes, motions,
                                     reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad,
                                     base_poses=list(acts.base_poses))
+        T_world_base0 = acts.instances[0].T_world_base if acts.instances else None
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
-                            dataclasses.asdict(params))
+                            dataclasses.asdict(params), T_world_base0)
         log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run,
-                  acts.instances[0].T_world_base if acts.instances else None)
+                  T_world_base0)
         counts = {s: sum(r.status == s for r in run.results)
                   for s in ("success", "failure", "not_attempted")}
         return {"kind": run.kind, "placements": len(run.results), **counts,
