@@ -131,3 +131,41 @@ def test_stop_index_is_the_planners_and_the_simulators_test(stop):
     assert stop_index(acts.base_poses, T) == stop
     T[0, 3] += 10 * SAME_BASE_TOL
     assert stop_index(acts.base_poses, T) == -1 and not same_base(T, acts.base_poses[stop])
+
+
+def test_a_station_is_in_the_simulate_views_only_while_the_base_is_at_its_stop(tmp_path):
+    """The simulate writers on a hand-made two-placement run (one per stop; the traces are
+    the writer's input, no physics here: the end-to-end test runs PyBullet)."""
+    from stages.simulate import io, metrics
+    from stages.simulate.activity import ActivityRun
+    from stages.simulate.model import ExecutionTrace
+
+    acts = _two_stop_ceiling()
+    size = acts.instances[0].object_size_m
+
+    def trace(t0: float, oid: str) -> ExecutionTrace:
+        t = t0 + np.linspace(0.0, 1.0, 5)
+        return ExecutionTrace(t, np.zeros((5, 9)), np.zeros((5, 9)), (oid,),
+                              np.repeat(np.eye(4)[None, None], 5, axis=0), np.eye(4), np.eye(4),
+                              (), (), float("nan"), float("nan"), t[-1], 0.0, 0.0, 0.0, 5)
+
+    run = ActivityRun(
+        kind="tile", results=[metrics.not_attempted(k, "tile", "hand-made", 0.0) for k in (0, 2)],
+        traces={0: [trace(0.0, "tile_000")], 2: [trace(2.0, "tile_002")]},
+        object_ids={0: "tile_000", 2: "tile_002"}, object_sizes={"tile_000": size,
+                                                                 "tile_002": size},
+        goals={}, static_boxes=tuple(acts.static_boxes),
+        base_poses={0: acts.base_poses[0], 2: acts.base_poses[1]},
+        stop_poses=tuple(acts.base_poses))
+    mcap, rrd = tmp_path / "s.mcap", tmp_path / "s.rrd"
+    io.write_simulate_mcap(mcap, run, "sclerp_sew", {}, {}, acts.base_poses[0])
+    io.log_rerun(rrd, "s", "sclerp_sew", run, acts.base_poses[0])
+    rail0, rail1 = (f"stack{s}_station0_rail_a" for s in (0, 1))
+    for t, stop in ((0.5, 0), (2.5, 1)):
+        shown = mcap_scene_at(mcap, io.TOPIC_STATIC, int(t * 1e9))
+        here, away = (rail0, rail1) if stop == 0 else (rail1, rail0)
+        assert "runner_0" in shown and here in shown and away not in shown, (t, sorted(shown))
+        np.testing.assert_allclose(
+            rrd_at(rrd, f"/sclerp_sew/sim/stations/stop{stop}", "sim_time", t),
+            box_centres(acts.static_boxes, stop), atol=1e-6)
+        assert rrd_at(rrd, f"/sclerp_sew/sim/stations/stop{1 - stop}", "sim_time", t) is None
