@@ -15,13 +15,16 @@ MCAP topics (log time = sim time in integer nanoseconds):
   embedded meshes (attachment ``panda.urdf``, ``/robot_description``) and the link meshes on
   ``/robot/model``, so the 3D panel draws the arm moving with ``/sim/tf``.
 * ``/scene/objects`` (boxes in their own frames), ``/scene/goals`` (translucent goal ghosts),
-  ``/scene/static`` (frame, pile supports): ``foxglove.SceneUpdate`` at t = 0.
+  ``/scene/static`` (frame, pile supports): ``foxglove.SceneUpdate`` at t = 0; a tile
+  station that travels with the base (``Box.stop``), when the run visits several stops, is
+  added when the base reaches its stop and deleted when it leaves (the simulator parks it).
 * metadata ``simulate``: kind, planner, sim / wall time, the physics parameters.
 
 The ``.rrd`` uses the ``sim_time`` timeline and puts everything under ``/<planner>/sim``:
 the robot (Rerun's URDF loader, joint transforms per sample), every object's pose, contact
-points, goal ghosts, and one ``TextLog`` per placement (WARN for a failure, at the moment it
-went wrong, so the viewer can jump to it).
+points, goal ghosts, the stations that travel with the base on ``stations/stop<k>`` while
+the base is at their stop, and one ``TextLog`` per placement (WARN for a failure, at the
+moment it went wrong, so the viewer can jump to it).
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ import numpy as np
 from pipeline.errors import InputError
 from stages.common import se3
 from stages.common.panda_assets import ARM_JOINTS, FINGER_JOINTS
-from stages.common.scene import GOAL_RGBA, OBJECT_RGBA, ns
+from stages.common.scene import ns
+from stages.common.task import task_kind
 from stages.simulate.activity import ActivityRun
 from stages.simulate.model import PlacementResult
 
@@ -91,7 +95,8 @@ def _moved_mask(T: np.ndarray) -> np.ndarray:
 
 
 def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
-                        meta: Mapping[str, Any], params: Mapping[str, Any]) -> None:
+                        meta: Mapping[str, Any], params: Mapping[str, Any],
+                        T_world_base0: Any = None) -> None:
     """Write the simulate MCAP (see the module docstring for the topics).
 
     Args:
@@ -100,6 +105,8 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         planner: planner name (for metadata).
         meta: the runner's ``io.meta``.
         params: the stage parameters as a dict (metadata).
+        T_world_base0: where the robot stands before the first placement (the first
+            instance's base; None: the first placement's).
     """
     from stages.common import scene
     from stages.common.scene import SceneWriter
@@ -112,15 +119,17 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
             "successes": str(n_ok), "sim_time_s": f"{run.sim_time_s:.6f}",
             "params": dict(params),
         })
-        # static scene at t = 0
-        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, scene.box_records(run.static_boxes, STATIC_RGBA))
+        # static scene at t = 0; a station on the mobile base only while it stands at its stop
+        cs = carried(run, T_world_base0)
+        w.boxes(TOPIC_STATIC, 0, WORLD_FRAME, scene.box_records(cs.fixed, STATIC_RGBA))
+        scene.write_carried(w, TOPIC_STATIC, WORLD_FRAME, cs, STATIC_RGBA, ns)
         w.boxes(TOPIC_GOALS, 0, WORLD_FRAME, [
             dict(id=f"goal_{oid}", T=run.goals[oid], size_m=run.object_sizes[oid],
-                 rgba=GOAL_RGBA[run.kind]) for oid in run.goals])
+                 rgba=task_kind(run.kind).look.goal_rgba) for oid in run.goals])
         for oid in run.goals:  # each box in its object's own frame (moved by /sim/tf)
             w.boxes(TOPIC_OBJECTS, 0, oid, [dict(id=oid, T=np.eye(4),
                                                  size_m=run.object_sizes[oid],
-                                                 rgba=OBJECT_RGBA[run.kind])])
+                                                 rgba=task_kind(run.kind).look.object_rgba)])
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
             for part, tr in enumerate(run.traces[index]):
@@ -152,6 +161,21 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
             w.json(TOPIC_RESULTS, r.to_dict(), ns(_t(r.t_end_s)), SCHEMA_RESULT, RESULT_SCHEMA)
 
 
+def carried(run: ActivityRun, T_world_base0: Any = None) -> Any:
+    """The static boxes by when they stand in the simulated world (``stages.common.scene.
+    carried_scene`` on ``sim_time``): the robot starts at ``T_world_base0`` (None: the first
+    placement's base) and moves to each placement's base when that placement begins, as
+    :func:`stages.simulate.activity.simulate_activity` mounts the stations."""
+    from stages.common import scene
+
+    starts = [(float(run.traces[i][0].t_s[0]), run.base_poses[i]) for i in sorted(run.traces)
+              if run.traces[i] and len(run.traces[i][0].t_s) and i in run.base_poses]
+    if T_world_base0 is None:
+        T_world_base0 = starts[0][1] if starts else np.eye(4)
+    return scene.carried_scene(run.static_boxes, run.stop_poses,
+                               [(0.0, T_world_base0), *starts])
+
+
 def _t(v: float) -> float:
     return 0.0 if v is None or not np.isfinite(v) else float(v)
 
@@ -179,15 +203,12 @@ def blueprint(planner: str, scene_points_m: Any = None) -> Any:
     """The simulate view: the 3D scene large, the placement events beside it, ``sim_time``."""
     import rerun.blueprint as rrb
 
-    from stages.common.scene import eye_on, view_background
+    from stages.common.scene import scene_view
 
     root = f"/{planner}/sim"
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"simulate {planner}", origin="/", background=view_background(),
-                              eye_controls=eye_on(scene_points_m) if scene_points_m is not None
-                              else None,
-                              contents=[f"/{planner}/**"]),
+            scene_view(f"simulate {planner}", scene_points_m, [f"/{planner}/**"]),
             rrb.TextLogView(name="placements", origin=f"{root}/events"),
             column_shares=[3, 1]),
         rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
@@ -225,20 +246,24 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     bases = [*run.base_poses.values(), *([] if T_world_base0 is None else [T_world_base0])]
     pts = [np.asarray(T)[:3, 3] for T in run.goals.values()]
     pts += [np.asarray(T)[:3, 3] + dz for T in bases for dz in (0.0, np.array([0, 0, 0.9]))]
+    look = task_kind(run.kind).look
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
-        if run.static_boxes:
-            rec.log(f"{root}/static", scene.rr_scene_boxes(run.static_boxes, STATIC_RGBA),
+        cs = carried(run, T_world_base0)
+        if cs.fixed:
+            rec.log(f"{root}/static", scene.rr_scene_boxes(cs.fixed, STATIC_RGBA),
                     static=True)
+        scene.rr_log_carried(rec, f"{root}/stations", cs, STATIC_RGBA,
+                             lambda t: rec.set_time(TIMELINE, duration=t))
         if run.goals:
             ids = list(run.goals)
             rec.log(f"{root}/goals", scene.rr_boxes(
                 np.stack([run.goals[o] for o in ids]), [run.object_sizes[o] for o in ids],
-                GOAL_RGBA[run.kind], labels=[f"goal {o}" for o in ids]), static=True)
+                look.goal_rgba, labels=[f"goal {o}" for o in ids]), static=True)
         for oid, size in run.object_sizes.items():
             rec.log(f"{root}/objects/{oid}", scene.rr_boxes(
-                np.eye(4)[None], [size], OBJECT_RGBA[run.kind], labels=[oid], solid=True),
+                np.eye(4)[None], [size], look.object_rgba, labels=[oid], solid=True),
                 static=True)
         rec.set_time(TIMELINE, duration=0.0)
         if T_world_base0 is None:

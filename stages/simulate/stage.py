@@ -1,7 +1,7 @@
 """The simulate stage shell: plan + instances -> ``outputs/simulate/<activity>/<planner>.mcap``.
 
 One unit per activity and planner (``<activity>/<planner>``). It reads the instances MCAP
-(``stages.instances.io.read_instances``) and the plan MCAP (``stages.plan.io.read_plan``),
+(``stages.common.activity.read_instances``) and the plan MCAP (``stages.plan.io.read_plan``),
 turns every successfully planned instance into a :class:`PlannedMotion` (plain arrays) and
 every other one into a "not attempted" reason, runs :func:`simulate_activity` (one PyBullet
 DIRECT world per unit, started and closed here), and writes the MCAP and the ``.rrd``.
@@ -70,7 +70,7 @@ class SimulateStage(Stage):
                      ) -> tuple[object | None, float | None]:
         """The simulate view of ``activity/planner`` (its last time is not needed: a
         simulation goes on after a failed placement)."""
-        from stages.instances.io import scene_points
+        from stages.common.activity import scene_points
         from stages.simulate.io import blueprint
 
         return blueprint(planner, scene_points(root, activity)), None
@@ -93,7 +93,7 @@ class SimulateStage(Stage):
     def run(self, unit: Unit, params: Params, io: UnitIO) -> dict[str, Any]:
         from pipeline.errors import InputError
         from stages.common import grasp
-        from stages.instances.io import read_instances
+        from stages.common.activity import read_instances
         from stages.plan.io import read_plan
         from stages.simulate.activity import simulate_activity
         from stages.simulate.execute import check_trajectory
@@ -134,10 +134,11 @@ class SimulateStage(Stage):
             run = simulate_activity(acts.kind, order, acts.static_boxes, motions,
                                     reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad,
                                     base_poses=list(acts.base_poses))
+        T_world_base0 = acts.instances[0].T_world_base if acts.instances else None
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
-                            dataclasses.asdict(params))
+                            dataclasses.asdict(params), T_world_base0)
         log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run,
-                  acts.instances[0].T_world_base if acts.instances else None)
+                  T_world_base0)
         counts = {s: sum(r.status == s for r in run.results)
                   for s in ("success", "failure", "not_attempted")}
         return {"kind": run.kind, "placements": len(run.results), **counts,
