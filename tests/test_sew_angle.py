@@ -110,3 +110,11 @@ def test_undefined_only_at_the_singular_direction():
     assert ok and np.isfinite(psi)
     with pytest.raises(ValueError):
         sew.sew_angle(load_panda(), np.zeros(7), normal="vertical")
+
+
+def test_angle_alone_is_the_angle_of_sew_angle_bit_for_bit():
+    """The report's margin plots use ``sew_psi`` (no Jacobian): it must be the same number."""
+    panda = load_panda()
+    qs = np.random.default_rng(3).uniform(panda.lower, panda.upper, (300, 7))
+    qs[0] = panda.q_neutral
+    assert [sew.sew_psi(panda, q) for q in qs] == [sew.sew_angle(panda, q)[0] for q in qs]

@@ -181,6 +181,22 @@ def sew_from_frames(
     return psi, J, True
 
 
+def sew_psi(panda, q: Array) -> float:
+    """The SEW angle alone (the ``"elbow_axis"`` normal) at ``q`` [rad]: what
+    :func:`sew_angle` returns first, by the same arithmetic, without its Jacobian (the twelve
+    cross products of which cost six times the angle; the report evaluates ~150 000 angles
+    for the paper suite's margin plots). 0.0 where the angle is undefined.
+
+    Example:
+        >>> from stages.common.robot import load_panda
+        >>> q = load_panda().q_neutral
+        >>> sew_psi(load_panda(), q) == sew_angle(load_panda(), q)[0]
+        True
+    """
+    T = panda.joint_poses(q)
+    return psi_and_gradient(T[6, :3, 3] - T[1, :3, 3], T[3, :3, 2], E_T, E_R)[0]
+
+
 def sew_angle(panda, q: Array, *, normal: str = "elbow_axis") -> tuple[float, Array, bool]:
     """SEW angle and its Jacobian ``J_psi`` (7,) at ``q`` from the pinocchio model.
 

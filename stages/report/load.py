@@ -117,7 +117,7 @@ def placements_for(root: Path, activity: Mapping[str, Any], planner: str
 
 def _margin_series(plan: Any) -> dict[str, np.ndarray]:
     from stages.common.robot import load_panda
-    from stages.common.sew import sew_angle
+    from stages.common.sew import sew_psi
 
     model = load_panda()
     qs = [leg.q for ip in plan.instances for leg in ip.legs if len(leg.q)]
@@ -127,7 +127,7 @@ def _margin_series(plan: Any) -> dict[str, np.ndarray]:
     margin = np.minimum(q - model.lower, model.upper - q).min(axis=1)
     step = max(1, len(q) // 2000)  # at most ~2000 SEW evaluations per unit
     return {"min_margin_rad": margin,
-            "sew_rad": np.array([sew_angle(model, qi)[0] for qi in q[::step]]),
+            "sew_rad": np.array([sew_psi(model, qi) for qi in q[::step]]),
             "sew_step": np.arange(0, len(q), step)}
 
 
