@@ -194,7 +194,7 @@ def sew_psi(panda, q: Array) -> float:
         True
     """
     T = panda.joint_poses(q)
-    return psi_and_gradient(T[6, :3, 3] - T[1, :3, 3], T[3, :3, 2], E_T, E_R)[0]
+    return float(psi_and_gradient(T[6, :3, 3] - T[1, :3, 3], T[3, :3, 2], E_T, E_R)[0])
 
 
 def sew_angle(panda, q: Array, *, normal: str = "elbow_axis") -> tuple[float, Array, bool]:
