@@ -190,7 +190,7 @@ def sew_psi(panda, q: Array) -> float:
     Example:
         >>> from stages.common.robot import load_panda
         >>> q = load_panda().q_neutral
-        >>> sew_psi(load_panda(), q) == sew_angle(load_panda(), q)[0]
+        >>> bool(sew_psi(load_panda(), q) == sew_angle(load_panda(), q)[0])
         True
     """
     T = panda.joint_poses(q)
