@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -472,6 +472,84 @@ class _Recorder:
             T_tcp_held=_tcp_held(self.held))
 
 
+def _start_at(world: SimWorld, q_start: Array) -> float:
+    """Start at the trajectory's first configuration: the arm is reset there when it is more
+    than ``reset_tolerance_rad`` away (the fingers kept). Returns that jump [rad] (0 if none)."""
+    q_now = world.joint_positions()
+    jump = float(np.max(np.abs(q_now[:7] - q_start)))
+    if jump > world.params.reset_tolerance_rad:
+        world.reset_arm(q_start, float(np.mean(q_now[7:])))
+        return jump
+    return 0.0
+
+
+def _arm_motors(world: SimWorld, sched: _Schedule) -> Callable[[int], None]:
+    """``command(k)``: the arm's position motors get tick ``k``'s targets (URDF effort limits,
+    the position and velocity gains)."""
+    p, pb = world.params, world.pb
+    forces = world.effort_limits.tolist()
+    kp = [float(p.position_gain)] * 7
+    kv = [float(p.velocity_gain)] * 7
+    q_list, qd_list = sched.q_tgt.tolist(), sched.qd_tgt.tolist()
+    robot, arm_joints, c = world.robot, world.arm_joints, world.cid
+    set_motors, position_control = pb.setJointMotorControlArray, pb.POSITION_CONTROL
+
+    def command(k: int) -> None:
+        set_motors(robot, arm_joints, position_control, targetPositions=q_list[k],
+                   targetVelocities=qd_list[k], forces=forces, positionGains=kp,
+                   velocityGains=kv, physicsClientId=c)
+    return command
+
+
+class _Sleeper:
+    """Resting objects are put to sleep during the motion too (not only after a placement):
+    every ``sleep_check_s``, those at rest at this and the previous check; never the handled
+    one (sleeping it before the grasp made the grasp worse: wall yaw error +0.14 deg on
+    average, see README)."""
+
+    def __init__(self, world: SimWorld, handled: str | None) -> None:
+        p = world.params
+        self.world = world
+        self.every = (max(1, int(round(p.sleep_check_s / p.dt_s)))
+                      if p.enable_sleeping and p.sleep_check_s > 0.0 else 0)
+        self.awake = () if handled is None else (handled,)
+        self.resting_before: set[str] = set()
+
+    def __call__(self, k: int) -> None:
+        """After tick ``k``."""
+        if self.every and (k + 1) % self.every == 0:
+            resting = self.world.resting_objects(self.awake)
+            self.world.sleep_objects(o for o in resting if o in self.resting_before)
+            self.resting_before = set(resting)
+
+
+def _track(world: SimWorld, sched: _Schedule, t0_sim: float, hand: _Hand, record: _Recorder,
+           contacts: _ContactLog, handled: str | None) -> None:
+    """The control ticks: each fires the gripper events due and drives the fingers
+    (:class:`_Hand`), commands the arm (:func:`_arm_motors`), steps, checks the pad and the
+    grasp, then every ``contact_check_every`` ticks scans contacts (:class:`_ContactScan`),
+    puts resting objects to sleep (:class:`_Sleeper`) and records at ``record_hz``
+    (:class:`_Recorder`); the last tick always scans and records."""
+    p = world.params
+    dt, n_ticks, q_tgt = p.dt_s, sched.n_ticks, sched.q_tgt
+    command, step = _arm_motors(world, sched), world.step
+    scan_contacts, sleep = _ContactScan(world, handled), _Sleeper(world, handled)
+    record_every = max(1, int(round(p.physics_hz / p.record_hz)))
+    check_every = int(p.contact_check_every)
+    for k in range(n_ticks):
+        t_now = t0_sim + (k + 1) * dt
+        hand.fire(k, t_now)
+        hand.drive_fingers(k)
+        command(k)
+        step()
+        hand.after_step(k, t_now)
+        if (k + 1) % check_every == 0 or k == n_ticks - 1:
+            contacts.update(t_now, scan_contacts())
+        sleep(k)
+        if (k + 1) % record_every == 0 or k == n_ticks - 1:
+            record(t_now, q_tgt[k], hand.holding)
+
+
 def execute(
     world: SimWorld,
     t_s: Array,
@@ -487,9 +565,10 @@ def execute(
 ) -> ExecutionTrace:
     """Track one trajectory in the world, then hold its last target and settle.
 
-    The ticks are planned first (:func:`_schedule`); each tick fires the gripper events due
-    (:class:`_Hand`), commands the arm's position motors, steps, then checks the pad and
-    the grasp, scans contacts, puts resting objects to sleep and records (:class:`_Recorder`).
+    The arm starts at the trajectory's first configuration (:func:`_start_at`), the ticks are
+    planned (:func:`_schedule`) and then simulated (:func:`_track`): the gripper
+    (:class:`_Hand`), the arm's motors, contacts, sleeping and the recording
+    (:class:`_Recorder`) at every tick.
 
     Args:
         world: the simulated world (advanced in place; its sim time goes on).
@@ -514,65 +593,22 @@ def execute(
     if hold not in ("fingers", "vacuum"):
         raise ValueError(f"hold must be 'fingers' or 'vacuum', got {hold!r}")
     t_s, q, qd = check_trajectory(t_s, q, qd, gripper)
-    p = world.params
-    pb, c, dt = world.pb, world.cid, p.dt_s
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
-
-    q_now = world.joint_positions()
-    jump = float(np.max(np.abs(q_now[:7] - q[0])))
-    if jump > p.reset_tolerance_rad:
-        world.reset_arm(q[0], float(np.mean(q_now[7:])))
-    else:
-        jump = 0.0
-
+    jump = _start_at(world, q[0])
     t0_sim = world.time_s
-    sched = _schedule(t_s, q, qd, gripper, dt, t0_sim, hold_until_s, settle_after_release_s)
-    n_ticks, q_tgt = sched.n_ticks, sched.q_tgt
+    sched = _schedule(t_s, q, qd, gripper, world.params.dt_s, t0_sim, hold_until_s,
+                      settle_after_release_s)
     hand = _Hand(world, hold, handled, grasp.T_tcp_pad() if T_tcp_pad is None else T_tcp_pad,
                  sched)
     record = _Recorder(world, handled)
-    scan_contacts = _ContactScan(world, handled)
     contacts = _ContactLog()
-
-    forces = world.effort_limits.tolist()
-    kp = [float(p.position_gain)] * 7
-    kv = [float(p.velocity_gain)] * 7
-    record_every = max(1, int(round(p.physics_hz / p.record_hz)))
-    q_list, qd_list = q_tgt.tolist(), sched.qd_tgt.tolist()
-    check_every = int(p.contact_check_every)
-    robot, arm_joints, position_control = world.robot, world.arm_joints, pb.POSITION_CONTROL
-    set_motors, step = pb.setJointMotorControlArray, world.step
-    # resting objects are put to sleep during the motion too (not only after a placement):
-    # those at rest at two consecutive checks; never the handled one (sleeping it before the
-    # grasp made the grasp worse: wall yaw error +0.14 deg on average, see README)
-    sleep_every = (max(1, int(round(p.sleep_check_s / dt)))
-                   if p.enable_sleeping and p.sleep_check_s > 0.0 else 0)
-    resting_before: set[str] = set()
-
-    for k in range(n_ticks):
-        t_now = t0_sim + (k + 1) * dt
-        hand.fire(k, t_now)
-        hand.drive_fingers(k)
-        set_motors(robot, arm_joints, position_control, targetPositions=q_list[k],
-                   targetVelocities=qd_list[k], forces=forces, positionGains=kp,
-                   velocityGains=kv, physicsClientId=c)
-        step()
-        hand.after_step(k, t_now)
-        if (k + 1) % check_every == 0 or k == n_ticks - 1:
-            contacts.update(t_now, scan_contacts())
-        if sleep_every and (k + 1) % sleep_every == 0:
-            resting = world.resting_objects(() if handled is None else (handled,))
-            world.sleep_objects(o for o in resting if o in resting_before)
-            resting_before = set(resting)
-        if (k + 1) % record_every == 0 or k == n_ticks - 1:
-            record(t_now, q_tgt[k], hand.holding)
-
+    _track(world, sched, t0_sim, hand, record, contacts, handled)
     hand.finish()
     return ExecutionTrace(
         **record.arrays(), T_tcp_ref=hand.T_tcp_ref,
         contacts=contacts.finish(), grip_events=tuple(hand.events),
         t_release_s=hand.t_release, t_grip_ref_s=hand.t_grip_ref, t_end_s=world.time_s,
         reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0,
-        cpu_time_s=time.process_time() - cpu0, n_steps=n_ticks,
+        cpu_time_s=time.process_time() - cpu0, n_steps=sched.n_ticks,
     )
