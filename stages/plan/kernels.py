@@ -988,6 +988,16 @@ _SEW_BLOCKED = 2  # no self-motion raises the smallest margin
 _SEW_SINGULAR = 3  # SEW angle undefined or J_a singular
 
 
+@njit(cache=True, inline="always")
+def _augment(J, Jpsi, J_a):
+    """``J_a = [J; J_psi]`` (7, n): the augmented Jacobian of Mode 2."""
+    for r in range(6):
+        for c in range(J.shape[1]):
+            J_a[r, c] = J[r, c]
+    for c in range(J.shape[1]):
+        J_a[6, c] = Jpsi[c]
+
+
 @njit(cache=True)
 def sew_change(q, Tj, J, chain, m1, m2, w):
     """Algorithm 1's ``calculateSEWChange`` at ``q`` (joint frames ``Tj`` and ``J`` current).
@@ -999,18 +1009,12 @@ def sew_change(q, Tj, J, chain, m1, m2, w):
         ``(action, psi_target)``: one of ``_SEW_SWING`` (to ``psi_target``), ``_SEW_SHORTEN``,
         ``_SEW_BLOCKED``, ``_SEW_SINGULAR``.
     """
-    n = q.shape[0]
-    J_a = w.J_a
     ndir = w.ndir
     psi_c, Jpsi, ok = sew_at(Tj, m2.e_t, m2.e_r, m2.use_cross)
     if not ok:
         return _SEW_SINGULAR, 0.0
-    for r in range(6):
-        for c in range(n):
-            J_a[r, c] = J[r, c]
-    for c in range(n):
-        J_a[6, c] = Jpsi[c]
-    ok, _ = damped_solve(J_a, w.e_last, ndir, np.inf, m1.damping_onset_sigma, m1.max_damping,
+    _augment(J, Jpsi, w.J_a)
+    ok, _ = damped_solve(w.J_a, w.e_last, ndir, np.inf, m1.damping_onset_sigma, m1.max_damping,
                          m1.pivot_tol, w.M7, w.L7, w.y7, w.u7, 3)
     if not ok:
         return _SEW_SINGULAR, 0.0
@@ -1023,33 +1027,61 @@ def sew_change(q, Tj, J, chain, m1, m2, w):
     return _SEW_SWING, psi_c + d
 
 
+@njit(cache=True, inline="always")
+def self_motion_step(dpsi, Jpsi, T_hold, axes, m1, Tj, T_c, J, J_a, xi, V, rhs, dq, M7, L7, y7,
+                     u7):
+    """One Mode 2 step: ``J_a dq = [V_hold; dpsi]``, the tool held at ``T_hold``.
+
+    ``V_hold`` is the spatial twist from the tool pose ``T_c`` back to ``T_hold``; the solve is
+    damped like Mode 1's (:func:`damped_solve`) and ``dq`` capped to ``max_joint_step_rad``.
+    Returns False when ``J_a`` is singular and no damping is allowed.
+    """
+    jacobian_spatial(Tj, axes, J)
+    log6_rel(T_c, T_hold, xi)
+    adjoint_apply(T_c, xi, V, 1.0)
+    for r in range(6):
+        rhs[r] = V[r]
+    rhs[6] = dpsi
+    _augment(J, Jpsi, J_a)
+    ok, _ = damped_solve(J_a, rhs, dq, m1.max_joint_step_rad, m1.damping_onset_sigma,
+                         m1.max_damping, m1.pivot_tol, M7, L7, y7, u7, 3)
+    if ok:
+        cap_joint_step(dq, m1.max_joint_step_rad)
+    return ok
+
+
+@njit(cache=True, inline="always")
+def take_step(q, dq, mode, rows, q_out, mode_out):
+    """``q += dq`` and its row (``mode`` 1 or 2) appended to the outputs; returns the rows."""
+    for j in range(q.shape[0]):
+        q[j] += dq[j]
+    q_out[rows] = q
+    mode_out[rows] = mode
+    return rows + 1
+
+
 @njit(cache=True)
 def sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w, out):
     """Algorithm 1's Mode 2: swing the elbow to the SEW angle ``psi_d``, the tool held.
 
-    Each step solves ``J_a dq = [V_hold; dpsi]`` (damped like Mode 1; ``V_hold`` the twist
-    back to the pose where Mode 2 began, ``dpsi`` = ``gain`` times the remaining change, at
-    most ``max_step_rad``), capped to ``max_joint_step_rad``; the episode ends at the target,
-    at a step that would leave the limits, or after ``max_iterations`` steps, and every pose
-    is checked against the leg's screw like Mode 1's. Rows are appended to ``out`` (mode 2);
-    ``w.q``, ``w.Tj``, ``w.T_c`` follow the robot.
+    Each step (:func:`self_motion_step`) commands ``dpsi`` = ``gain`` times the remaining
+    change, at most ``max_step_rad``; the episode ends at the target, at a step that would
+    leave the limits, or after ``max_iterations`` steps, and every pose is checked against the
+    leg's screw like Mode 1's. Rows are appended to ``out`` (mode 2); ``w.q``, ``w.Tj``,
+    ``w.T_c`` follow the robot.
 
     Returns:
         ``(status, rows, it)``: ``STATUS_SUCCESS`` (the episode ran), ``STATUS_SINGULAR``,
         ``STATUS_OFF_SCREW`` or ``STATUS_MODE2_BLOCKED`` (no step was possible).
     """
-    q, dq, Tj, T_c, J, J_a = w.q, w.dq, w.Tj, w.T_c, w.J, w.J_a
-    xi, e0, V, rhs = w.xi, w.e0, w.V, w.rhs
-    T_hold, T_ref, T_start, xi0 = w.T_hold, w.T_ref, w.T_start, w.xi0
-    xi_s, E6, T_s = w.xi_s, w.E6, w.T_s
-    M7, L7, y7, u7 = w.M7, w.L7, w.y7, w.u7
-    placements, axes, T_last_tcp, lower, upper = (chain.placements, chain.axes,
-                                                  chain.T_last_tcp, chain.lower, chain.upper)
+    q, dq, Tj, T_c, J, J_a, xi, e0, V, rhs = (w.q, w.dq, w.Tj, w.T_c, w.J, w.J_a, w.xi, w.e0,
+                                              w.V, w.rhs)
+    T_hold, T_ref, T_start, xi0, xi_s, E6, T_s = (w.T_hold, w.T_ref, w.T_start, w.xi0, w.xi_s,
+                                                  w.E6, w.T_s)
+    M7, L7, y7, u7, q_out, mode_out = w.M7, w.L7, w.y7, w.u7, out.q, out.mode
+    placements, axes, T_last_tcp, lower, upper = chain
     e_t, e_r = m2.e_t, m2.e_r
-    n = q.shape[0]
-    for r in range(4):
-        for c in range(4):
-            T_hold[r, c] = T_c[r, c]
+    T_hold[:, :] = T_c
     screw_pose(T_start, xi0, s_cur, xi_s, E6, T_ref)
     first = rows
     for _k in range(m2.max_iterations):
@@ -1066,33 +1098,79 @@ def sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w, out):
         err = _wrap(psi_d - psi_c)
         if abs(err) < m2.psi_tol_rad:
             break
-        step = min(max(m2.gain * err, -m2.max_step_rad), m2.max_step_rad)
-        jacobian_spatial(Tj, axes, J)
-        log6_rel(T_c, T_hold, xi)
-        adjoint_apply(T_c, xi, V, 1.0)
-        for r in range(6):
-            rhs[r] = V[r]
-            for c in range(n):
-                J_a[r, c] = J[r, c]
-        rhs[6] = step
-        for c in range(n):
-            J_a[6, c] = Jpsi[c]
-        ok, _ = damped_solve(J_a, rhs, dq, m1.max_joint_step_rad, m1.damping_onset_sigma,
-                             m1.max_damping, m1.pivot_tol, M7, L7, y7, u7, 3)
-        if not ok:
+        dpsi = min(max(m2.gain * err, -m2.max_step_rad), m2.max_step_rad)
+        if not self_motion_step(dpsi, Jpsi, T_hold, axes, m1, Tj, T_c, J, J_a, xi, V, rhs, dq,
+                                M7, L7, y7, u7):
             return STATUS_SINGULAR, rows, it
-        cap_joint_step(dq, m1.max_joint_step_rad)
         if _outside(q, dq, lower, upper, 0.0):
             break
-        for j in range(n):
-            q[j] += dq[j]
-        out.q[rows] = q
-        out.mode[rows] = 2
-        rows += 1
+        rows = take_step(q, dq, 2, rows, q_out, mode_out)
         it += 1
     if rows == first:
         return STATUS_MODE2_BLOCKED, rows, it
     return STATUS_SUCCESS, rows, it
+
+
+@njit(cache=True)
+def mode2_episode(psi_d, s_cur, rows, it, n_ep, chain, m1, m2, w, out):
+    """One Mode 2 episode (:func:`sew_self_motion`), its first and last row recorded.
+
+    Returns:
+        ``(status, rows, it, n_episodes, limit_mask)``; a blocked episode marks the joints
+        outside the inner bound ``[l + eps_in, u - eps_in]`` (the paper's ``eps_in``).
+    """
+    first = rows
+    status, rows, it = sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w, out)
+    if n_ep < out.episodes.shape[0]:
+        out.episodes[n_ep, 0] = first
+        out.episodes[n_ep, 1] = rows - 1
+    mask = 0
+    if status == STATUS_MODE2_BLOCKED:
+        w.dq[:] = 0.0
+        mask = _limit_mask(w.q, w.dq, chain.lower, chain.upper, m2.eps_in)
+    return status, rows, it, n_ep + 1, mask
+
+
+# what :func:`on_joint_limit` asks :func:`plan_leg` to do (or a STATUS_* failure)
+_TAKE_STEP = -1  # take the (shortened) Mode 1 step
+_RESUME_MODE1 = -2  # a Mode 2 episode ran: the next Mode 1 step starts from where it ended
+
+
+@njit(cache=True)
+def on_joint_limit(s_cur, rows, it, n_ep, chain, m1, m2, w, out):
+    """Algorithm 1's ``ReachedJointLimit`` branch, for the Mode 1 step ``w.dq`` from ``w.q``.
+
+    Baseline (``use_sew`` False): :func:`fit_within_limits` shortens the step into
+    ``[l, u]``; a joint-limit failure when it cannot. With ``use_sew`` (the step leaves the
+    outer bound ``[l + eps_out, u - eps_out]``): :func:`sew_change` decides between a Mode 2
+    episode (:func:`mode2_episode`), shortening the step to the outer bound (the joints are
+    already inside the inner bound) and failing (two or more joints at their limits).
+
+    Returns:
+        ``(verdict, shrink, rows, it, n_episodes, limit_mask)``: verdict ``_TAKE_STEP`` (``dq``
+        scaled by ``shrink``), ``_RESUME_MODE1`` or the failure's ``STATUS_*``; ``limit_mask``
+        has bit j set for each joint that blocks.
+    """
+    q, dq, lower, upper = w.q, w.dq, chain.lower, chain.upper
+    margin, blocked_status = 0.0, STATUS_JOINT_LIMIT
+    if m2.use_sew:
+        action, psi_d = sew_change(q, w.Tj, w.J, chain, m1, m2, w)
+        if action == _SEW_SINGULAR:
+            return STATUS_SINGULAR, 1.0, rows, it, n_ep, 0
+        if action == _SEW_BLOCKED:
+            return (STATUS_MODE2_BLOCKED, 1.0, rows, it, n_ep,
+                    _limit_mask(q, dq, lower, upper, m2.eps_out))
+        if action == _SEW_SWING:
+            status, rows, it, n_ep, mask = mode2_episode(psi_d, s_cur, rows, it, n_ep, chain,
+                                                         m1, m2, w, out)
+            verdict = _RESUME_MODE1 if status == STATUS_SUCCESS else status
+            return verdict, 1.0, rows, it, n_ep, mask
+        margin, blocked_status = m2.eps_out, STATUS_MODE2_BLOCKED  # _SEW_SHORTEN
+    shrink, blocked = fit_within_limits(q, dq, lower, upper, margin, m1.min_step_rad,
+                                        m1.step_divisor)
+    if blocked:
+        return blocked_status, shrink, rows, it, n_ep, _limit_mask(q, dq, lower, upper, margin)
+    return _TAKE_STEP, shrink, rows, it, n_ep, 0
 
 
 @njit(cache=True, inline="always")
@@ -1108,55 +1186,22 @@ def _bad_input(q0, T_goal):
 
 
 @njit(cache=True)
-def plan_leg(q0, T_goal, chain, m1, m2, out):
-    """ScLERP + RMRC from ``q0`` to the tool pose ``T_goal``, with optional SEW self-motion.
-
-    The paper's Algorithm 1, one iteration per loop: check the goal and (``track_screw``) that
-    the tool is on the leg's screw; :func:`mode1_step` (the damped RMRC step toward the next
-    ScLERP pose, its joint change capped); then the limit handling: baseline (``use_sew``
-    False) :func:`fit_within_limits` divides a step that would leave ``[l, u]`` by
-    ``step_divisor`` until it fits and fails (joint limit) when ``max|dq| <= min_step_rad``;
-    with ``use_sew`` a step that would leave the outer bound ``[l + eps_out, u - eps_out]``
-    calls :func:`sew_change`, which either swings the elbow (:func:`sew_self_motion`, Mode
-    2; then Mode 1 resumes), shortens the step to the outer bound (joints already inside the
-    inner bound), or fails (two joints at limits). With ``track_screw`` the screw parameter
-    advances by the same fraction as the step was shortened.
-
-    A tool pose farther than ``max_screw_dev_m`` / ``max_screw_dev_rad`` from the screw (near
-    a singularity, where even the damped step cannot follow it) ends the leg with
-    ``STATUS_OFF_SCREW``; that pose is the last row.
-
-    Outputs are written into ``out`` (:class:`LegBuffers`).
+def start_leg(q0, T_goal, chain, m1, w, out):
+    """The leg's first row ``q0`` and its screw ``T(s) = T_start exp(s xi0)`` (ScLERP from the
+    start pose to ``T_goal``).
 
     Returns:
-        ``(status, n_rows, iterations, n_episodes, limit_mask, pos_err_m, rot_err_chordal)``;
-        ``limit_mask`` has bit j set for each joint at (or blocking at) its limit.
+        ``(ok, ds_cap)``: ok False for a non-finite ``q0`` or ``T_goal``; ``ds_cap`` the
+        largest screw advance of one step within the tool-step caps.
     """
-    n = q0.shape[0]
-    w = make_work(n)
-    # the arrays as locals (a field read from a tuple costs a reference count in the loop)
-    q, dq, Tj, T_c, J = w.q, w.dq, w.Tj, w.T_c, w.J
-    xi, e0, V = w.xi, w.e0, w.V
-    T_start, xi0, T_carrot, xi_s, E6, T_s = w.T_start, w.xi0, w.T_carrot, w.xi_s, w.E6, w.T_s
-    M6, L6, y6, u6 = w.M6, w.L6, w.y6, w.u6
-    placements, axes, T_last_tcp, lower, upper = (chain.placements, chain.axes,
-                                                  chain.T_last_tcp, chain.lower, chain.upper)
-    q_out, mode_out, episodes_out = out.q, out.mode, out.episodes
-    for j in range(n):
-        q[j] = q0[j]
-    q_out[0] = q
-    mode_out[0] = 1
-    rows = 1
-    it = 0
-    n_ep = 0
-    mask = 0
-    pe = np.inf
-    re = np.inf
+    w.q[:] = q0
+    out.q[0] = w.q
+    out.mode[0] = 1
     if _bad_input(q0, T_goal):
-        return STATUS_BAD_INPUT, rows, 0, 0, 0, pe, re
-    # the leg's screw: T(s) = T_start exp(s xi0); ds_cap keeps a step within the tool caps
-    fk_frames(q, placements, axes, T_last_tcp, Tj, T_start)
-    log6_rel(T_start, T_goal, xi0)
+        return False, 1.0
+    fk_frames(w.q, chain.placements, chain.axes, chain.T_last_tcp, w.Tj, w.T_start)
+    xi0 = w.xi0
+    log6_rel(w.T_start, T_goal, xi0)
     lin0 = np.sqrt(xi0[0] ** 2 + xi0[1] ** 2 + xi0[2] ** 2)
     ang0 = np.sqrt(xi0[3] ** 2 + xi0[4] ** 2 + xi0[5] ** 2)
     ds_cap = 1.0
@@ -1164,80 +1209,72 @@ def plan_leg(q0, T_goal, chain, m1, m2, out):
         ds_cap = m1.max_step_m / lin0
     if ang0 * ds_cap > m1.max_step_rad:
         ds_cap = m1.max_step_rad / ang0
-    s_cur = 0.0
-    s_next = 0.0
-    status = STATUS_ITERATION_CAP
+    return True, ds_cap
+
+
+@njit(cache=True, inline="always")
+def goal_error(q, T_goal, placements, axes, T_last_tcp, Tj, T_c, xi):
+    """Algorithm 1's ``getFK`` and ``log(G_c^-1 G_d)``: joint frames ``Tj`` and tool pose
+    ``T_c`` at ``q``, ``xi`` the body twist to ``T_goal``; returns ``(pos_err_m,
+    rot_err_chordal)``."""
+    fk_frames(q, placements, axes, T_last_tcp, Tj, T_c)
+    th = log6_rel(T_c, T_goal, xi)
+    dx = T_goal[0, 3] - T_c[0, 3]
+    dy = T_goal[1, 3] - T_c[1, 3]
+    dz = T_goal[2, 3] - T_c[2, 3]
+    return np.sqrt(dx * dx + dy * dy + dz * dz), 2.0 * np.sin(th / 4.0)
+
+
+@njit(cache=True)
+def plan_leg(q0, T_goal, chain, m1, m2, out):
+    """ScLERP + RMRC from ``q0`` to the tool pose ``T_goal``, with optional SEW self-motion.
+
+    The paper's Algorithm 1, one iteration per loop: :func:`goal_error` (stop at the goal);
+    with ``track_screw`` :func:`aim_at_screw` and :func:`off_screw` (the tool stays on the
+    leg's screw, :func:`start_leg`; else ``STATUS_OFF_SCREW``, that pose the last row);
+    :func:`mode1_step`; a step that would leave ``[l, u]`` (``use_sew``: the outer bound
+    ``[l + eps_out, u - eps_out]``) goes to :func:`on_joint_limit` (shorten it, Mode 2 or
+    fail); :func:`take_step`, the screw parameter advanced by the fraction of the step taken.
+    Outputs are written into ``out`` (:class:`LegBuffers`).
+
+    Returns:
+        ``(status, n_rows, iterations, n_episodes, limit_mask, pos_err_m, rot_err_chordal)``;
+        ``limit_mask`` has bit j set for each joint at (or blocking at) its limit.
+    """
+    w = make_work(q0.shape[0])
+    ok, ds_cap = start_leg(q0, T_goal, chain, m1, w, out)
+    if not ok:
+        return STATUS_BAD_INPUT, 1, 0, 0, 0, np.inf, np.inf
+    # the arrays as locals (a field read from a tuple costs a reference count in the loop)
+    q, dq, Tj, T_c, J, xi, e0, V = w.q, w.dq, w.Tj, w.T_c, w.J, w.xi, w.e0, w.V
+    T_start, xi0, T_carrot, xi_s, E6, T_s = w.T_start, w.xi0, w.T_carrot, w.xi_s, w.E6, w.T_s
+    M6, L6, y6, u6, q_out, mode_out = w.M6, w.L6, w.y6, w.u6, out.q, out.mode
+    placements, axes, T_last_tcp, lower, upper = chain
+    margin = m2.eps_out if m2.use_sew else 0.0
+    rows, it, n_ep, s_cur, s_next = 1, 0, 0, 0.0, 0.0
     while True:
-        fk_frames(q, placements, axes, T_last_tcp, Tj, T_c)
-        th = log6_rel(T_c, T_goal, xi)
-        dx = T_goal[0, 3] - T_c[0, 3]
-        dy = T_goal[1, 3] - T_c[1, 3]
-        dz = T_goal[2, 3] - T_c[2, 3]
-        pe = np.sqrt(dx * dx + dy * dy + dz * dz)
-        re = 2.0 * np.sin(th / 4.0)
+        pe, re = goal_error(q, T_goal, placements, axes, T_last_tcp, Tj, T_c, xi)
         if pe < m1.pos_tol_m and re < m1.rot_tol_chordal:
-            status = STATUS_SUCCESS
-            break
+            return STATUS_SUCCESS, rows, it, n_ep, 0, pe, re
         if m1.track_screw:
             s_next = aim_at_screw(s_cur, ds_cap, m1, T_start, xi0, T_c, xi, e0, T_carrot, xi_s,
                                   E6)
             if off_screw(T_c, e0, s_next, T_start, xi0, m1, xi_s, E6, T_s):
-                status = STATUS_OFF_SCREW
-                break
+                return STATUS_OFF_SCREW, rows, it, n_ep, 0, pe, re
         if it >= m1.max_iterations:
-            status = STATUS_ITERATION_CAP
-            break
+            return STATUS_ITERATION_CAP, rows, it, n_ep, 0, pe, re
         ok, shrink = mode1_step(Tj, T_c, xi, V, J, dq, axes, m1, 3, M6, L6, y6, u6)
         if not ok:
-            status = STATUS_SINGULAR
-            break
-        if m2.use_sew and _outside(q, dq, lower, upper, m2.eps_out):
-            action, psi_d = sew_change(q, Tj, J, chain, m1, m2, w)
-            if action == _SEW_SINGULAR:
-                status = STATUS_SINGULAR
-                break
-            if action == _SEW_BLOCKED:
-                status = STATUS_MODE2_BLOCKED
-                mask = _limit_mask(q, dq, lower, upper, m2.eps_out)
-                break
-            if action == _SEW_SWING:
-                first = rows
-                status, rows, it = sew_self_motion(psi_d, s_cur, rows, it, chain, m1, m2, w,
-                                                   out)
-                if n_ep < episodes_out.shape[0]:
-                    episodes_out[n_ep, 0] = first
-                    episodes_out[n_ep, 1] = rows - 1
-                n_ep += 1
-                if status == STATUS_MODE2_BLOCKED:
-                    for j in range(n):
-                        dq[j] = 0.0
-                    mask = _limit_mask(q, dq, lower, upper, m2.eps_in)
-                if status != STATUS_SUCCESS:
-                    break
-                status = STATUS_ITERATION_CAP
+            return STATUS_SINGULAR, rows, it, n_ep, 0, pe, re
+        if _outside(q, dq, lower, upper, margin):
+            verdict, f, rows, it, n_ep, mask = on_joint_limit(s_cur, rows, it, n_ep, chain, m1,
+                                                              m2, w, out)
+            if verdict == _RESUME_MODE1:
                 continue
-            # _SEW_SHORTEN: the joints are inside the inner bound, the step is too long
-            f, blocked = fit_within_limits(q, dq, lower, upper, m2.eps_out, m1.min_step_rad,
-                                           m1.step_divisor)
-            if blocked:
-                status = STATUS_MODE2_BLOCKED
-                mask = _limit_mask(q, dq, lower, upper, m2.eps_out)
-                break
+            if verdict != _TAKE_STEP:
+                return verdict, rows, it, n_ep, mask, pe, re
             shrink *= f
-        else:
-            f, blocked = fit_within_limits(q, dq, lower, upper, 0.0, m1.min_step_rad,
-                                           m1.step_divisor)
-            if blocked:
-                status = STATUS_JOINT_LIMIT
-                mask = _limit_mask(q, dq, lower, upper, 0.0)
-                break
-            shrink *= f
-        for j in range(n):
-            q[j] += dq[j]
-        q_out[rows] = q
-        mode_out[rows] = 1
-        rows += 1
+        rows = take_step(q, dq, 1, rows, q_out, mode_out)
         it += 1
         if m1.track_screw:
             s_cur = s_cur + (s_next - s_cur) * shrink
-    return status, rows, it, n_ep, mask, pe, re
