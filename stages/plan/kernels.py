@@ -14,9 +14,14 @@ step.
 The planner (:func:`plan_leg`) takes its robot and options as typed named tuples
 (:class:`Chain`, :class:`Mode1Options`, :class:`Mode2Options`, :class:`LegBuffers`; numba
 compiles them as structs) and runs the paper's Algorithm 1 as named steps:
+:func:`start_leg` (the leg's screw), :func:`goal_error` (``getFK`` and the error to the goal),
 :func:`aim_at_screw` and :func:`mode1_step` (Mode 1, a damped step near singularities,
-:func:`damped_solve`), :func:`off_screw` (the screw tolerance), :func:`fit_within_limits`
-(limit handling) and :func:`sew_change` / :func:`sew_self_motion` (Mode 2).
+:func:`damped_solve`), :func:`off_screw` (the screw tolerance), :func:`on_joint_limit` (the
+``ReachedJointLimit`` branch: :func:`fit_within_limits` shortens the step, or
+:func:`sew_change` = ``calculateSEWChange`` starts a Mode 2 episode, :func:`mode2_episode` /
+:func:`sew_self_motion` / :func:`self_motion_step`) and :func:`take_step`. The loop's arrays
+are unpacked from :class:`Work` into locals once per leg: a field read from a named tuple
+costs a reference count, too much at every step.
 
 The first call compiles (a few seconds) and writes numba's on-disk cache next to this file;
 later processes load it in well under a second.
