@@ -14,7 +14,8 @@ On the AVX2 machines of this kind the numpy and numba environment alone changed 
 the outputs (numpy's AVX2 and baseline float64 kernels agree; AVX-512 machines use other ones,
 which is where the bundled recordings' last bits came from). The BLAS core does change last
 bits: ``a @ a`` of a random 64 x 64 matrix differs by one ULP between OpenBLAS's SkylakeX
-kernel (what it picks on this 2-core Xeon) and ``OPENBLAS_CORETYPE=Sandybridge``. The one-ULP
+kernel (what it picks on the AVX-512 Xeon it was measured on; an AVX2 EPYC picks Haswell) and
+``OPENBLAS_CORETYPE=Sandybridge``. The one-ULP
 nudge of the inputs moves every number downstream, so the test asserts that it did.
 
 What it proves, and what it no longer pays for: issue 14 item 4 asks for "a test that perturbs
