@@ -328,11 +328,18 @@ def site_markdown(activities: list[tuple[str, Array, list[dict]]]) -> str:
         S = np.asarray(stops, dtype=float).reshape(-1, 4, 4)
         st = "; ".join(f"({T[0, 3]:.2f}, {T[1, 3]:.2f}, "
                        f"{np.degrees(np.arctan2(T[1, 0], T[0, 0])):.0f} deg)" for T in S)
-        piles = "; ".join(
-            f"{r.get('id')} at stop {r.get('stop')}: ({r.get('x', 0.0):.2f}, "
-            f"{r.get('y', 0.0):.2f}, {r.get('yaw_deg', 0.0):.0f} deg), {r.get('bricks')} bricks "
-            f"in {r.get('layers')} layer(s), carry {r.get('carry_axis_clear_m', 0.0):.2f} m off "
-            f"the axis" + ("" if r.get("rule") == "all" else f" ({r.get('rule')})")
-            for r in site) or "as written in the layout"
+        piles = "; ".join(_site_entry(r) for r in site) or "as written in the layout"
         lines.append(f"| {name} | {len(S)}: {st} | {piles} |")
     return "\n".join(lines) + "\n"
+
+
+def _site_entry(r: dict) -> str:
+    """One automatically placed pile (bricks, layers, carry clearance) or tile station (a
+    station has no brick count or carry line: only where it stands and its rule)."""
+    head = (f"{r.get('id')} at stop {r.get('stop')}: ({r.get('x', 0.0):.2f}, "
+            f"{r.get('y', 0.0):.2f}, {r.get('yaw_deg', 0.0):.0f} deg)")
+    rule = "" if r.get("rule") == "all" else f" ({r.get('rule')})"
+    if r.get("bricks") is None:
+        return f"{head}, station{rule}"
+    return (f"{head}, {r.get('bricks')} bricks in {r.get('layers')} layer(s), carry "
+            f"{r.get('carry_axis_clear_m', 0.0):.2f} m off the axis{rule}")
