@@ -162,7 +162,7 @@ def compiled_kernels(tmp_path_factory: pytest.TempPathFactory) -> None:
 @pytest.fixture(scope="session")
 def smoke_reference(tmp_path_factory: pytest.TempPathFactory, compiled_kernels: None) -> Path:
     """The ``smoke`` suite run once per session in a fresh process (local executor, this
-    machine's defaults; a project with the suite's two recordings): the reference that other
+    machine's defaults; a whole project, every recording): the reference that other
     executors and "other machines" must match.
     Run once for all xdist workers: the first to ask runs it under a file lock, the others
     wait for it and then only read it."""
@@ -178,7 +178,8 @@ def smoke_reference(tmp_path_factory: pytest.TempPathFactory, compiled_kernels: 
         if not done.exists():
             if proj.exists():  # a worker that failed half-way left it
                 shutil.rmtree(proj)
-            copy_project(proj, suite_recordings("smoke"))
+            copy_project(proj)  # every recording: tests view and audit it, and those
+            # commands check every suite's recordings (a two-recording copy fails them)
             out = run_suite_subprocess(proj, "smoke")
             (root / "run.json").write_text(json.dumps(out))
             done.touch()

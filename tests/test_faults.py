@@ -615,8 +615,10 @@ def test_ctrl_c_stops_the_viewer(proj: Path, monkeypatch: pytest.MonkeyPatch) ->
         time.sleep(1.0)  # let the viewer start serving
         viewer = _descendants(drv.pid)
         drv.send_signal(signal.SIGINT)  # the command only, as a terminal's Ctrl-C would reach it
-        assert drv.wait(timeout=15) == 130
-        deadline = time.monotonic() + 5
+        # generous bounds: the test is about what happens, not how fast (the suite's other
+        # worker may be running a whole suite beside it: 15 s was once too short)
+        assert drv.wait(timeout=60) == 130
+        deadline = time.monotonic() + 30
         while [v for v in viewer if _alive(v)] and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not [v for v in viewer if _alive(v)], "the viewer outlived Ctrl-C"
