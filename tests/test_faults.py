@@ -609,7 +609,9 @@ def test_ctrl_c_stops_the_viewer(proj: Path, monkeypatch: pytest.MonkeyPatch) ->
                            start_new_session=True)
     try:
         deadline = time.monotonic() + 60
-        while not _descendants(drv.pid):
+        # wait for the viewer itself: the command's first child can be `rerun analytics
+        # disable` (the viewer environment), which on a loaded machine lives over a second
+        while not [d for d in _descendants(drv.pid) if b"--serve-web" in _cmdline(d)]:
             assert drv.poll() is None and time.monotonic() < deadline
             time.sleep(0.1)
         time.sleep(1.0)  # let the viewer start serving
