@@ -14,7 +14,7 @@ step.
 The planner (:func:`plan_leg`) takes its robot and options as typed named tuples
 (:class:`Chain`, :class:`Mode1Options`, :class:`Mode2Options`, :class:`LegBuffers`; numba
 compiles them as structs) and runs the paper's Algorithm 1 as named steps:
-:func:`start_leg` (the leg's screw), :func:`goal_error` (``getFK`` and the error to the goal),
+:func:`start_leg` (the leg's screw), ``getFK`` and the error to the goal (written out in the loop),
 :func:`aim_at_screw` and :func:`mode1_step` (Mode 1, a damped step near singularities,
 :func:`damped_solve`), :func:`off_screw` (the screw tolerance), :func:`on_joint_limit` (the
 ``ReachedJointLimit`` branch: :func:`fit_within_limits` shortens the step, or
@@ -1032,7 +1032,7 @@ def sew_change(q, Tj, J, chain, m1, m2, w):
     return _SEW_SWING, psi_c + d
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def self_motion_step(dpsi, Jpsi, T_hold, axes, m1, Tj, T_c, J, J_a, xi, V, rhs, dq, M7, L7, y7,
                      u7):
     """One Mode 2 step: ``J_a dq = [V_hold; dpsi]``, the tool held at ``T_hold``.
@@ -1141,7 +1141,7 @@ _TAKE_STEP = -1  # take the (shortened) Mode 1 step
 _RESUME_MODE1 = -2  # a Mode 2 episode ran: the next Mode 1 step starts from where it ended
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_joint_limit(s_cur, rows, it, n_ep, chain, m1, m2, w, out):
     """Algorithm 1's ``ReachedJointLimit`` branch, for the Mode 1 step ``w.dq`` from ``w.q``.
 
@@ -1217,24 +1217,12 @@ def start_leg(q0, T_goal, chain, m1, w, out):
     return True, ds_cap
 
 
-@njit(cache=True, inline="always")
-def goal_error(q, T_goal, placements, axes, T_last_tcp, Tj, T_c, xi):
-    """Algorithm 1's ``getFK`` and ``log(G_c^-1 G_d)``: joint frames ``Tj`` and tool pose
-    ``T_c`` at ``q``, ``xi`` the body twist to ``T_goal``; returns ``(pos_err_m,
-    rot_err_chordal)``."""
-    fk_frames(q, placements, axes, T_last_tcp, Tj, T_c)
-    th = log6_rel(T_c, T_goal, xi)
-    dx = T_goal[0, 3] - T_c[0, 3]
-    dy = T_goal[1, 3] - T_c[1, 3]
-    dz = T_goal[2, 3] - T_c[2, 3]
-    return np.sqrt(dx * dx + dy * dy + dz * dz), 2.0 * np.sin(th / 4.0)
-
-
 @njit(cache=True)
 def plan_leg(q0, T_goal, chain, m1, m2, out):
     """ScLERP + RMRC from ``q0`` to the tool pose ``T_goal``, with optional SEW self-motion.
 
-    The paper's Algorithm 1, one iteration per loop: :func:`goal_error` (stop at the goal);
+    The paper's Algorithm 1, one iteration per loop: getFK and the error to the goal (stop
+    there);
     with ``track_screw`` :func:`aim_at_screw` and :func:`off_screw` (the tool stays on the
     leg's screw, :func:`start_leg`; else ``STATUS_OFF_SCREW``, that pose the last row);
     :func:`mode1_step`; a step that would leave ``[l, u]`` (``use_sew``: the outer bound
@@ -1257,29 +1245,43 @@ def plan_leg(q0, T_goal, chain, m1, m2, out):
     placements, axes, T_last_tcp, lower, upper = chain
     margin = m2.eps_out if m2.use_sew else 0.0
     rows, it, n_ep, s_cur, s_next = 1, 0, 0, 0.0, 0.0
+    status, mask = STATUS_ITERATION_CAP, 0
     while True:
-        pe, re = goal_error(q, T_goal, placements, axes, T_last_tcp, Tj, T_c, xi)
+        # getFK and log(G_c^-1 G_d), written out: an inlined step's array arguments each cost
+        # a reference count per iteration, measurable in this loop (docs/DECISIONS.md)
+        fk_frames(q, placements, axes, T_last_tcp, Tj, T_c)
+        th = log6_rel(T_c, T_goal, xi)
+        dx = T_goal[0, 3] - T_c[0, 3]
+        dy = T_goal[1, 3] - T_c[1, 3]
+        dz = T_goal[2, 3] - T_c[2, 3]
+        pe = np.sqrt(dx * dx + dy * dy + dz * dz)
+        re = 2.0 * np.sin(th / 4.0)
         if pe < m1.pos_tol_m and re < m1.rot_tol_chordal:
-            return STATUS_SUCCESS, rows, it, n_ep, 0, pe, re
+            status = STATUS_SUCCESS
+            break
         if m1.track_screw:
             s_next = aim_at_screw(s_cur, ds_cap, m1, T_start, xi0, T_c, xi, e0, T_carrot, xi_s,
                                   E6)
             if off_screw(T_c, e0, s_next, T_start, xi0, m1, xi_s, E6, T_s):
-                return STATUS_OFF_SCREW, rows, it, n_ep, 0, pe, re
+                status = STATUS_OFF_SCREW
+                break
         if it >= m1.max_iterations:
-            return STATUS_ITERATION_CAP, rows, it, n_ep, 0, pe, re
+            break
         ok, shrink = mode1_step(Tj, T_c, xi, V, J, dq, axes, m1, 3, M6, L6, y6, u6)
         if not ok:
-            return STATUS_SINGULAR, rows, it, n_ep, 0, pe, re
+            status = STATUS_SINGULAR
+            break
         if _outside(q, dq, lower, upper, margin):
             verdict, f, rows, it, n_ep, mask = on_joint_limit(s_cur, rows, it, n_ep, chain, m1,
                                                               m2, w, out)
             if verdict == _RESUME_MODE1:
                 continue
             if verdict != _TAKE_STEP:
-                return verdict, rows, it, n_ep, mask, pe, re
+                status = verdict
+                break
             shrink *= f
         rows = take_step(q, dq, 1, rows, q_out, mode_out)
         it += 1
         if m1.track_screw:
             s_cur = s_cur + (s_next - s_cur) * shrink
+    return status, rows, it, n_ep, mask, pe, re
