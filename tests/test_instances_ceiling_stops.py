@@ -198,3 +198,6 @@ planners = ["sclerp_sew"]
                 rrd_at(rrd, f"/sclerp_sew/{view}/stations/stop{s}", timeline, t), centre[s],
                 atol=1e-6)
             assert rrd_at(rrd, f"/sclerp_sew/{view}/stations/stop{1 - s}", timeline, t) is None
+        # each tile's station holds no other tile (one tile per stop): no waiting sources
+        assert rrd_at(out / "plan/two_stops/sclerp_sew.rrd", "/sclerp_sew/plan/sources",
+                      "plan_step", first_step[k] + 1) is None

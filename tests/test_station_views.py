@@ -101,6 +101,41 @@ def test_a_station_is_in_the_instances_views_only_while_its_stop_is_current(tmp_
                       index) is None, index
 
 
+def test_the_objects_on_a_station_are_in_the_instances_views_only_at_its_stop(tmp_path):
+    """/scene/sources (MCAP) and world/instances/sources (.rrd) show, at each instance, the
+    objects still waiting at the current stop's station: the base goes 0, 0, 1, 0, so the
+    stop-0 tile 3 is not drawn while the base is at stop 1 (it was, on every stop's station,
+    before)."""
+    from stages.common.scene import waiting_at_sources
+    from stages.instances.io import NS_PER_INSTANCE, TOPIC_SOURCES, log_rerun, write_instances_mcap
+
+    acts = _two_stop_ceiling()
+    mcap, rrd = tmp_path / "c.mcap", tmp_path / "c.rrd"
+    write_instances_mcap(mcap, acts, {}, None)
+    log_rerun(rrd, "c", acts)
+    bases = [i.T_world_base for i in acts.instances]
+    assert waiting_at_sources(bases, True) == [[1, 3], [3], [], []]
+    assert waiting_at_sources(bases, False) == [[1, 2, 3], [2, 3], [3], []]
+    for index, waiting in enumerate(([1, 3], [3], [], [])):
+        shown = mcap_scene_at(mcap, TOPIC_SOURCES, index * NS_PER_INSTANCE)
+        assert sorted(shown) == [f"source_{j}" for j in waiting], (index, sorted(shown))
+        got = rrd_at(rrd, "/world/instances/sources", "instance", index)
+        want = np.array([acts.instances[j].T_world_O1[:3, 3] for j in waiting]).reshape(-1, 3)
+        np.testing.assert_allclose(np.asarray(got).reshape(-1, 3), want, atol=1e-6)
+
+
+def test_without_a_carried_station_every_source_is_drawn_at_the_start(tmp_path):
+    from stages.instances.io import TOPIC_SOURCES, write_instances_mcap
+
+    acts = _two_stop_ceiling()
+    fixed = ActivityInstances("tile", acts.instances, [b for b in acts.static_boxes
+                                                       if b.stop < 0],
+                              base_poses=acts.base_poses)
+    write_instances_mcap(tmp_path / "f.mcap", fixed, {}, None)
+    assert sorted(mcap_scene_at(tmp_path / "f.mcap", TOPIC_SOURCES, 0)) == [
+        f"source_{j}" for j in range(4)]
+
+
 def test_the_carried_scene_follows_the_base_and_keeps_a_single_stop_as_it_was():
     acts = _two_stop_ceiling()
     moments = [(i.index, i.T_world_base) for i in acts.instances]

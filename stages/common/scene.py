@@ -138,6 +138,23 @@ def carried_scene(boxes: Sequence[Box], stop_poses: Sequence[Any],
                         tuple(c for c in changes if c[1] >= 0 or c[2] >= 0))
 
 
+def sources_travel(boxes: Sequence[Box]) -> bool:
+    """The objects' sources travel with the base (some static box is carried to a stop: a
+    tile station on the mobile base), as the planner's scene has it
+    (``stages.plan.inputs``)."""
+    return any(b.stop >= 0 for b in boxes)
+
+
+def waiting_at_sources(T_world_base: Sequence[Any], travel: bool) -> list[list[int]]:
+    """Per object in build order, the later objects still at their sources while it is
+    worked on (positions in the same order): every later one, or, when the sources travel
+    with the base (:func:`sources_travel`), only those picked at the same stop - another
+    stop's station, and the objects on it, stand there only while the base does."""
+    n = len(T_world_base)
+    return [[j for j in range(k + 1, n)
+             if not travel or same_base(T_world_base[j], T_world_base[k])] for k in range(n)]
+
+
 # ------------------------------------------------------------------------------ time
 NS_PER_S = 1_000_000_000
 #: Rerun timelines of a demonstration (ingest and segment recordings): its time and sample.

@@ -9,7 +9,9 @@ MCAP topics (log time = instance index in seconds, so Foxglove's timeline steps 
   :func:`stages.common.activity.read_instances` needs (the :class:`ActivityInstances`
   fields, the layout and base tables; record and reader in :mod:`stages.common.activity`).
 * ``/scene/goals`` - ``foxglove.SceneUpdate``: the goal bricks / tiles (translucent).
-* ``/scene/sources`` - the objects at their sources (pile bricks, tile stations).
+* ``/scene/sources`` - the objects at their sources (pile bricks, tile stations) at t = 0;
+  when the sources travel with the base (a carried station), at each instance the objects
+  still waiting at the current stop, the others deleted by id.
 * ``/scene/static`` - the static boxes (ceiling frame, pallets, rails, plinths) at t = 0; a
   tile station that travels with the base (``Box.stop``) of an activity with several stops
   is added when its stop's first instance begins and deleted when the next stop's does.
@@ -79,9 +81,7 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         w.boxes(TOPIC_STATIC, 0, "world", scene.box_records(cs.fixed, STATIC_RGBA))
         scene.write_carried(w, TOPIC_STATIC, "world", cs, STATIC_RGBA,
                             lambda index: index * NS_PER_INSTANCE)
-        w.boxes(TOPIC_SOURCES, 0, "world", [
-            {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
-             "rgba": task_kind(acts.kind).look.layout_source_rgba} for i in acts.instances])
+        _write_sources(w, acts)
         seen: set[bytes] = set()
         for inst in acts.instances:
             t = inst.index * NS_PER_INSTANCE
@@ -96,6 +96,28 @@ def write_instances_mcap(path: Path, acts: ActivityInstances, extra: Mapping[str
         w.boxes(TOPIC_GOALS, last, "world", [
             {"id": f"goal_{i.index}", "T": i.T_world_O2, "size_m": i.object_size_m,
              "rgba": task_kind(acts.kind).look.layout_goal_rgba} for i in acts.instances])
+
+
+def _write_sources(w: Any, acts: ActivityInstances) -> None:
+    """``/scene/sources``: every object at its source at t = 0; when the sources travel with
+    the base (a carried station), at each instance the objects still waiting at the current
+    stop (:func:`stages.common.scene.waiting_at_sources`), the others deleted by id."""
+    rgba = task_kind(acts.kind).look.layout_source_rgba
+
+    def rec(i: Any) -> dict[str, Any]:
+        return {"id": f"source_{i.index}", "T": i.T_world_O1, "size_m": i.object_size_m,
+                "rgba": rgba}
+    if not scene.sources_travel(acts.static_boxes):
+        w.boxes(TOPIC_SOURCES, 0, "world", [rec(i) for i in acts.instances])
+        return
+    insts = acts.instances
+    shown: list[int] = []
+    for k, waiting in enumerate(scene.waiting_at_sources([i.T_world_base for i in insts],
+                                                         True)):
+        w.boxes(TOPIC_SOURCES, insts[k].index * NS_PER_INSTANCE, "world",
+                [rec(insts[j]) for j in waiting if j not in shown],
+                [f"source_{insts[j].index}" for j in shown if j not in waiting])
+        shown = waiting
 
 
 def carried(acts: ActivityInstances) -> scene.CarriedScene:
@@ -168,12 +190,14 @@ def log_rerun(path: Path, recording_id: str, acts: ActivityInstances) -> None:
         scene.rr_log_carried(rec, "world/instances/stations", cs, STATIC_RGBA,
                              lambda index: rec.set_time(TIMELINE, sequence=index))
         last_base: bytes | None = None
+        waiting = scene.waiting_at_sources([i.T_world_base for i in acts.instances],
+                                           scene.sources_travel(acts.static_boxes))
         for inst in acts.instances:
             rec.set_time(TIMELINE, sequence=inst.index)
             rgba = look.layout_goal_rgba if inst.index not in reasons else (1.0, 0.0, 0.0, 0.6)
             rec.log(f"world/instances/goals/{inst.index:05d}",
                     _rr_boxes(rr, T_O2[inst.index][None], size[[inst.index]], rgba))
-            rest = np.arange(inst.index + 1, n)
+            rest = np.asarray(waiting[inst.index], dtype=int)
             rec.log("world/instances/sources",
                     _rr_boxes(rr, T_O1[rest], size[rest], look.layout_source_rgba))
             key = np.asarray(inst.T_world_base).round(9).tobytes()

@@ -203,6 +203,28 @@ def blueprint(planner: str, scene_points_m: Any = None) -> object:
         rrb.TimePanel(timeline=TIMELINE), collapse_panels=True)
 
 
+def _log_waiting_sources(rec: Any, entity: str, plan: Any, acts: Any, spans: Any) -> None:
+    """The objects still at their sources, at the first step of each planned instance: those
+    picked later at the same stop (:func:`stages.common.scene.waiting_at_sources`)."""
+    import rerun as rr
+
+    from stages.common import scene
+
+    by_index = {i.index: i for i in acts.instances}
+    insts = [by_index[p.index] for p in plan.instances]
+    look = task_kind(acts.kind).look
+    waiting = scene.waiting_at_sources([p.T_world_base for p in plan.instances], True)
+    for (_i, first, _n, _s), rest in zip(spans, waiting, strict=True):
+        rec.set_time(TIMELINE, sequence=first)
+        if not rest:
+            rec.log(entity, rr.Clear(recursive=False))
+            continue
+        rec.log(entity, scene.rr_boxes(
+            np.stack([insts[j].T_world_O1 for j in rest]),
+            [insts[j].object_size_m for j in rest], look.source_rgba,
+            labels=[f"source {insts[j].index}" for j in rest], solid=True))
+
+
 def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Params) -> None:
     """Write the plan's ``.rrd`` (see the module docstring).
 
@@ -276,15 +298,18 @@ def log_rerun(path: str | Path, recording_id: str, plan, acts, panda, params: Pa
                     static=True)
         scene.rr_log_carried(rec, f"{root}/stations", cs, scene.ROLE_RGBA,
                              lambda step: rec.set_time(TIMELINE, sequence=step))
+        travel = scene.sources_travel(acts.static_boxes)
         for name, Ts, rgba in (("goals", [i.T_world_O2 for i in acts.instances],
                                 task_kind(kind).look.goal_rgba),
                                ("sources", [i.T_world_O1 for i in acts.instances],
                                 task_kind(kind).look.source_rgba)):
-            if Ts:
+            if Ts and not (travel and name == "sources"):
                 rec.log(f"{root}/{name}", scene.rr_boxes(
                     np.stack(Ts), [i.object_size_m for i in acts.instances], rgba,
                     labels=[f"{name[:-1]} {i.index}" for i in acts.instances],
                     solid=name == "sources"), static=True)
+        if travel:  # a carried station's objects are there only while the base is
+            _log_waiting_sources(rec, f"{root}/sources", plan, acts, spans)
         # the robot where it starts, whether or not anything was planned
         rec.set_time(TIMELINE, sequence=0)
         q0 = Q_parts[0][0] if Q_parts else panda.q_neutral
