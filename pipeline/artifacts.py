@@ -71,6 +71,17 @@ def to_jsonable(obj: Any) -> Any:
         >>> to_jsonable({"a": np.array([1.0, np.inf]), "b": np.int64(3)})
         {'a': [1.0, None], 'b': 3}
     """
+    # exact-type fast paths first (records hold ~1e5 plain floats; the ABC check below is
+    # the slow part); subclasses such as numpy's float64 take the general path
+    t = type(obj)
+    if t is float:
+        return obj if math.isfinite(obj) else None
+    if t is str or t is int or t is bool or obj is None:
+        return obj
+    if t is list or t is tuple:
+        return [to_jsonable(v) for v in obj]
+    if t is dict:
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, np.ndarray):
         if obj.size >= ARRAY_B64_MIN and obj.dtype.kind in "fiu":
             return _b64_array(obj)

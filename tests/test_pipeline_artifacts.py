@@ -88,3 +88,21 @@ def test_rrd_written_and_read_back(tmp_path: Path) -> None:
         rec.log("/events", rr.TextLog("hello"), static=True)
     ents = {str(c.entity_path) for c in RrdReader(str(p)).store().stream()}
     assert "/obj/pos" in ents and "/events" in ents
+
+
+def test_to_jsonable_fast_paths_keep_every_type_rule():
+    """Plain floats, ints, bools, lists and dicts (the fast paths) and their numpy and
+    Mapping relatives (the general path) convert as they always did."""
+    from collections import OrderedDict
+    from pathlib import Path
+
+    rec = {1: (np.float64(0.5), float("inf"), -0.0, True, np.bool_(False), None),
+           "m": OrderedDict(b=np.int64(2), a=[np.nan, 3]), "p": Path("x/y"),
+           "a": np.arange(3.0), "s": "t", "nested": [[1.5, [float("-inf")]], ()]}
+    out = to_jsonable(rec)
+    assert out == {"1": [0.5, None, -0.0, True, False, None], "m": {"b": 2, "a": [None, 3]},
+                   "p": "x/y", "a": [0.0, 1.0, 2.0], "s": "t",
+                   "nested": [[1.5, [None]], []]}
+    assert type(out["1"][0]) is float and type(out["m"]["b"]) is int
+    assert type(out["1"][4]) is bool
+    assert dumps_canonical(rec) == dumps_canonical(out)

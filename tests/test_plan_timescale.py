@@ -94,3 +94,19 @@ def test_tcp_jacobian_matches_finite_differences(panda):
     T0, T1 = panda.fk(q), panda.fk(q + dq)
     tw = tcp_jacobian(panda)(q) @ dq
     np.testing.assert_allclose(tw[:3], T1[:3, 3] - T0[:3, 3], atol=1e-10)
+
+
+def test_tcp_jacobian_is_bitwise_the_cross_product_form(panda):
+    """The written-out ``v - p x w`` and the one-pass FK give the bits of the original
+    ``jacobian_spatial`` + ``fk`` + ``np.cross`` form (plan outputs stay byte-identical)."""
+    from stages.plan.timescale import tcp_jacobian
+
+    J = tcp_jacobian(panda)
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(panda.lower, panda.upper, size=(300, 7)):
+        Js, p = panda.jacobian_spatial(q), panda.fk(q)[:3, 3]
+        ref = Js.copy()
+        ref[:3] = Js[:3] - np.cross(p, Js[3:].T).T
+        assert np.array_equal(J(q), ref)
+        J_s, p_tcp = panda.jacobian_spatial_and_tcp(q)
+        assert np.array_equal(J_s, Js) and np.array_equal(p_tcp, p)

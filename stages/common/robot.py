@@ -154,6 +154,17 @@ class PandaModel:
             )
         )
 
+    def jacobian_spatial_and_tcp(self, q: Array) -> tuple[Array, Array]:
+        """``(jacobian_spatial(q), fk(q)[:3, 3])`` from one kinematics pass (the same bits:
+        the tool frame is placed from the joint poses the Jacobian pass computed)."""
+        pin = self._pin
+        q = np.asarray(q, dtype=float)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacement(self.model, self.data, self.tool_frame_id)
+        J_s = np.array(pin.getFrameJacobian(self.model, self.data, self.tool_frame_id,
+                                            pin.ReferenceFrame.WORLD))
+        return J_s, np.array(self.data.oMf[self.tool_frame_id].translation)
+
     def within_limits(self, q: Array, margin_rad: float = 0.0) -> bool:
         """True when every joint is inside ``[lower + margin, upper - margin]``."""
         q = np.asarray(q, dtype=float)

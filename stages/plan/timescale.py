@@ -324,10 +324,15 @@ def tcp_jacobian(panda):
     of a :class:`stages.common.robot.PandaModel` (from its spatial Jacobian)."""
 
     def J(q: Array) -> Array:
-        Js = panda.jacobian_spatial(q)
-        p = panda.fk(q)[:3, 3]
+        Js, p = panda.jacobian_spatial_and_tcp(q)
+        # v_tcp = v_origin + w x p, i.e. v - p x w per column; written out, not np.cross
+        # (which costs ~10 us per call here), with np.cross's own products and differences
+        p0, p1, p2 = float(p[0]), float(p[1]), float(p[2])
+        w0, w1, w2 = Js[3], Js[4], Js[5]
         out = Js.copy()
-        out[:3] = Js[:3] - np.cross(p, Js[3:].T).T  # v_tcp = v_origin + w x p
+        out[0] = Js[0] - (p1 * w2 - p2 * w1)
+        out[1] = Js[1] - (p2 * w0 - p0 * w2)
+        out[2] = Js[2] - (p0 * w1 - p1 * w0)
         return out
 
     return J
