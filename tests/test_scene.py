@@ -124,3 +124,28 @@ def test_no_timeline_leaks_between_files_of_one_recording(tmp_path):
             timelines |= set(ch.to_record_batch().schema.names)
     assert any("sim_time" in n for n in timelines), timelines
     assert not any("plan_step" in n for n in timelines), timelines
+
+
+def test_robot_tf_messages_extras_batched_as_one_by_one():
+    """The extra transforms of every sample are converted in one batch: each message's
+    bytes are those of the robot's own items followed by ``frame_transform_items`` of its
+    extras (a protobuf repeated field: the encodings concatenate)."""
+    from foxglove.messages import FrameTransforms
+
+    rng = np.random.default_rng(5)
+    N = 12
+    q = np.c_[rng.uniform(-1.0, 1.0, (N, 7)), np.full((N, 2), 0.02)]
+    tn = [int(k * 1e7) for k in range(N)]
+    extra = []
+    for _k in range(N):  # 0 to 3 moved objects per sample, any rotation
+        n = int(rng.integers(0, 4))
+        Ts = np.tile(np.eye(4), (n, 1, 1))
+        Ts[:, :3, :3] = se3.exp_so3(rng.normal(0.0, 2.0, (n, 3)))
+        Ts[:, :3, 3] = rng.normal(0.0, 1.0, (n, 3))
+        extra.append([("world", f"brick_{c}", Ts[c]) for c in range(n)])
+    got = scene.robot_tf_messages(tn, q, np.eye(4), "world", extra=extra)
+    bare = scene.robot_tf_messages(tn, q, np.eye(4), "world")
+    assert sum(len(e) for e in extra) > N
+    for k in range(N):
+        own = FrameTransforms(transforms=scene.frame_transform_items(tn[k], extra[k]))
+        assert got[k].encode() == bare[k].encode() + (own.encode() if extra[k] else b"")

@@ -120,3 +120,37 @@ def test_stage_units_one_per_activity_and_planner():
     assert units[0].outs == ("outputs/simulate/wall_a/sclerp_sew.mcap",
                              "outputs/simulate/wall_a/sclerp_sew.rrd")
     assert units[0].recording_id == "wall_a"
+
+
+def _moved_mask_one_by_one(T):
+    """The definition: each sample against the object's last published one, in order."""
+    K, n = T.shape[:2]
+    out = np.zeros((K, n), dtype=bool)
+    if K:
+        out[0] = True
+        last = T[0].copy()
+        for k in range(1, K):
+            m = io._moved(last, T[k])
+            out[k] = m
+            last[m] = T[k, m]
+    return out
+
+
+def test_moved_mask_equals_its_one_by_one_definition():
+    """Objects at rest (bit-identical samples), creeping below the thresholds (so only the
+    sum of many steps counts), moving, and jumping: the batched mask gives the same bits."""
+    rng = np.random.default_rng(3)
+    for _ in range(150):
+        K, n = int(rng.integers(1, 50)), int(rng.integers(1, 6))
+        T = np.tile(np.eye(4), (K, n, 1, 1))
+        x, w = np.zeros((n, 3)), np.zeros((n, 3))
+        for k in range(K):
+            kind = rng.integers(0, 4, size=n)  # 0 / 3: at rest, 1: creep, 2: move
+            x[kind == 1] += rng.normal(0.0, 0.4 * io.MOVE_EPS_M, (int((kind == 1).sum()), 3))
+            w[kind == 1] += rng.normal(0.0, 0.4 * io.MOVE_EPS_RAD, (int((kind == 1).sum()), 3))
+            x[kind == 2] += rng.normal(0.0, 1e-3, (int((kind == 2).sum()), 3))
+            w[kind == 2] += rng.normal(0.0, 1e-2, (int((kind == 2).sum()), 3))
+            T[k, :, :3, 3], T[k, :, :3, :3] = x, se3.exp_so3(w)
+        expected = _moved_mask_one_by_one(T)
+        assert np.array_equal(io._moved_mask(T), expected)
+    assert io._moved_mask(np.zeros((0, 2, 4, 4))).shape == (0, 2)

@@ -189,20 +189,27 @@ def pose_msg(T: Any, q_xyzw: Any = None) -> Any:
 def frame_transform_items(log_time_ns: int,
                           transforms: Sequence[tuple[str, str, Any]]) -> list[Any]:
     """``foxglove.messages.FrameTransform`` list of ``(parent, child, T_parent_child)``."""
+    if not transforms:
+        return []
+    P, Q = _positions_quats([t[2] for t in transforms])
+    return _transform_items(timestamp(log_time_ns), transforms, P, Q)
+
+
+def _positions_quats(Ts: Sequence[Any]) -> tuple[list[list[float]], list[list[float]]]:
+    """Positions and ``quat_xyzw`` (as lists) of 4x4 transforms, in one batched conversion
+    (row by row the same numbers as one at a time: the conversion is elementwise)."""
+    T = np.asarray(Ts, dtype=float).reshape(-1, 4, 4)
+    return T[:, :3, 3].tolist(), se3.quat_xyzw_from_R(T[:, :3, :3]).reshape(-1, 4).tolist()
+
+
+def _transform_items(ts: Any, transforms: Sequence[tuple[str, str, Any]], P: Sequence[Any],
+                     Q: Sequence[Any]) -> list[Any]:
     from foxglove.messages import FrameTransform, Quaternion, Vector3
 
-    ts = timestamp(log_time_ns)
-    items = []
-    if transforms:
-        Ts = np.asarray([t[2] for t in transforms], dtype=float).reshape(-1, 4, 4)
-        Q = se3.quat_xyzw_from_R(Ts[:, :3, :3]).reshape(-1, 4).tolist()
-        P = Ts[:, :3, 3].tolist()
-        for (parent, child, _T), p, q in zip(transforms, P, Q, strict=True):
-            items.append(FrameTransform(
-                timestamp=ts, parent_frame_id=parent, child_frame_id=child,
-                translation=Vector3(x=p[0], y=p[1], z=p[2]),
-                rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))
-    return items
+    return [FrameTransform(timestamp=ts, parent_frame_id=parent, child_frame_id=child,
+                           translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                           rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+            for (parent, child, _T), p, q in zip(transforms, P, Q, strict=True)]
 
 
 def frame_transforms_msg(log_time_ns: int,
@@ -421,6 +428,10 @@ def robot_tf_messages(log_time_ns: Sequence[int], q_full: Any, T_world_base: Any
     P = allT[..., :3, 3].tolist()
     Qx = se3.quat_xyzw_from_R(allT[..., :3, :3].reshape(-1, 3, 3)).reshape(N, -1, 4).tolist()
     names = [(world_frame, "panda_link0"), *links.pairs]
+    # the extra transforms of every sample converted in one batch, then split per sample
+    flat = [] if extra is None else [t for e in extra for t in e]
+    EP, EQ = _positions_quats([t[2] for t in flat]) if flat else ([], [])
+    start = 0
     out = []
     for k in range(N):
         ts = timestamp(log_time_ns[k])
@@ -429,7 +440,9 @@ def robot_tf_messages(log_time_ns: Sequence[int], q_full: Any, T_world_base: Any
                                 rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
                  for (a, b), p, q in zip(names, P[k], Qx[k], strict=True)]
         if extra is not None and extra[k]:
-            items += frame_transform_items(log_time_ns[k], extra[k])
+            end = start + len(extra[k])
+            items += _transform_items(ts, extra[k], EP[start:end], EQ[start:end])
+            start = end
         out.append(FrameTransforms(transforms=items))
     return out
 

@@ -77,20 +77,40 @@ RESULT_SCHEMA: dict[str, Any] = {
 STATIC_RGBA = (0.6, 0.6, 0.65, 1.0)
 
 
+def _moved(T_from: np.ndarray, T_to: np.ndarray) -> np.ndarray:
+    """Elementwise: ``T_to`` moved more than ``MOVE_EPS_M`` / ``MOVE_EPS_RAD`` from ``T_from``."""
+    d = np.linalg.norm(T_to[..., :3, 3] - T_from[..., :3, 3], axis=-1)
+    r = np.atleast_1d(se3.angle_distance(T_from, T_to))
+    return (d > MOVE_EPS_M) | (r > MOVE_EPS_RAD)
+
+
 def _moved_mask(T: np.ndarray) -> np.ndarray:
-    """(K, n) True where an object moved since the last True sample (first sample True)."""
+    """(K, n) True where an object moved since the last True sample (first sample True).
+
+    The answer at sample k compares it with the object's last published sample. Where that is
+    sample k - 1 (published there), it is the step from k - 1, computed for all samples at
+    once; where the object was not published at k - 1 and sample k equals sample k - 1 bit
+    for bit, it is the answer at k - 1 (False: same inputs); only the rest (an object creeping
+    by less than the thresholds) is compared with its last published sample one by one.
+    """
     K, n = T.shape[:2]
     out = np.zeros((K, n), dtype=bool)
     if K == 0:
         return out
     out[0] = True
-    last = T[0].copy()
+    if K == 1:
+        return out
+    step = _moved(T[:-1], T[1:])  # (K - 1, n): against the previous sample
+    same = np.all(T[1:] == T[:-1], axis=(-2, -1))  # bit for bit (NaN never equal)
+    last = np.zeros(n, dtype=np.int64)  # the sample each object was last published at
     for k in range(1, K):
-        d = np.linalg.norm(T[k, :, :3, 3] - last[:, :3, 3], axis=1)
-        r = np.atleast_1d(se3.angle_distance(last, T[k]))
-        m = (d > MOVE_EPS_M) | (r > MOVE_EPS_RAD)
+        prev = out[k - 1]
+        m = step[k - 1] & prev
+        creep = np.flatnonzero(~prev & ~same[k - 1])
+        if len(creep):
+            m[creep] = _moved(T[last[creep], creep], T[k, creep])
         out[k] = m
-        last[m] = T[k, m]
+        last[m] = k
     return out
 
 
