@@ -114,9 +114,17 @@ def _moved_mask(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def moved_masks(run: ActivityRun) -> dict[tuple[int, int], np.ndarray]:
+    """:func:`_moved_mask` of every trace, by (instance index, part): the MCAP and the
+    ``.rrd`` publish the same samples; the stage computes them once for both."""
+    return {(index, part): _moved_mask(tr.T_world_objs)
+            for index, trs in run.traces.items() for part, tr in enumerate(trs)}
+
+
 def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
                         meta: Mapping[str, Any], params: Mapping[str, Any],
-                        T_world_base0: Any = None) -> None:
+                        T_world_base0: Any = None,
+                        moved: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
     """Write the simulate MCAP (see the module docstring for the topics).
 
     Args:
@@ -127,10 +135,12 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         params: the stage parameters as a dict (metadata).
         T_world_base0: where the robot stands before the first placement (the first
             instance's base; None: the first placement's).
+        moved: :func:`moved_masks` of ``run`` (None: computed here).
     """
     from stages.common import scene
     from stages.common.scene import SceneWriter
 
+    masks = moved_masks(run) if moved is None else moved
     with SceneWriter(path, meta=meta) as w:
         scene.write_robot_description(w)
         n_ok = sum(r.status == "success" for r in run.results)
@@ -153,7 +163,7 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
             for part, tr in enumerate(run.traces[index]):
-                moved = _moved_mask(tr.T_world_objs)
+                moved = masks[(index, part)]
                 cols = [c for c in range(len(tr.object_ids)) if moved[1:, c].any()] \
                     if len(tr.t_s) > 1 else []
                 w.json(TOPIC_PLACEMENTS, {
@@ -248,12 +258,14 @@ def _contact_frames(contacts: Any) -> list[tuple[float, list[Any]]]:
 
 
 def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRun,
-              T_world_base0: Any = None) -> None:
+              T_world_base0: Any = None,
+              moved: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
     """Write the ``.rrd`` of a simulated activity (see the module docstring).
 
     Args:
         T_world_base0: where the robot stands before the first placement (the first
             instance's base); the robot is drawn there even when no placement ran.
+        moved: :func:`moved_masks` of ``run`` (None: computed here).
     """
     import rerun as rr
 
@@ -267,6 +279,7 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     pts = [np.asarray(T)[:3, 3] for T in run.goals.values()]
     pts += [np.asarray(T)[:3, 3] + dz for T in bases for dz in (0.0, np.array([0, 0, 0.9]))]
     look = task_kind(run.kind).look
+    masks = moved_masks(run) if moved is None else moved
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
@@ -291,12 +304,12 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
         robot.pose(T_world_base0, np.r_[Q_NEUTRAL, 0.0, 0.0], JOINT_NAMES)
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
-            for tr in run.traces[index]:
+            for part, tr in enumerate(run.traces[index]):
                 if len(tr.t_s) == 0:
                     continue
                 times = rr.TimeColumn(TIMELINE, duration=tr.t_s)
                 robot.send([times], base, tr.q, JOINT_NAMES)
-                moved = _moved_mask(tr.T_world_objs)
+                moved = masks[(index, part)]
                 for c, oid in enumerate(tr.object_ids):
                     k = np.flatnonzero(moved[:, c])
                     T = tr.T_world_objs[k, c]

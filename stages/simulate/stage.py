@@ -97,7 +97,7 @@ class SimulateStage(Stage):
         from stages.plan.io import read_plan
         from stages.simulate.activity import simulate_activity
         from stages.simulate.execute import check_trajectory
-        from stages.simulate.io import log_rerun, write_simulate_mcap
+        from stages.simulate.io import log_rerun, moved_masks, write_simulate_mcap
         from stages.simulate.params import perturbed
 
         name, planner = unit.spec["activity"], unit.spec["planner"]
@@ -135,10 +135,11 @@ class SimulateStage(Stage):
                                     reasons, params, on_result=on_result, T_tcp_pad=T_tcp_pad,
                                     base_poses=list(acts.base_poses))
         T_world_base0 = acts.instances[0].T_world_base if acts.instances else None
+        moved = moved_masks(run)  # the samples both files publish, computed once
         write_simulate_mcap(io.out(f"{OUT_DIR}/{name}/{planner}.mcap"), run, planner, io.meta,
-                            dataclasses.asdict(params), T_world_base0)
+                            dataclasses.asdict(params), T_world_base0, moved)
         log_rerun(io.out(f"{OUT_DIR}/{name}/{planner}.rrd"), unit.recording_id, planner, run,
-                  T_world_base0)
+                  T_world_base0, moved)
         counts = {s: sum(r.status == s for r in run.results)
                   for s in ("success", "failure", "not_attempted")}
         return {"kind": run.kind, "placements": len(run.results), **counts,
