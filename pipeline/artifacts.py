@@ -78,8 +78,9 @@ def to_jsonable(obj: Any) -> Any:
         return obj if math.isfinite(obj) else None
     if t is str or t is int or t is bool or obj is None:
         return obj
-    if t is list or t is tuple:
-        return [to_jsonable(v) for v in obj]
+    if t is list or t is tuple:  # rows of plain floats (``tolist()``) without a call each
+        isfinite = math.isfinite
+        return [v if type(v) is float and isfinite(v) else to_jsonable(v) for v in obj]
     if t is dict:
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, np.ndarray):
