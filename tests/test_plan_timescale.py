@@ -110,3 +110,20 @@ def test_tcp_jacobian_is_bitwise_the_cross_product_form(panda):
         assert np.array_equal(J(q), ref)
         J_s, p_tcp = panda.jacobian_spatial_and_tcp(q)
         assert np.array_equal(J_s, Js) and np.array_equal(p_tcp, p)
+
+
+def test_pieces_share_the_joint_constraints_with_the_same_result(panda):
+    """The joint constraints are made once per limits and shared by every piece: a piece
+    timed with them is bit for bit the piece timed with freshly made ones."""
+    from stages.plan import timescale
+
+    vlim, alim = np.asarray(panda.velocity_limit), np.asarray(panda.accel_limit)
+    Q = _curvy_path(panda)[:60]
+    timescale._joint_constraints.cache_clear()
+    fresh = time_scale([Q], vlim, alim)
+    shared = time_scale([Q[::-1], Q], vlim, alim)  # the second piece reuses the first's
+    assert timescale._joint_constraints.cache_info().hits >= 1
+    n = len(fresh.t_s) - 1  # a later piece's first sample is the earlier one's last
+    assert np.array_equal(shared.piece[-n:], np.ones(n))
+    for a, b in ((fresh.q, shared.q), (fresh.qd, shared.qd), (fresh.qdd, shared.qdd)):
+        assert np.array_equal(a[1:], b[-n:])

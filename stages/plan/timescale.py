@@ -27,7 +27,9 @@ Example:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -182,21 +184,29 @@ def thin_waypoints(Q: Array, min_spacing_rad: float = MIN_WAYPOINT_SPACING_RAD) 
     return Q[keep]
 
 
+@functools.lru_cache(maxsize=16)
+def _joint_constraints(vlim: tuple[float, ...], alim: tuple[float, ...]) -> tuple[Any, Any]:
+    """toppra's joint velocity and acceleration constraints of these limits, made once per
+    process: they hold only the limits (toppra never changes them), and making one formats
+    every limit into its description string, ~4 ms per piece."""
+    import toppra.constraint as constraint
+
+    v, a = np.asarray(vlim, dtype=float), np.asarray(alim, dtype=float)
+    return (constraint.JointVelocityConstraint(np.c_[-v, v]),
+            constraint.JointAccelerationConstraint(np.c_[-a, a]))
+
+
 def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int,
                  tool: ToolLimits | None = None, tool_jacobian=None):
     """Samples (t from 0, q, qd, qdd) of one rest-to-rest piece."""
     import toppra
     import toppra.algorithm as algo
-    import toppra.constraint as constraint
 
     toppra.setup_logging("WARNING")
     path, ss = _pchip_path(Q)
     n_grid = int(min(gridpoints, max(30, 2 * len(Q))))
     grid = np.linspace(0.0, ss[-1], n_grid)
-    cons = [
-        constraint.JointVelocityConstraint(np.c_[-vlim, vlim]),
-        constraint.JointAccelerationConstraint(np.c_[-alim, alim]),
-    ]
+    cons = list(_joint_constraints(tuple(vlim.tolist()), tuple(alim.tolist())))
     if tool is not None and tool.active() and tool_jacobian is not None:
         cons.append(_tool_constraint(tool, tool_jacobian))
     inst = algo.TOPPRA(cons, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
