@@ -124,7 +124,7 @@ def moved_masks(run: ActivityRun) -> dict[tuple[int, int], np.ndarray]:
 def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
                         meta: Mapping[str, Any], params: Mapping[str, Any],
                         T_world_base0: Any = None,
-                        moved: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
+                        masks: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
     """Write the simulate MCAP (see the module docstring for the topics).
 
     Args:
@@ -135,12 +135,12 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         params: the stage parameters as a dict (metadata).
         T_world_base0: where the robot stands before the first placement (the first
             instance's base; None: the first placement's).
-        moved: :func:`moved_masks` of ``run`` (None: computed here).
+        masks: :func:`moved_masks` of ``run`` (None: computed here).
     """
     from stages.common import scene
     from stages.common.scene import SceneWriter
 
-    masks = moved_masks(run) if moved is None else moved
+    masks = moved_masks(run) if masks is None else masks
     with SceneWriter(path, meta=meta) as w:
         scene.write_robot_description(w)
         n_ok = sum(r.status == "success" for r in run.results)
@@ -259,13 +259,13 @@ def _contact_frames(contacts: Any) -> list[tuple[float, list[Any]]]:
 
 def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRun,
               T_world_base0: Any = None,
-              moved: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
+              masks: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
     """Write the ``.rrd`` of a simulated activity (see the module docstring).
 
     Args:
         T_world_base0: where the robot stands before the first placement (the first
             instance's base); the robot is drawn there even when no placement ran.
-        moved: :func:`moved_masks` of ``run`` (None: computed here).
+        masks: :func:`moved_masks` of ``run`` (None: computed here).
     """
     import rerun as rr
 
@@ -279,7 +279,7 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     pts = [np.asarray(T)[:3, 3] for T in run.goals.values()]
     pts += [np.asarray(T)[:3, 3] + dz for T in bases for dz in (0.0, np.array([0, 0, 0.9]))]
     look = task_kind(run.kind).look
-    masks = moved_masks(run) if moved is None else moved
+    masks = moved_masks(run) if masks is None else masks
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
