@@ -77,26 +77,54 @@ RESULT_SCHEMA: dict[str, Any] = {
 STATIC_RGBA = (0.6, 0.6, 0.65, 1.0)
 
 
+def _moved(T_from: np.ndarray, T_to: np.ndarray) -> np.ndarray:
+    """Elementwise: ``T_to`` moved more than ``MOVE_EPS_M`` / ``MOVE_EPS_RAD`` from ``T_from``."""
+    d = np.linalg.norm(T_to[..., :3, 3] - T_from[..., :3, 3], axis=-1)
+    r = np.atleast_1d(se3.angle_distance(T_from, T_to))
+    return (d > MOVE_EPS_M) | (r > MOVE_EPS_RAD)
+
+
 def _moved_mask(T: np.ndarray) -> np.ndarray:
-    """(K, n) True where an object moved since the last True sample (first sample True)."""
+    """(K, n) True where an object moved since the last True sample (first sample True).
+
+    The answer at sample k compares it with the object's last published sample. Where that is
+    sample k - 1 (published there), it is the step from k - 1, computed for all samples at
+    once; where the object was not published at k - 1 and sample k equals sample k - 1 bit
+    for bit, it is the answer at k - 1 (False: same inputs); only the rest (an object creeping
+    by less than the thresholds) is compared with its last published sample one by one.
+    """
     K, n = T.shape[:2]
     out = np.zeros((K, n), dtype=bool)
     if K == 0:
         return out
     out[0] = True
-    last = T[0].copy()
+    if K == 1:
+        return out
+    step = _moved(T[:-1], T[1:])  # (K - 1, n): against the previous sample
+    same = np.all(T[1:] == T[:-1], axis=(-2, -1))  # bit for bit (NaN never equal)
+    last = np.zeros(n, dtype=np.int64)  # the sample each object was last published at
     for k in range(1, K):
-        d = np.linalg.norm(T[k, :, :3, 3] - last[:, :3, 3], axis=1)
-        r = np.atleast_1d(se3.angle_distance(last, T[k]))
-        m = (d > MOVE_EPS_M) | (r > MOVE_EPS_RAD)
+        prev = out[k - 1]
+        m = step[k - 1] & prev
+        creep = np.flatnonzero(~prev & ~same[k - 1])
+        if len(creep):
+            m[creep] = _moved(T[last[creep], creep], T[k, creep])
         out[k] = m
-        last[m] = T[k, m]
+        last[m] = k
     return out
+
+
+def moved_masks(run: ActivityRun) -> dict[tuple[int, int], np.ndarray]:
+    """:func:`_moved_mask` of every trace, by (instance index, part): the MCAP and the
+    ``.rrd`` publish the same samples; the stage computes them once for both."""
+    return {(index, part): _moved_mask(tr.T_world_objs)
+            for index, trs in run.traces.items() for part, tr in enumerate(trs)}
 
 
 def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
                         meta: Mapping[str, Any], params: Mapping[str, Any],
-                        T_world_base0: Any = None) -> None:
+                        T_world_base0: Any = None,
+                        masks: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
     """Write the simulate MCAP (see the module docstring for the topics).
 
     Args:
@@ -107,10 +135,12 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         params: the stage parameters as a dict (metadata).
         T_world_base0: where the robot stands before the first placement (the first
             instance's base; None: the first placement's).
+        masks: :func:`moved_masks` of ``run`` (None: computed here).
     """
     from stages.common import scene
     from stages.common.scene import SceneWriter
 
+    masks = moved_masks(run) if masks is None else masks
     with SceneWriter(path, meta=meta) as w:
         scene.write_robot_description(w)
         n_ok = sum(r.status == "success" for r in run.results)
@@ -133,7 +163,7 @@ def write_simulate_mcap(path: str | Path, run: ActivityRun, planner: str,
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
             for part, tr in enumerate(run.traces[index]):
-                moved = _moved_mask(tr.T_world_objs)
+                moved = masks[(index, part)]
                 cols = [c for c in range(len(tr.object_ids)) if moved[1:, c].any()] \
                     if len(tr.t_s) > 1 else []
                 w.json(TOPIC_PLACEMENTS, {
@@ -228,12 +258,14 @@ def _contact_frames(contacts: Any) -> list[tuple[float, list[Any]]]:
 
 
 def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRun,
-              T_world_base0: Any = None) -> None:
+              T_world_base0: Any = None,
+              masks: Mapping[tuple[int, int], np.ndarray] | None = None) -> None:
     """Write the ``.rrd`` of a simulated activity (see the module docstring).
 
     Args:
         T_world_base0: where the robot stands before the first placement (the first
             instance's base); the robot is drawn there even when no placement ran.
+        masks: :func:`moved_masks` of ``run`` (None: computed here).
     """
     import rerun as rr
 
@@ -247,6 +279,7 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
     pts = [np.asarray(T)[:3, 3] for T in run.goals.values()]
     pts += [np.asarray(T)[:3, 3] + dz for T in bases for dz in (0.0, np.array([0, 0, 0.9]))]
     look = task_kind(run.kind).look
+    masks = moved_masks(run) if masks is None else masks
     with open_rrd(path, recording_id, blueprint=blueprint(planner, pts or None)) as rec:
         rec.log(root, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         robot = scene.RerunRobot(rec, planner, "sim")
@@ -271,12 +304,12 @@ def log_rerun(path: str | Path, recording_id: str, planner: str, run: ActivityRu
         robot.pose(T_world_base0, np.r_[Q_NEUTRAL, 0.0, 0.0], JOINT_NAMES)
         for index in sorted(run.traces):
             base = run.base_poses.get(index, np.eye(4))
-            for tr in run.traces[index]:
+            for part, tr in enumerate(run.traces[index]):
                 if len(tr.t_s) == 0:
                     continue
                 times = rr.TimeColumn(TIMELINE, duration=tr.t_s)
                 robot.send([times], base, tr.q, JOINT_NAMES)
-                moved = _moved_mask(tr.T_world_objs)
+                moved = masks[(index, part)]
                 for c, oid in enumerate(tr.object_ids):
                     k = np.flatnonzero(moved[:, c])
                     T = tr.T_world_objs[k, c]
