@@ -26,6 +26,8 @@ MAX_AT_S = 9.0e9
 ANALYTICS_ENV = "PIPELINE_RERUN_ANALYTICS"
 #: Seconds to wait for the viewer after each of SIGINT, SIGTERM before the next signal.
 STOP_GRACE_S = 3.0
+#: Seconds between checks whether the viewer has exited (the command's wait for it).
+WAIT_POLL_S = 0.2
 
 
 def _graphs(root: Path, suite: str | None) -> list[object]:
@@ -233,7 +235,12 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
     """Run the viewer in the foreground; Ctrl-C (SIGINT) or SIGTERM stops it.
 
     The viewer gets SIGINT, then SIGTERM, then SIGKILL, :data:`STOP_GRACE_S` apart, so it
-    never outlives the command.
+    never outlives the command. Ctrl-C ends the command however it was started: SIGINT
+    raises :class:`KeyboardInterrupt` here even when the command inherited it ignored or
+    blocked (a background job of a non-interactive shell starts with SIGINT ignored, and
+    Python then installs no handler of its own: the command used to wait for the viewer
+    forever), and the wait polls (:data:`WAIT_POLL_S`), so a signal that the kernel hands
+    to another of the process's threads (OpenBLAS starts one) is still acted on.
 
     Returns:
         The exit code for the command (130 after Ctrl-C).
@@ -246,20 +253,33 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
             env.update(st.viewer_env())
     except Exception:  # noqa: BLE001 - meshes are optional for viewing
         pass
+    stop_signals = {signal.SIGINT, signal.SIGTERM}
+    old: dict[int, object] = {}
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])  # the current mask, unchanged
+    proc: subprocess.Popen | None = None
     try:
+        for sig in stop_signals:
+            old[sig] = signal.signal(sig, _raise_interrupt)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, stop_signals)
+        # the viewer starts with SIGINT and SIGTERM at their defaults (a handled signal is
+        # reset by exec, and they are unblocked here), so it can be stopped as well
         proc = subprocess.Popen(cmd, env=env)
+        while True:
+            try:
+                return proc.wait(timeout=WAIT_POLL_S)
+            except subprocess.TimeoutExpired:
+                continue
     except FileNotFoundError:
         raise PipelineError("the `rerun` viewer is not installed: pip install -e .") from None
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        return proc.wait()
     except KeyboardInterrupt:
-        _stop(proc)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, old_term)
-        if proc.poll() is None:
+        if proc is not None and proc.poll() is None:
             _stop(proc)
+        for sig, handler in old.items():
+            if handler is not None:  # None: set outside Python, nothing to put back
+                signal.signal(sig, handler)  # type: ignore[arg-type]
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
@@ -267,13 +287,15 @@ def _raise_interrupt(signum: int, frame: object) -> None:
 
 
 def _stop(proc: subprocess.Popen) -> None:
+    """SIGINT, SIGTERM, SIGKILL to the viewer, :data:`STOP_GRACE_S` apart, until it has
+    exited; another Ctrl-C meanwhile moves on to the next signal at once."""
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         if proc.poll() is not None:
             return
         try:
             proc.send_signal(sig)
             proc.wait(timeout=STOP_GRACE_S)
-        except subprocess.TimeoutExpired:
+        except (subprocess.TimeoutExpired, KeyboardInterrupt):
             continue
         except OSError:
             return

@@ -597,16 +597,31 @@ def test_viewer_runs_with_rerun_analytics_off_without_touching_user_config(
     assert view.viewer_env(tmp_path)["XDG_CONFIG_HOME"] == str(user_cfg)  # opt back in
 
 
+def _sigint_ignored_and_blocked() -> None:
+    """In the command's process before exec: SIGINT ignored, as in a background job of a
+    non-interactive shell, and blocked (both are inherited across exec; Python then installs
+    no KeyboardInterrupt handler, and a blocked signal stays pending)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc (Linux)")
-def test_ctrl_c_stops_the_viewer(proj: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("started", ["from_a_terminal", "with_sigint_ignored_and_blocked"])
+def test_ctrl_c_stops_the_viewer(proj: Path, monkeypatch: pytest.MonkeyPatch,
+                                 started: str) -> None:
+    """Ctrl-C ends ``pipeline view --web`` and its viewer, however the command was started:
+    the second case is what hung the command for good (it waited for a viewer no one
+    stopped) before ``view.launch`` took SIGINT over."""
     if shutil.which("rerun") is None:
         pytest.skip("the rerun CLI is not installed")
     p = _rrd_project(proj, monkeypatch)
     env = dict(os.environ)
     cmd = [sys.executable, "-m", "pipeline", "--root", str(p), "view", "tiny", "--web"]
     drv = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                           start_new_session=True)
+                           start_new_session=True,
+                           preexec_fn=(_sigint_ignored_and_blocked if started != "from_a_terminal"
+                                       else None))
     try:
         deadline = time.monotonic() + 60
         # wait for the viewer itself: the command's first child can be `rerun analytics
