@@ -200,28 +200,3 @@ from hypothesis import settings as _hyp_settings  # noqa: E402
 _hyp_settings.register_profile("ci", derandomize=True, database=None)
 if os.environ.get("CI"):
     _hyp_settings.load_profile("ci")
-
-
-#: What a ``slow`` test without ``seconds=`` counts for when the files are ordered.
-SLOW_DEFAULT_S = 10.0
-
-
-def file_cost_s(items: list[pytest.Item]) -> dict[str, float]:
-    """Each test file's expected cost: the sum of its ``slow`` marks' ``seconds`` (a slow mark
-    without it counts :data:`SLOW_DEFAULT_S`; unmarked tests count 0)."""
-    cost: dict[str, float] = {}
-    for i in items:
-        m = i.get_closest_marker("slow")
-        f = i.nodeid.split("::")[0]
-        cost[f] = cost.get(f, 0.0) + (float(m.kwargs.get("seconds", SLOW_DEFAULT_S))
-                                      if m else 0.0)
-    return cost
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Files in order of expected cost, the longest first (each keeps its own order): with two
-    xdist workers (``--dist loadfile`` and ``--no-loadscope-reorder``, which keeps this order:
-    xdist's default reorders the files by their number of tests) the long files start at once
-    on both and the short ones fill in after, instead of the long ones meeting at the end."""
-    cost = file_cost_s(items)
-    items.sort(key=lambda i: -cost[i.nodeid.split("::")[0]])
