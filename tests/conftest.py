@@ -119,14 +119,15 @@ def _compile_plan_kernels() -> None:
     from stages.common import se3
     from stages.common.robot import load_panda
     from stages.plan.params import RmrcParams
-    from stages.plan.rmrc import RmrcPlanner
+    from stages.plan.rmrc import RmrcPlanner, screw_deviation
 
     panda = load_panda()
     pl = RmrcPlanner(panda, RmrcParams())
     q0 = np.array([0.1, -0.4, 0.1, -2.2, 0.05, 1.9, 0.8])
-    r = pl.plan(q0, panda.fk(q0) @ se3.trans(0.0, 0.0, -0.05))
+    T_goal = panda.fk(q0) @ se3.trans(0.0, 0.0, -0.05)
+    r = pl.plan(q0, T_goal)
     pl.sew_angles(r.q)
-    pl.tool_poses(r.q)
+    screw_deviation(pl.tool_poses(r.q), panda.fk(q0), T_goal)  # the planner's screw check
 
 
 #: The numba kernel sets, each compiled by one entry point's first call (everything a kernel
