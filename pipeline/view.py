@@ -255,12 +255,14 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
         pass
     stop_signals = {signal.SIGINT, signal.SIGTERM}
     old: dict[int, object] = {}
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])  # the current mask, unchanged
+    masks = hasattr(signal, "pthread_sigmask")  # POSIX only
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, []) if masks else None  # unchanged
     proc: subprocess.Popen | None = None
     try:
         for sig in stop_signals:
             old[sig] = signal.signal(sig, _raise_interrupt)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, stop_signals)
+        if masks:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, stop_signals)
         # the viewer starts with SIGINT and SIGTERM at their defaults (a handled signal is
         # reset by exec, and they are unblocked here), so it can be stopped as well
         proc = subprocess.Popen(cmd, env=env)
@@ -279,7 +281,8 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
         for sig, handler in old.items():
             if handler is not None:  # None: set outside Python, nothing to put back
                 signal.signal(sig, handler)  # type: ignore[arg-type]
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        if old_mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
