@@ -254,7 +254,7 @@ def launch(cmd: list[str], root: Path | None = None) -> int:
     except Exception:  # noqa: BLE001 - meshes are optional for viewing
         pass
     stop_signals = {signal.SIGINT, signal.SIGTERM}
-    old: dict[int, object] = {}
+    old: dict[signal.Signals, object] = {}
     masks = hasattr(signal, "pthread_sigmask")  # POSIX only
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, []) if masks else None  # unchanged
     proc: subprocess.Popen | None = None
