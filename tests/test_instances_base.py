@@ -239,3 +239,44 @@ def test_plane_candidates_start_nearest_the_start_and_reuse_a_stop():
     assert a.unreachable == []
     assert len(a.base_poses) == 2  # course 2 reuses course 1's two stops
     assert a.stop.tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
+
+
+def test_plane_stops_keep_the_base_out_of_the_wall():
+    """``auto`` stops keep the base link ``base_clearance_m`` off every goal: a stop in the
+    wall's footprint would knock over the bricks placed from another stop (a random polyline
+    lost its first course so in simulation). The candidate with the most margin (the
+    centre) stands on goal 1; the only one clear of every goal is chosen."""
+    from stages.common.collision import base_link_box, box_gap
+    from stages.instances.base import Reach
+    from stages.instances.core import _base_blocked
+
+    brick = (0.1016, 0.0508, 0.0508)
+    lay = parse_layout("w", {"kind": "brick", "shape": "polyline", "courses": 1,
+                             "z_m": 0.0254, "vertices_m": [[0.3, 0.0], [0.3, 0.3]],
+                             "gap_l_m": 0.002, "stretcher_offset_m": 0.0259,
+                             "pile": "auto"}, Params())
+    T_O2 = np.stack([se3.trans(0.3, 0.0, 0.0254), se3.trans(0.0, 0.1, 0.0254),
+                     se3.trans(-0.3, 0.0, 0.0254)])
+    box = base_link_box()
+    blocked = _base_blocked(lay, T_O2, Params(), box)
+    assert blocked(np.eye(4)).startswith("the base would stand")
+    assert "goal 1" in blocked(np.eye(4))
+    assert blocked(se3.trans(0.0, -0.2, 0.0)) == ""
+    assert _base_blocked(lay, T_O2, Params(), None) is None
+
+    def toy_reach(T):  # everything within 0.6 m of the base
+        d = float(np.hypot(T[0, 3], T[1, 3]))
+        return Reach(d <= 0.6, 0.6 - d, "" if d <= 0.6 else "far")
+
+    # the gantry line (the plane search also refuses a goal within 0.25 m of the base axis,
+    # but only for the goals a stop serves)
+    spec = BaseSpec(policy="auto", range_m=(-0.2, 0.2), search_step_m=0.1)
+    goals = [[T] for T in T_O2]
+    free = auto_bases(spec, goals, toy_reach)
+    assert np.allclose(free.base_poses[0][:2, 3], 0.0)  # without the rule: on goal 1
+    assert blocked(free.base_poses[0])
+    a = auto_bases(spec, goals, toy_reach, blocked=blocked)
+    assert a.unreachable == [] and not np.allclose(a.base_poses[0][:2, 3], 0.0)
+    for B in a.base_poses:
+        T_box = B @ box[0]
+        assert min(box_gap(T_box, box[1], T, brick) for T in T_O2) >= Params().base_clearance_m

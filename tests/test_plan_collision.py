@@ -124,6 +124,36 @@ def test_leg_through_a_placed_brick_is_refused_before_simulation():
     assert all(g.check_configs > 0 for g in ok.legs)
 
 
+def test_a_base_stop_on_a_placed_brick_is_refused_before_any_motion():
+    """The base link moves only with the base: standing on a brick placed from another stop
+    (what knocked a random polyline's first course over in simulation) fails the instance
+    at the stop, before the transit; a brick beside the base does not."""
+    from stages.common.collision import BASE_LINK, base_clash, base_link_box
+
+    T_base_box, size = base_link_box()
+    assert 0.15 < size[0] < 0.3 and 0.15 < size[1] < 0.25 and 0.1 < size[2] < 0.2
+    assert abs(T_base_box[2, 3] - size[2] / 2.0) < 0.01  # standing on the floor
+    panda, params = load_panda(), Params()
+    task = _carry_task()
+    grasp = T_obj_tcp("brick", BRICK)
+    leg_planner = make_leg_planner(panda, "sclerp_sew", params)
+    T_under = se3.trans(0.0, -0.10, 0.0254) @ se3.rot_z(0.3)  # under the base's edge
+    objs = SceneObjects((), ((3, T_under),), (), BRICK, "brick")
+    p = plan_instance(panda, leg_planner, task, grasp, Q_NEUTRAL, params,
+                      LegChecks(task, Scene(), objs, "brick", grasp, params))
+    assert p.status == "failed" and p.failure.leg == "base", p.failure
+    assert p.failure.kind == "collision" and p.legs == []
+    assert BASE_LINK in p.failure.message and "brick 3 (placed)" in p.failure.message
+    # the gap is measured: 0.2 m beside the base is clear, 1 cm is within a 2 cm clearance
+    beside = Body("b", se3.trans(0.0, -0.2, 0.0254), BRICK)
+    assert base_clash(np.eye(4), [beside]) is None
+    y_edge = size[1] / 2.0 - T_base_box[1, 3] + BRICK[1] / 2.0
+    near = Body("n", se3.trans(0.0, -(y_edge + 0.01), 0.0254), BRICK)
+    assert base_clash(np.eye(4), [near]) is None
+    hit = base_clash(np.eye(4), [near], clearance_m=0.02)
+    assert hit is not None and abs(hit[1] - 0.01) < 1e-6
+
+
 def test_transit_around_a_pile_is_found_and_collision_free_at_fine_resolution():
     panda = load_panda()
     geo = robot_geometry()

@@ -516,6 +516,81 @@ def densify(Q: Array, T_tool: Array, step_m: float, step_rad: float) -> tuple[Ar
     return np.concatenate(rows), np.concatenate(src)
 
 
+#: The robot link that stands on the floor and moves only with the base (between stops).
+BASE_LINK = "panda_link0"
+
+
+@functools.lru_cache(maxsize=1)
+def base_link_box() -> tuple[Array, tuple[float, float, float]]:
+    """``(T_base_box, size_m)``: the bounds of :data:`BASE_LINK`'s collision hull in the base
+    frame (the motion checks leave it out: it never moves while the base stands; what it
+    must keep clear of is the base stop's business, :func:`base_clash`)."""
+    import pinocchio as pin
+
+    _, cmodel, _ = pin.buildModelsFromUrdf(str(panda_assets.urdf_path()),
+                                           package_dirs=[str(panda_assets.share_dir())])
+    pts = []
+    for g in cmodel.geometryObjects:
+        if g.name.rsplit("_", 1)[0] != BASE_LINK:
+            continue
+        g.geometry.buildConvexHull(True, "Qt")
+        P = np.asarray(g.geometry.convex.points(), dtype=float)
+        M = g.placement.homogeneous
+        pts.append(P @ M[:3, :3].T + M[:3, 3])
+    if not pts:  # pragma: no cover - the URDF has a base link mesh
+        raise ValueError(f"{panda_assets.urdf_path()}: no collision geometry for {BASE_LINK}")
+    P = np.concatenate(pts)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    size = hi - lo
+    return se3.trans(*((lo + hi) / 2.0)), (float(size[0]), float(size[1]), float(size[2]))
+
+
+def box_gap(T_a: Array, size_a: Sequence[float], T_b: Array, size_b: Sequence[float]) -> float:
+    """Separating-axis gap [m] between two oriented boxes: the largest separation over the
+    15 axes of the test (the 3 + 3 face normals and their 9 cross products); negative when
+    they interpenetrate (then minus the smallest penetration over the axes).
+
+    Example:
+        >>> s = (0.1, 0.1, 0.1)
+        >>> round(box_gap(np.eye(4), s, se3.trans(0.15, 0.0, 0.0), s), 6)
+        0.05
+        >>> round(box_gap(np.eye(4), s, se3.trans(0.08, 0.0, 0.0) @ se3.rot_z(0.3), s), 6) < 0
+        True
+    """
+    A, B = np.asarray(T_a, dtype=float), np.asarray(T_b, dtype=float)
+    ha, hb = np.asarray(size_a, dtype=float) / 2.0, np.asarray(size_b, dtype=float) / 2.0
+    Ra, Rb = A[:3, :3], B[:3, :3]
+    axes = [Ra[:, i] for i in range(3)] + [Rb[:, i] for i in range(3)]
+    axes += [np.cross(Ra[:, i], Rb[:, j]) for i in range(3) for j in range(3)]
+    d = B[:3, 3] - A[:3, 3]
+    gap = -np.inf
+    for n in axes:
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-9:  # parallel edges: the face normals cover it
+            continue
+        n = n / norm
+        r = float(ha @ np.abs(Ra.T @ n) + hb @ np.abs(Rb.T @ n))
+        gap = max(gap, abs(float(d @ n)) - r)
+    return float(gap)
+
+
+def base_clash(T_world_base: Array, bodies: Iterable[Body], clearance_m: float = 0.0
+               ) -> tuple[Body, float] | None:
+    """The first of ``bodies`` that :data:`BASE_LINK` (its hull's bounding box, at
+    ``T_world_base``) comes closer to than ``clearance_m``, with the gap [m]; None if clear.
+
+    A base stop in the footprint of a brick placed before (a wall's first course) would
+    knock it over when the base moves there; the motion checks leave the base link out.
+    """
+    T_base_box, size = base_link_box()
+    T_box = np.asarray(T_world_base, dtype=float) @ T_base_box
+    for b in bodies:
+        g = box_gap(T_box, size, b.T_world_body, b.size_m)
+        if g < clearance_m:
+            return b, g
+    return None
+
+
 def same_place(T_a: Array, T_b: Array, tol_m: float = 1e-3) -> bool:
     """True when two object poses have (nearly) the same centre (one slot, one goal)."""
     return bool(np.linalg.norm(np.asarray(T_a)[:3, 3] - np.asarray(T_b)[:3, 3]) < tol_m)
@@ -570,6 +645,7 @@ class SceneObjects:
         return out
 
 
-__all__ = ["GROUND", "Body", "CheckStats", "CollisionChecker", "Hit", "Part", "RobotGeometry",
-           "SceneObjects", "arm_joint_poses", "densify", "held_part", "robot_geometry",
-           "same_place", "same_slot", "tile_tool_parts"]
+__all__ = ["BASE_LINK", "GROUND", "Body", "CheckStats", "CollisionChecker", "Hit", "Part",
+           "RobotGeometry", "SceneObjects", "arm_joint_poses", "base_clash", "base_link_box",
+           "box_gap", "densify", "held_part", "robot_geometry", "same_place", "same_slot",
+           "tile_tool_parts"]

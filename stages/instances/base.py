@@ -163,7 +163,8 @@ MAX_PLANAR_REACH_M = 0.855
 
 
 def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn,
-               goals_m: Array | None = None) -> BaseAssignment:
+               goals_m: Array | None = None,
+               blocked: Callable[[Array], str] | None = None) -> BaseAssignment:
     """Fewest base moves so every instance is reachable with margin.
 
     Candidates are :func:`candidate_offsets` (the gantry line, or the plane grid for walls
@@ -180,6 +181,9 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn,
         reach: reachability of a tool pose in the base frame.
         goals_m: (N, 3) goal positions; with ``spec.max_span_m`` a group also closes when
             the next goal is farther than that from one of the group's.
+        blocked: ``T_world_base -> reason`` ("" when the base may stand there): candidates
+            it refuses serve no instance (the base would stand on the work, e.g. in a
+            wall's footprint, and knock over what was placed from another stop).
 
     Returns:
         The assignment; ``unreachable`` lists instances no candidate reaches, with the
@@ -193,10 +197,13 @@ def auto_bases(spec: BaseSpec, T_world_tcp: list[list[Array]], reach: ReachFn,
              for o in offs]
     inv_cands = [se3.inv(T) for T in cands]
     cache: dict[tuple[int, int], Reach] = {}
+    refused = [blocked(T) if blocked is not None else "" for T in cands]
 
     def at(c: int, idx: int) -> Reach:
         """Reach of instance idx from candidate c: the worst over its tool poses."""
         key = (c, idx)
+        if key not in cache and refused[c]:
+            cache[key] = Reach(False, -np.inf, refused[c])
         if key not in cache:
             results = []
             for T in T_world_tcp[idx]:

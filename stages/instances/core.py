@@ -11,6 +11,8 @@ the ceiling frame. Errors are ``InputError`` naming the layout and the offending
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -255,6 +257,7 @@ def build_instances(
     carry_dir_obj: Array | None = None,
     finger_open_m: float | None = None,
     T_goal_tcp: Array | None = None,
+    base_box: tuple[Array, tuple[float, float, float]] | None = None,
 ) -> ActivityInstances:
     """All task instances of an activity, checked.
 
@@ -272,6 +275,9 @@ def build_instances(
             must reach with margin besides the grasp at the goal: the demonstration's
             guiding poses attached to the goal (a tile's tilted passage through the grid),
             with the grasp; None: the grasp at the goal only.
+        base_box: ``(T_base_box, size_m)``, the robot's base link as a box in the base frame
+            (:func:`stages.common.collision.base_link_box`): ``auto`` stops keep it
+            ``params.base_clearance_m`` clear of every goal; None: not checked.
 
     Returns:
         The instances in build order with their base poses, sources and the static scene.
@@ -286,7 +292,7 @@ def build_instances(
     goals = goals_of(spec, warnings)
     check_goals(spec, goals, params)
     T_O2 = goals.T_world_obj
-    assignment = _assign_bases(spec, base, params, T_O2, reach, T_goal_tcp)
+    assignment = _assign_bases(spec, base, params, T_O2, reach, T_goal_tcp, base_box)
     site: list[dict] = []
     T_O1, labels, src_boxes, src_objects, src_stops = _sources(spec, assignment.stop,
                                                     assignment.base_poses, params, T_O2,
@@ -311,8 +317,36 @@ def _source_frame(spec: LayoutSpec) -> str:
     return getattr(spec, task_kind(spec.kind).source).frame
 
 
+def _base_blocked(spec: LayoutSpec, T_O2: Array, params: Params,
+                  base_box: tuple[Array, tuple[float, float, float]] | None
+                  ) -> Callable[[Array], str] | None:
+    """``T_world_base -> reason``: a base stop whose base link comes closer than
+    ``params.base_clearance_m`` to a goal (it would stand in the wall and knock over what
+    was placed from another stop); None without ``base_box``."""
+    if base_box is None:
+        return None
+    from stages.common.collision import box_gap
+
+    T_base_box, size = base_box
+    reach_m = float(np.linalg.norm(size) + np.linalg.norm(spec.object_size_m)) / 2.0
+    reach_m += params.base_clearance_m
+
+    def blocked(T_world_base: Array) -> str:
+        T_box = T_world_base @ T_base_box
+        near = np.flatnonzero(np.linalg.norm(T_O2[:, :3, 3] - T_box[:3, 3], axis=1) < reach_m)
+        for i in near:
+            gap = box_gap(T_box, size, T_O2[i], spec.object_size_m)
+            if gap < params.base_clearance_m:
+                return (f"the base would stand {gap * 1e3:.0f} mm from goal {int(i)} "
+                        f"(keeps {params.base_clearance_m * 1e3:.0f} mm)")
+        return ""
+
+    return blocked
+
+
 def _assign_bases(spec: LayoutSpec, base: BaseSpec, params: Params, T_O2: Array,
-                  reach: base_policies.ReachFn | None, T_goal_tcp: Array | None
+                  reach: base_policies.ReachFn | None, T_goal_tcp: Array | None,
+                  base_box: tuple[Array, tuple[float, float, float]] | None = None
                   ) -> base_policies.BaseAssignment:
     """The base stop of every instance by the activity's base policy (``auto``: every
     instance's grasp at the goal, its pick when the source stands in the world, and the
@@ -336,7 +370,8 @@ def _assign_bases(spec: LayoutSpec, base: BaseSpec, params: Params, T_O2: Array,
         per = [[targets[i]] for i in range(n)]
     for i in range(n):  # and the demonstrated motion near the goal
         per[i] += list(np.einsum("ij,njk->nik", T_O2[i], near))
-    return base_policies.auto_bases(base, per, reach, T_O2[:, :3, 3])
+    return base_policies.auto_bases(base, per, reach, T_O2[:, :3, 3],
+                                    _base_blocked(spec, T_O2, params, base_box))
 
 
 def _with_unreachable_picks(spec: LayoutSpec, base: BaseSpec,

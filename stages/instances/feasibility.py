@@ -69,8 +69,9 @@ Array = NDArray[np.float64]
 #: The planner whose kinematics decide feasibility (the method's own).
 ORACLE_PLANNER = "sclerp_sew"
 #: Legs that depend only on the start and the pick (not on the goal): when one fails, every
-#: symmetric candidate (only the goal is turned) fails the same way, so the rest are skipped.
-PICK_LEGS = ("transit", "approach")
+#: symmetric candidate (only the goal is turned) fails the same way, so the rest are skipped
+#: (``base``: the base link stands in a box at the instance's stop, before any motion).
+PICK_LEGS = ("base", "transit", "approach")
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,7 +147,7 @@ def leg_pose_name(leg: str) -> str:
     if leg.startswith("guide_"):
         return f"transferred guiding pose {leg[6:]} (carry)"
     return {"place": "place", "retreat": "retreat", "time_scaling": "time scaling",
-            "setup": "instance poses"}.get(leg, leg)
+            "setup": "instance poses", "base": "base stop"}.get(leg, leg)
 
 
 def _min_margin(plan: Any, lower: Array, upper: Array, guided_only: bool = False,

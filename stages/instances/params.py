@@ -92,6 +92,9 @@ class Params:
         pile_noise_yaw_deg: ... and in yaw (default: the robustness runs' bound) [deg].
         pile_finger_clear_m: what the open fingers keep from a neighbouring pile brick
             once both lie off their slots by the noise above, in the worst case [m].
+        base_clearance_m: ``auto`` base stops keep the robot's base link this far from
+            every goal (a stop in the wall's footprint knocks over the bricks placed from
+            another stop) [m].
     """
 
     brick_size_m: tuple[float, float, float] = BRICK.nominal_size_m
@@ -108,6 +111,7 @@ class Params:
     pile_noise_pos_m: float = ROBUSTNESS_DEFAULTS["pile_pos_m"]
     pile_noise_yaw_deg: float = ROBUSTNESS_DEFAULTS["pile_yaw_deg"]
     pile_finger_clear_m: float = 0.005
+    base_clearance_m: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("brick_size_m", "tile_size_m"):

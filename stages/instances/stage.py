@@ -100,8 +100,13 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
                     else min(params.ik_restarts, PLANE_IK_RESTARTS))
         margin = joint_margin_rad() if margin_rad is None else margin_rad
         reach = panda_reach(load_panda(), margin, restarts)
+    base_box = None
+    if base_spec.policy == "auto":
+        from stages.common.collision import base_link_box
+
+        base_box = base_link_box()
     return build_instances(spec, base_spec, params, reach, carry_dir_obj,
-                           finger_open_m=finger_m, T_goal_tcp=T_goal_tcp)
+                           finger_open_m=finger_m, T_goal_tcp=T_goal_tcp, base_box=base_box)
 
 
 def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:

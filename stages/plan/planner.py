@@ -32,12 +32,14 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.common.collision import (
+    BASE_LINK,
     Body,
     CheckStats,
     CollisionChecker,
     Hit,
     Part,
     SceneObjects,
+    base_clash,
     held_part,
     robot_geometry,
     same_slot,
@@ -146,6 +148,9 @@ class LegChecks:
                                         allowed=[(n, done.name) for n in near_tool], **kw),
         }
         self.step = (params.collision_step_m, params.collision_step_rad)
+        #: the base link against what lies around at this stop (placed objects, waiting
+        #: sources, fixed boxes): the motion checks leave it out
+        self.base_hit = base_clash(B, bodies + [pick])
 
     @staticmethod
     def phase_of(leg: str) -> str:
@@ -359,6 +364,11 @@ def plan_instance(
         return failed(_failure(task.index, "setup", "invalid_pose", q_start, T_start,
                                f"non-finite or non-rigid pose(s): {', '.join(bad)}"))
 
+    if checks is not None and checks.base_hit is not None:
+        body, gap = checks.base_hit
+        return failed(_failure(task.index, "base", "collision", q_start, T_start,
+                               f"{BASE_LINK} at this base stop stands in {body.name} "
+                               f"({-gap * 1e3:.1f} mm deep): the base cannot stand here"))
     # 1. transit (joint space) to an IK solution of the pre-grasp
     T_pre = pre_grasp(task, T_obj_tcp, params)
     t0 = time.perf_counter()
