@@ -119,6 +119,27 @@ def test_supports_of_finds_the_bricks_below():
 
 
 
+def test_a_brick_overhanging_its_support_is_refused_as_it_would_tip(panda, seg):
+    """A course-2 brick whose centre of mass is past the end of the brick below (a random
+    polyline's leg end: released, it tipped off in simulation, dev seed 12) is declared
+    infeasible with the reason, without planning; one over the joint of two bricks stands."""
+    from stages.instances.checks import centre_support_margin
+
+    h, s = BRICK[2], np.array(BRICK)
+    T0, T1 = se3.trans(0.45, 0.0, h / 2), se3.trans(0.45 + 0.104, 0.0, h / 2)
+    over = se3.trans(0.45 - 0.054, 0.0, 1.5 * h)  # centre 3 mm past brick 0's end
+    joint = se3.trans(0.45 + 0.052, 0.0, 1.5 * h)  # centre over the 2 mm joint
+    assert centre_support_margin(over, s, T0[None], s[None]) < 0
+    assert centre_support_margin(joint, s, np.stack([T0, T1]), np.stack([s, s])) > 0.02
+    assert centre_support_margin(joint, s, T0[None], s[None]) < 0  # on one brick alone
+    acts = _assess(panda, seg, _acts([T0, T1, over, joint], ks=[1, 1, 2, 2]))
+    v = {x.index: x for x in acts.verdicts}
+    assert v[2].feasible is False and v[2].leg == "support", v[2]
+    assert "brick 2: would tip off brick(s) [0]" in v[2].reason
+    assert "3 mm outside their support polygon" in v[2].reason
+    assert v[3].feasible or "tip" not in v[3].reason, v[3]
+
+
 def _pile_acts(O2s):
     """Instances picking from a real pile of len(O2s) bricks (2 per layer, picked top first)."""
     from stages.instances.params import PileSpec, PlanarPose

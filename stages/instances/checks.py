@@ -132,3 +132,70 @@ def find_unsupported(
         ok = footprint_penetration(T[up], size[up], T[lo], size[lo]) >= min_overlap_m
         supported[up[ok]] = True
     return np.flatnonzero(~supported).astype(np.int64)
+
+
+def footprint_corners(T_world_box: Array, size_m: Array) -> Array:
+    """(4, 2) corners of a level box's footprint, counter-clockwise.
+
+    Example:
+        >>> footprint_corners(np.eye(4), np.array([0.2, 0.1, 0.05])).round(3).tolist()
+        [[-0.1, -0.05], [0.1, -0.05], [0.1, 0.05], [-0.1, 0.05]]
+    """
+    T = np.asarray(T_world_box, dtype=float)
+    hx, hy = np.asarray(size_m, dtype=float)[:2] / 2.0
+    local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+    return local @ T[:2, :2].T + T[:2, 3]
+
+
+def _clip(poly: Array, clip: Array) -> Array:
+    """Sutherland-Hodgman: the part of convex polygon ``poly`` inside convex ``clip``
+    (both counter-clockwise, (K, 2)); (0, 2) when they do not overlap."""
+    out = poly
+    for a, b in zip(clip, np.roll(clip, -1, axis=0), strict=True):
+        if not len(out):
+            break
+        e = b - a
+        side = e[0] * (out[:, 1] - a[1]) - e[1] * (out[:, 0] - a[0])  # >= 0: inside
+        nxt: list[Array] = []
+        for i in range(len(out)):
+            p, q, sp, sq = out[i], out[(i + 1) % len(out)], side[i], side[(i + 1) % len(out)]
+            if sp >= 0:
+                nxt.append(p)
+            if (sp >= 0) != (sq >= 0):
+                nxt.append(p + (q - p) * (sp / (sp - sq)))
+        out = np.asarray(nxt).reshape(-1, 2)
+    return out
+
+
+def centre_support_margin(T_world_box: Array, size_m: Array, T_supports: Array,
+                          size_supports: Array) -> float:
+    """How far [m] a level box's centre lies inside the convex hull of the areas its
+    supports hold under it (its footprint clipped by each support's footprint): the support
+    polygon a rigid box standing on them has. Negative: the centre is outside by that much
+    (the box tips off); ``-inf`` when nothing holds it.
+
+    Example:
+        >>> from stages.common import se3
+        >>> s = np.array([0.1, 0.05, 0.05])
+        >>> round(centre_support_margin(se3.trans(0.0, 0.0, 0.05), s,
+        ...                             np.stack([se3.trans(0.03, 0.0, 0.0)]), s[None]), 6)
+        0.02
+        >>> round(centre_support_margin(se3.trans(0.0, 0.0, 0.05), s,
+        ...                             np.stack([se3.trans(0.06, 0.0, 0.0)]), s[None]), 6)
+        -0.01
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    foot = footprint_corners(T_world_box, size_m)
+    pts = [_clip(foot, footprint_corners(T, s))
+           for T, s in zip(np.asarray(T_supports), np.asarray(size_supports), strict=True)]
+    P = np.concatenate(pts + [np.zeros((0, 2))])
+    if len(P) < 3:
+        return float("-inf")
+    try:
+        hull = ConvexHull(P)
+    except QhullError:  # a sliver (collinear points): holds no area
+        return float("-inf")
+    c = np.asarray(T_world_box, dtype=float)[:2, 3]
+    # hull.equations: n . x + d <= 0 inside, n unit length
+    return float(-np.max(hull.equations[:, :2] @ c + hull.equations[:, 2]))

@@ -96,11 +96,15 @@ class FeasibilityOptions:
         prefer_margin_gain_rad: keep the pose as drawn unless a symmetric candidate with the
             same carry rotation has this much more joint margin [rad].
         rotation_tie_rad: carry rotations closer than this count as equal [rad].
+        support_centre_margin_m: a brick on a course below must have its centre of mass at
+            least this far inside the support polygon its feasible supports give it, else
+            it tips off (``support_centre_margin_m`` of ``[stages.instances]``) [m].
     """
 
     symmetry: bool = True
     prefer_margin_gain_rad: float = 0.05
     rotation_tie_rad: float = 1e-3
+    support_centre_margin_m: float = 0.005
 
 
 @dataclass(frozen=True, eq=False)
@@ -339,9 +343,13 @@ def check_activity(
         cands = candidates(kind, object_size_m,
                            T_world_O1[idx] if slots is None else slots.O1(idx),
                            T_world_O2[idx], options.symmetry)
-        blocked = [s for s in (supports or {}).get(idx, ()) if not feasible.get(s, True)]
-        if blocked:
-            out_by[idx] = _resting_on_infeasible(kind, idx, cands[0], blocked, q)
+        below = list((supports or {}).get(idx, ()))
+        blocked = [s for s in below if not feasible.get(s, True)]
+        tips = (None if blocked or not below else
+                _tips_off(kind, idx, cands[0], below, T_world_O2, size,
+                          options.support_centre_margin_m, q))
+        if blocked or tips is not None:
+            out_by[idx] = tips or _resting_on_infeasible(kind, idx, cands[0], blocked, q)
             feasible[idx] = False
             if progress is not None:
                 progress.advance()
@@ -400,6 +408,33 @@ def _resting_on_infeasible(kind: str, idx: int, c: Candidate, blocked: Sequence[
     """An instance whose support was declared infeasible: infeasible, not planned."""
     v = Verdict(idx, False, f"{kind} {idx}: rests on {kind}(s) {list(blocked)}, declared "
                 "infeasible", "support", "support", candidates=0,
+                carry_rotation_deg=float(np.degrees(c.rotation_rad)))
+    return Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
+
+
+def _tips_off(kind: str, idx: int, c: Candidate, below: Sequence[int],
+              T_world_O2: Sequence[Array], size: Sequence[float], margin_m: float, q: Array
+              ) -> Checked | None:
+    """An instance whose supports do not hold its centre of mass ``margin_m`` inside their
+    support polygon (a brick overhanging a course's end by more than half): infeasible, not
+    planned (it would be released and tip off, as in simulation). None: it stands."""
+    from stages.instances.checks import centre_support_margin
+
+    s = np.asarray(size, dtype=float)
+    m = centre_support_margin(np.asarray(T_world_O2[idx]), s,
+                              np.stack([np.asarray(T_world_O2[i]) for i in below]),
+                              np.tile(s, (len(below), 1)))
+    if m >= margin_m:
+        return None
+    if not np.isfinite(m):
+        where = "over no area they hold"
+    elif m < 0:
+        where = f"{-m * 1e3:.0f} mm outside their support polygon"
+    else:
+        where = f"only {m * 1e3:.0f} mm inside their support polygon"
+    v = Verdict(idx, False, f"{kind} {idx}: would tip off {kind}(s) {list(below)}: its centre "
+                f"of mass is {where} (needs {margin_m * 1e3:.0f} mm inside)",
+                "support", "support", candidates=0,
                 carry_rotation_deg=float(np.degrees(c.rotation_rad)))
     return Checked(c.T_O1, c.T_O2, v, q.copy(), idx)
 

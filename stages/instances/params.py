@@ -95,6 +95,9 @@ class Params:
         base_clearance_m: ``auto`` base stops keep the robot's base link this far from
             every goal (a stop in the wall's footprint knocks over the bricks placed from
             another stop) [m].
+        support_centre_margin_m: the feasibility analysis refuses a brick whose centre of
+            mass is less than this inside the support polygon of the bricks it rests on (it
+            would tip off when released) [m].
     """
 
     brick_size_m: tuple[float, float, float] = BRICK.nominal_size_m
@@ -112,6 +115,7 @@ class Params:
     pile_noise_yaw_deg: float = ROBUSTNESS_DEFAULTS["pile_yaw_deg"]
     pile_finger_clear_m: float = 0.005
     base_clearance_m: float = 0.02
+    support_centre_margin_m: float = 0.005
 
     def __post_init__(self) -> None:
         for name in ("brick_size_m", "tile_size_m"):

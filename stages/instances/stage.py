@@ -118,7 +118,8 @@ def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: Un
 
     plan_params = build_params(PlanParams, spec.get("plan_params") or {}, "[stages.plan]")
     options = FeasibilityOptions(symmetry=params.symmetry,
-                                 prefer_margin_gain_rad=params.symmetry_margin_gain_rad)
+                                 prefer_margin_gain_rad=params.symmetry_margin_gain_rad,
+                                 support_centre_margin_m=params.support_centre_margin_m)
     gap_h = float(spec["layout"].get("gap_h_m", 0.0))
     layout = parse_layout(spec["layout_name"], spec["layout"], params)
     panda = load_panda()
