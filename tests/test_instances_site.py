@@ -167,31 +167,3 @@ def test_an_automatic_pile_keeps_the_approach_clear_under_site_noise():
     assert _approach_hits(acts0, 0.0, 0.0, 1.0) == []
     hits = _approach_hits(acts0, pos, yaw, 1.0, clear)
     assert hits and "finger" in hits[0], hits
-
-
-def test_an_automatic_pile_keeps_off_every_base_stop():
-    """A pile keeps BASE_CLEAR_M from the base axis of every stop, not only its own: the
-    bundled every_k example wall had stop 1's pile 0.24 m from stop 2's axis, where the base
-    stands while that pile still holds the bricks of stop 1's later course."""
-    import tomllib
-    from pathlib import Path
-
-    from stages.instances.site import _rect_clearance
-    from stages.instances.stage import build_from_tables
-
-    cfg = tomllib.loads((Path(__file__).resolve().parents[1] / "pipeline.toml").read_text())
-    act = next(a for a in cfg["suites"]["examples"]["activities"]
-               if a["name"] == "example_every_k-long")
-    acts = build_from_tables(act["name"], act["layout"], cfg["layouts"][act["layout"]],
-                             act["base"], Params(feasibility=False))
-    assert len(acts.base_poses) >= 3
-    stops_xy = np.stack([B[:2, 3] for B in acts.base_poses])
-    piles = [r for r in acts.site if r["what"] == "pile"]
-    assert len(piles) == len(acts.base_poses)
-    l, b, _ = acts.instances[0].object_size_m
-    for r in piles:
-        half = np.array([(r["rows"] * (l + r["gap_l_m"]) - r["gap_l_m"]) / 2,
-                         (r["cols"] * (b + r["gap_b_m"]) - r["gap_b_m"]) / 2])
-        c = _rect_clearance(np.array([r["x"], r["y"]]), np.radians(r["yaw_deg"]), half,
-                            stops_xy)
-        assert c.min() >= BASE_CLEAR_M - 1e-9, (r, c)

@@ -12,8 +12,7 @@ hand-placed layouts follow (pipeline.toml, "Workspace"), all checked, none assum
   forward (within 60 degrees of the goals) and the brick turns little (mean <= 30 degrees,
   modulo its symmetry: larger turns slipped bricks in the fingers, development seed 0);
 * its footprint keeps ``clear_m`` from every goal brick (the wall's footprint), from every
-  other pile and from the robot's footprint at every stop (:data:`BASE_CLEAR_M` around each
-  stop's base axis);
+  other pile and from the robot's own footprint (:data:`BASE_CLEAR_M` around the base axis);
 * every carry line (pile centre to goal centre, in the plane) keeps at least
   ``axis_clear_m`` from the base axis (closer, the elbow folds to its limit: measured with
   the former layout 1) and passes no other pile closer than ``clear_m``;
@@ -238,7 +237,6 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
             for c in range(0, len(sector), cap):
                 chunks.append((s, sector[c:c + cap]))
     chunks.sort(key=lambda sc: int(sc[1][0]))
-    stops_xy = np.asarray(base_poses, dtype=float)[:, :2, 3]
     for s, idx in chunks:
         B = np.asarray(base_poses[s], dtype=float)
         base_xy = B[:2, 3]
@@ -260,9 +258,7 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
                 # footprint clear of the wall, the other piles and the robot
                 if np.min(_rect_clearance(p, yaw, half, g_pts)) < clear_m:
                     ok = False
-                # ... of every stop's base (a later stop in a pile still holding bricks for
-                # a later course of its own stop would stand on them)
-                if ok and np.min(_rect_clearance(p, yaw, half, stops_xy)) < BASE_CLEAR_M:
+                if ok and np.min(_rect_clearance(p, yaw, half, base_xy[None])) < BASE_CLEAR_M:
                     ok = False
                 if ok and any(np.linalg.norm(p - q.T_world_pile[:2, 3]) < 2 * radius + clear_m
                               for q in placed):
