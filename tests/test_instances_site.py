@@ -167,3 +167,32 @@ def test_an_automatic_pile_keeps_the_approach_clear_under_site_noise():
     assert _approach_hits(acts0, 0.0, 0.0, 1.0) == []
     hits = _approach_hits(acts0, pos, yaw, 1.0, clear)
     assert hits and "finger" in hits[0], hits
+
+
+def test_an_automatic_pile_keeps_off_the_base_at_every_other_stop():
+    """A pile keeps its bricks (a refused instance's for good) while the base works at the
+    other stops: it must not stand where the base link will (the base would be refused there,
+    leg 'base'). Stop 1 is put exactly where stop 0's pile goes when other stops are not
+    looked at; with the base boxes the pile moves off it."""
+    from stages.common.collision import base_link_box, box_gap
+    from stages.instances.site import place_piles
+
+    goals = np.stack([se3.trans(x, 0.45, 0.0254) for x in (-0.104, 0.0, 0.104)])
+    stop = np.zeros(3, dtype=np.int64)
+    args = (BRICK, 2, 2, 0.01, 0.01, 4, np.array([0.0, 1.0]))
+    alone = place_piles(goals, stop, np.eye(4)[None], *args)
+    P = alone[0].T_world_pile
+    stops = np.stack([np.eye(4), se3.trans(P[0, 3], P[1, 3], 0.0)])
+    T_base_box, size = base_link_box()
+    boxes = [(T @ T_base_box, size) for T in stops]
+    blind = place_piles(goals, stop, stops, *args)
+    seen = place_piles(goals, stop, stops, *args, base_boxes=boxes, base_clear_m=0.02)
+
+    def gap(pile) -> float:
+        T = pile.T_world_pile
+        half = np.array([(pile.rows * (BRICK[0] + 0.01) - 0.01),
+                         (pile.cols * (BRICK[1] + 0.01) - 0.01)])
+        return box_gap(T, (half[0], half[1], BRICK[2]), *boxes[1])
+
+    assert gap(blind[0]) < 0.0  # the old rule: the pile stands in stop 1's base
+    assert gap(seen[0]) >= 0.02 - 1e-9, gap(seen[0])

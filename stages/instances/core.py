@@ -149,10 +149,16 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
 
         pl = auto_pile_spec(spec, params, finger_open_m)
         try:
+            from stages.common.collision import base_link_box
+
+            T_base_box, base_size = base_link_box()
             placed = place_piles(T_goal, stops, T_world_stop, spec.object_size_m, pl.rows,
                                  pl.cols, pl.gap_l_m, pl.gap_b_m, pl.max_layers,
                                  np.array([0.0, 1.0]) if carry_dir_obj is None
-                                 else carry_dir_obj)
+                                 else carry_dir_obj,
+                                 base_boxes=[(np.asarray(T, dtype=float) @ T_base_box,
+                                              base_size) for T in T_world_stop],
+                                 base_clear_m=params.base_clearance_m)
         except ValueError as exc:
             raise InputError(CONFIG_FILE, spec.where + ".pile", str(exc)) from None
         groups = [(p.members, p.T_world_pile) for p in placed]

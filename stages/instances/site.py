@@ -13,6 +13,10 @@ hand-placed layouts follow (pipeline.toml, "Workspace"), all checked, none assum
   modulo its symmetry: larger turns slipped bricks in the fingers, development seed 0);
 * its footprint keeps ``clear_m`` from every goal brick (the wall's footprint), from every
   other pile and from the robot's own footprint (:data:`BASE_CLEAR_M` around the base axis);
+  with ``base_boxes`` (the robot's base link at every stop), it keeps ``base_clear_m`` from
+  the base at every other stop too: a pile keeps its bricks while the base works at the next
+  stop (those of refused instances for good), and a base that stands in them is refused
+  (``stages.common.collision.base_clash``);
 * every carry line (pile centre to goal centre, in the plane) keeps at least
   ``axis_clear_m`` from the base axis (closer, the elbow folds to its limit: measured with
   the former layout 1) and passes no other pile closer than ``clear_m``;
@@ -31,6 +35,7 @@ feasibility analysis (:mod:`stages.instances.feasibility`). The choice is record
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,6 +184,8 @@ def place_piles(
     carry_dir_obj: Array,
     clear_m: float = 0.08,
     axis_clear_m: float = 0.22,
+    base_boxes: Sequence[tuple[Array, Sequence[float]]] = (),
+    base_clear_m: float = 0.02,
 ) -> list[PilePlacement]:
     """Piles for every base stop (see the module docstring).
 
@@ -192,6 +199,9 @@ def place_piles(
         carry_dir_obj: (2,) the demonstrated carry direction in the pile object's frame.
         clear_m: footprint clearance to goals, other piles and carry lines [m].
         axis_clear_m: carry lines keep this from the base axis [m].
+        base_boxes: ``(T_world_box, size_m)`` of the robot's base link at each stop (empty:
+            not checked).
+        base_clear_m: a pile's footprint keeps this from every stop's base link [m].
 
     Returns:
         The piles in the order of their first instance. Where no candidate fits the asked
@@ -207,7 +217,8 @@ def place_piles(
     for pr, pc in patterns:
         try:
             return _place(T_world_goal, stop, base_poses, size_m, pr, pc, gap_l_m, gap_b_m,
-                          max_layers, carry_dir_obj, clear_m, axis_clear_m)
+                          max_layers, carry_dir_obj, clear_m, axis_clear_m, base_boxes,
+                          base_clear_m)
         except ValueError as exc:
             last = exc
     assert last is not None
@@ -217,7 +228,10 @@ def place_piles(
 def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
            size_m: tuple[float, float, float], rows: int, cols: int, gap_l_m: float,
            gap_b_m: float, max_layers: int, carry_dir_obj: Array, clear_m: float,
-           axis_clear_m: float) -> list[PilePlacement]:
+           axis_clear_m: float, base_boxes: Sequence[tuple[Array, Sequence[float]]] = (),
+           base_clear_m: float = 0.02) -> list[PilePlacement]:
+    from stages.common.collision import box_gap
+
     l, b, h = size_m
     goals = np.asarray(T_world_goal, dtype=float)
     g_xy = goals[:, :2, 3]
@@ -263,6 +277,11 @@ def _place(T_world_goal: Array, stop: NDArray[np.int64], base_poses: Array,
                 if ok and any(np.linalg.norm(p - q.T_world_pile[:2, 3]) < 2 * radius + clear_m
                               for q in placed):
                     ok = False
+                if ok and base_boxes:  # ... and of the base at every stop (one layer high)
+                    T_p = se3.trans(p[0], p[1], h / 2.0) @ se3.rot_z(yaw)
+                    s_p = (2.0 * half[0], 2.0 * half[1], h)
+                    ok = all(box_gap(T_p, s_p, T_b, s_b) >= base_clear_m
+                             for T_b, s_b in base_boxes)
                 if not ok:
                     continue
                 axis = float(np.min(_seg_dist(base_xy, np.repeat(p[None], len(idx), 0),
