@@ -176,3 +176,19 @@ def test_run_to_run_spread_widens_the_wall_interval() -> None:
     base = rt[rt["planner"] == "sclerp"].iloc[0]  # no spread: a zero-width interval
     assert base["lo_count"] == base["hi_count"] == 12 and base["det_inside"]
     assert "**overlap**" in robustness_markdown(rt)
+
+
+def test_activity_outside_table_i_is_named_not_nan() -> None:
+    """A suite's activity that is not a Table I cell (the paper suite's moving-base long wall)
+    is listed by its name, not as "nan / nan"."""
+    acts = _acts(2) + [{"name": "long", "planners": ["sclerp_sew", "sclerp"]}] + [
+        {"name": f"long~r{i}", "planners": ["sclerp_sew", "sclerp"],
+         "perturb": {"of": "long", "k": i, "table": {}}} for i in (1, 2)]
+    rt = robustness_table(pd.DataFrame(_rows({"w": (20, 10), "w~r1": (21, 9), "w~r2": (19, 11),
+                                              "long": (30, 8), "long~r1": (31, 7),
+                                              "long~r2": (29, 9)})), acts)
+    assert rt["row"].isna().sum() == 2  # None becomes NaN in the table: not a label
+    md = robustness_markdown(rt)
+    assert "| long | sclerp_sew |" in md and "| Demo 1 / Layout 1 | sclerp_sew |" in md
+    assert "nan /" not in md
+

@@ -196,6 +196,15 @@ def _separated(tot: pd.DataFrame, kind: str) -> bool | None:
     return bool(a["lo"] > b["hi"] or b["lo"] > a["hi"])
 
 
+def _cell_label(r: pd.Series) -> str | None:
+    """``"Demo 1 / Layout 1"`` for a Table I cell; None for an activity outside the table (its
+    row and column are None, or NaN once the table went through a CSV or a concat)."""
+    row, col = r["row"], r["column"]
+    if isinstance(row, str) and row and isinstance(col, str) and col:
+        return f"{row} / {col}"
+    return None
+
+
 def robustness_markdown(rt: pd.DataFrame) -> str:
     """The robustness section: per cell and planner, then totals."""
     if rt.empty:
@@ -211,7 +220,7 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
              "| cell | planner | deterministic | K runs | rate | 95 % interval | inside |",
              "|---|---|---|---|---|---|---|"]
     for _, r in rt.sort_values(["kind", "column", "row", "planner"]).iterrows():
-        name = f"{r['row']} / {r['column']}" if r["row"] else str(r["activity"])
+        name = _cell_label(r) or str(r["activity"])
         if task_kind(r["kind"]).counts_objects:
             det = f"{int(r['deterministic'])} of {r['instances']}"
             runs = ", ".join(str(int(v)) for v in r["values"])
@@ -239,8 +248,8 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
                          f"{'do not overlap' if sep else '**overlap**'}.")
         pd_ = paired_difference(tot, kind)
         if pd_ is not None and pd_[3] >= 2:
-            m, lo, hi, k = pd_
-            lines.append(f"{unit}: ScLERP+SEW minus baseline, paired by run (K = {k}): "
+            m, lo, hi, n_runs = pd_
+            lines.append(f"{unit}: ScLERP+SEW minus baseline, paired by run (K = {n_runs}): "
                          f"{m:+.1f} (95 % t interval {lo:+.1f} .. {hi:+.1f}).")
     return "\n".join(lines) + "\n"
 
@@ -263,7 +272,7 @@ def robustness_plot(rt: pd.DataFrame, path: Path) -> None:
                    color=c, zorder=3)
         ax.scatter([x], [r["deterministic"] / r["instances"]], marker="x", s=40, color="k",
                    zorder=4)
-    ax.set_xticks(range(len(rt)), [f"{r['row'] or ''} {r['column'] or r['activity']} "
+    ax.set_xticks(range(len(rt)), [f"{_cell_label(r) or r['activity']} "
                                    f"{'S' if r['planner'] == paper.OURS else 'B'}"
                                    for _, r in rt.iterrows()], rotation=60, ha="right",
                   fontsize=6)
