@@ -698,6 +698,8 @@ class Mode1Options(NamedTuple):
         max_joint_step_rad: largest joint change of one step (the step is scaled down).
         max_screw_dev_m, max_screw_dev_rad: the tool stays this close to the leg's screw
             (``track_screw`` only; inf: not checked), else the leg fails (off the screw).
+        exact_step_ratio: near a singularity the exact step is kept (and scaled to the cap)
+            up to this many times ``max_joint_step_rad``; beyond, it is damped.
     """
 
     beta: float
@@ -716,6 +718,7 @@ class Mode1Options(NamedTuple):
     max_joint_step_rad: float
     max_screw_dev_m: float
     max_screw_dev_rad: float
+    exact_step_ratio: float
 
 
 class Mode2Options(NamedTuple):
@@ -962,8 +965,9 @@ def mode1_step(Tj, T_c, xi, V, J, dq, axes, m1, sigma_iterations, M6, L6, y6, u6
     twist to it, :func:`aim_at_screw`); kinlib: ``tau`` of the way from ``T_c`` to the goal
     (``xi = log(inv(T_c) T_goal)``), the twist capped and the step scaled by ``beta``. The
     joint step is the minimum-norm solution, damped where it would exceed
-    ``max_joint_step_rad`` near a singularity (:func:`damped_solve`, ``sigma_iterations``
-    inverse iterations for the estimate), then scaled to at most ``max_joint_step_rad``.
+    ``exact_step_ratio * max_joint_step_rad`` near a singularity (:func:`damped_solve`,
+    ``sigma_iterations`` inverse iterations for the estimate), then scaled to at most
+    ``max_joint_step_rad``.
 
     Returns:
         ``(ok, shrink)``: ok False when ``J`` is singular and no damping is allowed;
@@ -976,8 +980,10 @@ def mode1_step(Tj, T_c, xi, V, J, dq, axes, m1, sigma_iterations, M6, L6, y6, u6
         _cap_twist(V, T_c, m1.max_step_m / m1.beta, m1.max_step_rad / m1.beta)
     jacobian_spatial(Tj, axes, J)
     big = m1.max_joint_step_rad if m1.track_screw else m1.max_joint_step_rad / m1.beta
-    ok, _ = damped_solve(J, V, dq, big, m1.damping_onset_sigma, m1.max_damping, m1.pivot_tol,
-                         M6, L6, y6, u6, sigma_iterations)
+    # exact (then capped below) up to exact_step_ratio times the cap: a shorter step along the
+    # screw; damped beyond, where the exact one would need many capped steps
+    ok, _ = damped_solve(J, V, dq, big * m1.exact_step_ratio, m1.damping_onset_sigma,
+                         m1.max_damping, m1.pivot_tol, M6, L6, y6, u6, sigma_iterations)
     if not ok:
         return False, 1.0
     if not m1.track_screw:

@@ -40,6 +40,12 @@ class RmrcParams:
         max_damping: the damping ``lambda`` at a singularity.
         max_joint_step_rad: largest change of any joint in one step [rad] (the step is scaled
             down, and the screw parameter with it).
+        exact_step_ratio: a Mode 1 step near a singularity (smallest singular value below
+            ``damping_onset_sigma``) stays the exact solution, scaled down to
+            ``max_joint_step_rad`` (a shorter step along the screw), while its largest joint
+            change is at most this many times ``max_joint_step_rad``; only beyond that it is
+            damped. 1: damped as soon as it exceeds the cap (before session 8), which leaves
+            the screw by millimetres on carries that pass near the wrist or elbow singularity.
         max_screw_dev_m: the tool must stay this close to the leg's screw at every step
             (``track_screw``), else the leg fails as ``singular`` [m] (inf: not checked).
             5 mm: below the placement tolerance (7.5 mm) and far below the excursions the
@@ -79,6 +85,7 @@ class RmrcParams:
     damping_onset_sigma: float = 0.02
     max_damping: float = 0.05
     max_joint_step_rad: float = 0.1
+    exact_step_ratio: float = 10.0
     max_screw_dev_m: float = 5e-3
     max_screw_dev_rad: float = 0.02
     max_step_m: float = 0.01

@@ -140,7 +140,7 @@ class RmrcPlanner:
             int(p.max_iterations), float(p.step_divisor), float(p.min_step_rad),
             float(p.pivot_tol), float(p.max_step_m), float(p.max_step_rad), bool(p.track_screw),
             float(p.damping_onset_sigma), float(p.max_damping), float(p.max_joint_step_rad),
-            float(p.max_screw_dev_m), float(p.max_screw_dev_rad))
+            float(p.max_screw_dev_m), float(p.max_screw_dev_rad), float(p.exact_step_ratio))
         self.mode2 = kernels.Mode2Options(
             bool(p.use_sew), float(p.eps_in_rad), float(p.eps_out_rad), float(p.sew_gain),
             float(p.sew_max_step_rad), float(p.psi_tol_rad), float(p.max_dpsi_rad),
