@@ -162,6 +162,27 @@ def test_singular_passages_stay_on_the_screw_or_fail_as_singular(panda, planners
     assert outcomes.count("success") >= 2  # the damping carries most of them through
 
 
+def test_exact_step_before_damping_keeps_a_near_singular_leg_on_its_screw(panda):
+    """Below the damping onset a step stays exact (scaled to the joint cap) while it needs at
+    most ``exact_step_ratio`` times the cap. On the first singular passage the old rule
+    (ratio 1: damped as soon as the cap is exceeded) leaves the screw by ~18 mm and the leg
+    fails as singular; with the default ratio it stays within 2 mm and succeeds."""
+    q_a, q_b = (np.array(q) for q in SINGULAR_PASSAGES[0])
+    T_a, T_b = panda.fk(q_a), panda.fk(q_b)
+    loose = dict(max_screw_dev_m=np.inf, max_screw_dev_rad=np.inf)
+    dev = {}
+    for ratio in (1.0, RmrcParams().exact_step_ratio):
+        pl = RmrcPlanner(panda, RmrcParams(exact_step_ratio=ratio, **loose))
+        r = pl.plan(q_a, T_b)
+        assert r.ok, (ratio, r.status)
+        assert np.abs(np.diff(r.q, axis=0)).max() <= RmrcParams().max_joint_step_rad + 1e-12
+        dev[ratio] = screw_deviation(pl.tool_poses(r.q), T_a, T_b)[0]
+    assert dev[1.0] > 10e-3 and dev[RmrcParams().exact_step_ratio] < 2e-3, dev
+    strict = RmrcPlanner(panda, RmrcParams(exact_step_ratio=1.0)).plan(q_a, T_b)
+    assert strict.status == "singular" and strict.off_screw
+    assert RmrcPlanner(panda, RmrcParams()).plan(q_a, T_b).ok
+
+
 def test_damping_bounds_the_step_at_an_exact_singularity(panda):
     """At a rank-deficient J the plain pseudo-inverse fails; the damped one stays bounded."""
     from stages.plan import kernels as K
