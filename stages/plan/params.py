@@ -44,8 +44,9 @@ class RmrcParams:
             ``damping_onset_sigma``) stays the exact solution, scaled down to
             ``max_joint_step_rad`` (a shorter step along the screw), while its largest joint
             change is at most this many times ``max_joint_step_rad``; only beyond that it is
-            damped. 1: damped as soon as it exceeds the cap (before session 8), which leaves
-            the screw by millimetres on carries that pass near the wrist or elbow singularity.
+            damped. 1: damped as soon as it exceeds the cap (the earlier rule), which left the
+            screw by 5-7 mm on carries that pass near a singularity (docs/DECISIONS.md, "Exact
+            before damped").
         max_screw_dev_m: the tool must stay this close to the leg's screw at every step
             (``track_screw``), else the leg fails as ``singular`` [m] (inf: not checked).
             5 mm: below the placement tolerance (7.5 mm) and far below the excursions the
