@@ -198,7 +198,7 @@ def _separated(tot: pd.DataFrame, kind: str) -> bool | None:
 
 def _cell_label(r: pd.Series) -> str | None:
     """``"Demo 1 / Layout 1"`` for a Table I cell; None for an activity outside the table (its
-    row and column are None, or NaN once the table went through a CSV or a concat)."""
+    row and column are None in the activity's table, NaN in :func:`robustness_table`'s)."""
     row, col = r["row"], r["column"]
     if isinstance(row, str) and row and isinstance(col, str) and col:
         return f"{row} / {col}"
