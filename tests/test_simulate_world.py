@@ -115,3 +115,31 @@ def test_resting_objects_sleep_and_wake_when_hit():
         # the sleeping brick was woken by the impact and pushed along (a sleeping body that
         # stayed asleep would act as a fixed one)
         assert w.T_world_obj("base")[0, 3] - T0[0, 3] > 1e-3
+
+
+
+@pytest.mark.parametrize("factor", [None, 0.02])
+def test_a_contact_point_does_not_outlive_the_breaking_distance(factor):
+    # A released brick once followed an opening finger for ~8 mm: the pads' grasp contacts
+    # outlived the release in Bullet's manifold (its default factor 0.02) with their stale
+    # normals. The distance is the factor times the shape's bounding-sphere radius (the
+    # smaller of the pair's): a brick on the ground, 0.062 m; lifted 0.5 mm its contacts
+    # are gone with the default factor (0.19 mm), kept with Bullet's (1.2 mm).
+    params = Params() if factor is None else Params(contact_breaking_threshold=factor)
+    size = (0.1016, 0.0508, 0.0508)
+    brick = ObjectSpec("b0", "brick", size, se3.trans(0.5, 0.0, 0.0254), 0.5, 0.7)
+    spec = WorldSpec((), (brick,), np.eye(4), load_panda().q_neutral)
+    breaking_m = params.contact_breaking_threshold * 0.5 * float(np.linalg.norm(size))
+    lift_m, steps = 0.0005, 10
+    with SimWorld(spec, params) as w:
+        pb, c, body, ground = w.pb, w.cid, w.bodies["b0"], w.bodies["ground"]
+        for _ in range(20):
+            w.step()
+        assert pb.getContactPoints(body, ground, physicsClientId=c)  # resting: kept
+        pb.setGravity(0.0, 0.0, 0.0, physicsClientId=c)
+        for _ in range(steps):  # lifted at a constant speed, no gravity
+            pb.resetBaseVelocity(body, [0.0, 0.0, lift_m / (steps * params.dt_s)], [0, 0, 0],
+                                 physicsClientId=c)
+            w.step()
+        pts = pb.getContactPoints(body, ground, physicsClientId=c)
+        assert bool(pts) == (lift_m < breaking_m), (breaking_m, [p[8] for p in pts])

@@ -122,6 +122,18 @@ class Params:
         sleep_speed_tol_mps: see ``sleep_after_settle`` [m/s].
         sleep_spin_tol_radps: see ``sleep_after_settle`` [rad/s].
         deterministic_overlapping_pairs: PyBullet flag for reproducible contact order.
+        contact_breaking_threshold: Bullet's contact breaking threshold (PyBullet
+            ``contactBreakingThreshold``), a factor: Bullet multiplies it by each shape's
+            bounding-sphere radius and a pair's contact points use the smaller of the two
+            distances. A point stays in the pair's persistent manifold, with the normal it
+            was created with, until the bodies separate or slide by more than that.
+            Bullet's default 0.02 (1.2 mm for a brick, ~0.6 mm for a finger) kept the pads'
+            grasp contacts through the release: their stale normals (up to 60 degrees off
+            the pad face) turned the opening finger's motion into a pull, and a released
+            brick followed one finger for ~8 mm and turned by up to 8 degrees
+            (docs/DECISIONS.md, "Contact breaking threshold"). 0.003 (0.19 mm for a brick):
+            the middle of the range that placed the most bricks on development seeds
+            (0.002-0.004); at 0.001 resting bricks lost their contacts and jittered.
         maximal_coordinates: create the ground, the static boxes and the bricks as Bullet
             rigid bodies (PyBullet ``useMaximalCoordinates``) instead of link-less
             multibodies. Same rigid-box model; their contacts are solved as rigid-body rows
@@ -188,12 +200,14 @@ class Params:
     sleep_speed_tol_mps: float = 1e-3
     sleep_spin_tol_radps: float = 1e-2
     deterministic_overlapping_pairs: bool = True
+    contact_breaking_threshold: float = 0.003
     maximal_coordinates: bool = False
 
     def __post_init__(self) -> None:
         positive = ("physics_hz", "gravity_mps2", "finger_force_n", "brick_mass_kg",
                     "tile_mass_kg", "record_hz", "pos_tol_m", "yaw_tol_rad",
-                    "vacuum_max_force_n", "vacuum_max_moment_nm")
+                    "vacuum_max_force_n", "vacuum_max_moment_nm",
+                    "contact_breaking_threshold")
         for name in positive:
             if not float(getattr(self, name)) > 0.0:
                 raise ValueError(

@@ -147,6 +147,7 @@ class SimWorld:
             numSubSteps=int(params.num_substeps),
             numSolverIterations=int(params.num_solver_iterations),
             deterministicOverlappingPairs=int(bool(params.deterministic_overlapping_pairs)),
+            contactBreakingThreshold=float(params.contact_breaking_threshold),
             physicsClientId=c,
         )
         pb.setGravity(0.0, 0.0, -float(params.gravity_mps2), physicsClientId=c)
