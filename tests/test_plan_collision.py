@@ -252,3 +252,35 @@ def test_a_sideways_lift_off_between_pile_bricks_is_lifted_straight_up_first():
     # a straight demonstrated lift is left alone
     straight = PlanTask(0, np.eye(4), O1, task.T_world_O2, G[[0, 2]])
     assert lift_off_vertically(straight, [neighbour, below], size, T_grip, params)[1] is None
+
+
+def test_a_tile_descent_that_corrects_itself_between_the_webs_is_seated_from_above():
+    from stages.common.ceiling import CeilingFrameSpec, frame_boxes, seat_poses
+    from stages.plan.repair import seat_clearance, seat_from_above
+
+    size = (0.302, 0.302, 0.014)
+    params = Params()
+    spec = CeilingFrameSpec()
+    T_world_frame = se3.trans(0.5, 0.0, 0.8)
+    static = [Body(f"{b.role} {b.id}", np.asarray(b.T_world_box), b.size_m)
+              for b in frame_boxes(spec, 2, 2, T_world_frame)]
+    O2 = seat_poses(spec, 2, 2, T_world_frame, size)[0]
+    O1 = se3.trans(0.3, -0.4, 0.5)
+    # the demonstrated hover above the cell is 2.9 mm and 1.5 degrees off its centre, the
+    # descent corrects that on the way down between the webs (4 mm each side)
+    hover = se3.trans(0.0029, 0.0, 0.065) @ O2 @ se3.rot_z(np.radians(1.5))
+    G = np.stack([O1, se3.trans(0.0, 0.0, 0.2) @ O2, hover, O2])
+    task = PlanTask(0, np.eye(4), O1, O2, G)
+    c = seat_clearance(task, static, size, params)
+    assert c is not None and c[0] < params.setdown_clearance_m and c[2] == 2, c
+    assert "_web" in c[1]
+    fixed, text = seat_from_above(task, static, size, params)
+    assert text is not None and "65 mm straight above" in text, text
+    Gf = np.asarray(fixed.T_world_G)
+    assert np.allclose(Gf[:2], G[:2])  # up to the last pose above the web tops, as demonstrated
+    assert np.allclose(Gf[-2], se3.trans(0.0, 0.0, 0.065) @ O2) and np.allclose(Gf[-1], O2)
+    c_fixed = seat_clearance(fixed, static, size, params)
+    assert c_fixed is not None and c_fixed[0] >= 0.0035, c_fixed  # 4 mm gap, straight down
+    # a centred descent is left alone
+    centred = PlanTask(0, np.eye(4), O1, O2, np.stack([O1, se3.trans(0.0, 0.0, 0.065) @ O2, O2]))
+    assert seat_from_above(centred, static, size, params)[1] is None

@@ -333,11 +333,9 @@ def check_activity(
         def checks_for(task: Any, objs: Any = objs) -> Any:
             if objs is None:
                 return task, None
-            if task_kind(kind).stacked:
-                from stages.plan.repair import lift_off_vertically, set_down_from_above
+            from stages.plan.repair import repair_motion
 
-                task, _ = set_down_from_above(task, objs.placed, size, plan_params)
-                task, _ = lift_off_vertically(task, objs.waiting, size, T_obj_tcp, plan_params)
+            task, _ = repair_motion(task, objs, kind, size, T_obj_tcp, plan_params)
             return task, LegChecks(task, scene, objs, kind, T_obj_tcp, plan_params)
 
         cands = candidates(kind, object_size_m,

@@ -596,11 +596,7 @@ def plan_activity(
         The :class:`ActivityPlan`, its instances in the order they are built (after a stop,
         the remaining instances are ``not_planned``); repairs are in ``repairs``.
     """
-    from stages.plan.repair import (
-        lift_off_vertically,
-        reorder_for_clearance,
-        set_down_from_above,
-    )
+    from stages.plan.repair import reorder_for_clearance, repair_motion
 
     leg_planner = make_leg_planner(panda, planner, params)
     q = np.asarray(params.q_start if params.q_start is not None else ready_pose(kind), dtype=float)
@@ -629,14 +625,10 @@ def plan_activity(
             if check:
                 objs = scene_objects(tasks, k, done, kind, size,
                                      scene.static_at(task.T_world_base), scene.sources_travel)
-                if task_kind(kind).stacked:
-                    task, text = set_down_from_above(task, objs.placed, size, params)
-                    task, lift = lift_off_vertically(task, objs.waiting, size, T_obj_tcp,
-                                                     params)
-                    for t in (text, lift):
-                        if t is not None:
-                            repairs[task.index] = "; ".join(
-                                x for x in (repairs.get(task.index), t) if x)
+                task, text = repair_motion(task, objs, kind, size, T_obj_tcp, params)
+                if text is not None:
+                    repairs[task.index] = "; ".join(
+                        x for x in (repairs.get(task.index), text) if x)
                 checks = LegChecks(task, scene, objs, kind, T_obj_tcp, params)
             p = plan_instance(panda, leg_planner, task, T_obj_tcp, q, params, checks)
             plans.append(p)

@@ -27,6 +27,15 @@ guiding poses less than ``setdown_height_m`` above the goal are replaced by one 
 straight above the goal: the brick is aligned above its course and goes straight down along
 the set-down direction (world z).
 
+Its counterpart for tiles (:func:`seat_from_above`): the transferred descent into the cell
+is the demonstration's, whose last pose above the webs is a few millimetres and a degree or two
+off the cell centre (random ceilings: 2.9 mm and 1.5 degrees), so the tile corrects that on
+its way down between the webs (4 mm each side) and in PyBullet touched a web at 150-280 N.
+When the full-size tile on the descent comes closer than ``setdown_clearance_m`` to a web, the
+guiding poses after the last one from which the tile is above the web tops are replaced by
+one pose at that height straight above the goal: the tile is aligned above its cell and goes
+straight down.
+
 Its mirror at the pick (:func:`lift_off_vertically`): when the transferred lift-off (the
 demonstration's, sideways or turning while the brick is still between its pile neighbours)
 would bring the hand closed on the brick, or the brick, into contact with a brick still in
@@ -178,6 +187,74 @@ def set_down_from_above(task, placed: Sequence[tuple[int, Array]], size_m, param
     return dataclasses.replace(task, T_world_G=G_new), text
 
 
+def _is_web(body: Body) -> bool:
+    """A frame web (a T-bar's vertical part): the static boxes ``frame_* <id>_web``."""
+    return body.name.startswith("frame_") and body.name.endswith("_web")
+
+
+def _top_z(body: Body) -> float:
+    """World z of a box's highest point."""
+    T = np.asarray(body.T_world_body, dtype=float)
+    return float(T[2, 3] + np.abs(T[2, :3]) @ np.asarray(body.size_m, dtype=float) / 2.0)
+
+
+def seat_clearance(task, static: Sequence[Body], size_m, params
+                   ) -> tuple[float, str, int] | None:
+    """Smallest distance [m] from the full-size carried tile to a web of the frame on the
+    descent (from the last guiding pose with the tile's bottom above every web top to the
+    goal), the web's name and that guiding pose's index; None without webs near the goal or
+    without such a pose."""
+    import coal
+
+    size = np.asarray(size_m, dtype=float)
+    O2 = np.asarray(task.T_world_O2, dtype=float)
+    G = np.asarray(task.T_world_G, dtype=float)
+    reach = float(np.linalg.norm(size[:2])) / 2.0 + 0.05
+    webs = [b for b in static if _is_web(b)
+            and np.linalg.norm(np.asarray(b.T_world_body)[:2, 3] - O2[:2, 3]) < reach
+            + float(np.max(b.size_m)) / 2.0]
+    if not webs or len(G) == 0:
+        return None
+    top = max(_top_z(b) for b in webs)
+    above = np.flatnonzero(G[:, 2, 3] - size[2] / 2.0 >= top)
+    if not len(above):
+        return None
+    j = int(above[-1])
+    S = _samples(G[j:], O2)
+    box = coal.Box(*size)
+    req, best = coal.DistanceRequest(), None
+    for b in webs:
+        T = np.asarray(b.T_world_body, dtype=float)
+        tf_b, shape_b = coal.Transform3s(T[:3, :3].copy(), T[:3, 3].copy()), coal.Box(*b.size_m)
+        for A in S:
+            d = coal.distance(box, coal.Transform3s(A[:3, :3].copy(), A[:3, 3].copy()), shape_b,
+                              tf_b, req, coal.DistanceResult())
+            if best is None or d < best[0]:
+                best = (float(d), b.name.split()[-1], j)
+    return best
+
+
+def seat_from_above(task, static: Sequence[Body], size_m, params):
+    """``(task, repair text)``: the tile's descent into its cell straight from above when the
+    demonstrated one comes closer than ``setdown_clearance_m`` to a web (see the module
+    docstring), else ``(task, None)``."""
+    import dataclasses
+
+    from stages.common import se3
+
+    c = seat_clearance(task, static, size_m, params)
+    if c is None or c[0] >= params.setdown_clearance_m:
+        return task, None
+    G = np.asarray(task.T_world_G, dtype=float)
+    O2 = np.asarray(task.T_world_O2, dtype=float)
+    j = c[2]
+    h = float(G[j, 2, 3] - O2[2, 3])
+    G_new = np.concatenate([G[:j], np.stack([se3.trans(0.0, 0.0, h) @ O2, O2])])
+    text = (f"seated from {h * 1000:.0f} mm straight above its cell: the demonstrated descent "
+            f"came within {c[0] * 1000:.1f} mm of web {c[1]}")
+    return dataclasses.replace(task, T_world_G=G_new), text
+
+
 def liftoff_hit(task, waiting: Sequence[tuple[int, Array]], size_m, T_obj_tcp: Array, params
                 ) -> tuple[str, int] | None:
     """``(robot or held body, index of the source object)`` that the hand, closed on the
@@ -231,5 +308,21 @@ def lift_off_vertically(task, waiting: Sequence[tuple[int, Array]], size_m, T_ob
     return dataclasses.replace(task, T_world_G=G_new), text
 
 
-__all__ = ["lift_off_vertically", "liftoff_hit", "reorder_for_clearance", "set_down_from_above",
-           "setdown_clearance"]
+def repair_motion(task, objs, kind: str, size_m, T_obj_tcp: Array, params):
+    """``(task, repair text or None)``: the per-instance repairs of the transferred motion
+    against what lies around (``objs``, a :class:`stages.common.collision.SceneObjects`):
+    bricks set down from above and lifted off vertically, tiles seated from above. The one
+    entry point of the planner and the feasibility analysis, so the two see the same motion."""
+    if task_kind(kind).stacked:
+        task, down = set_down_from_above(task, objs.placed, size_m, params)
+        task, lift = lift_off_vertically(task, objs.waiting, size_m, T_obj_tcp, params)
+        texts = [t for t in (down, lift) if t is not None]
+    else:
+        task, seat = seat_from_above(task, objs.static, size_m, params)
+        texts = [seat] if seat is not None else []
+    return task, ("; ".join(texts) if texts else None)
+
+
+__all__ = ["lift_off_vertically", "liftoff_hit", "reorder_for_clearance", "repair_motion",
+           "seat_clearance",
+           "seat_from_above", "set_down_from_above", "setdown_clearance"]
