@@ -271,7 +271,7 @@ def test_a_tile_descent_that_corrects_itself_between_the_webs_is_seated_from_abo
     hover = se3.trans(0.0029, 0.0, 0.065) @ O2 @ se3.rot_z(np.radians(1.5))
     G = np.stack([O1, se3.trans(0.0, 0.0, 0.2) @ O2, hover, O2])
     task = PlanTask(0, np.eye(4), O1, O2, G)
-    c = seat_clearance(task, static, size, params)
+    c = seat_clearance(task, static, size)
     assert c is not None and c[0] < params.setdown_clearance_m and c[2] == 2, c
     assert "_web" in c[1]
     fixed, text = seat_from_above(task, static, size, params)
@@ -279,7 +279,7 @@ def test_a_tile_descent_that_corrects_itself_between_the_webs_is_seated_from_abo
     Gf = np.asarray(fixed.T_world_G)
     assert np.allclose(Gf[:2], G[:2])  # up to the last pose above the web tops, as demonstrated
     assert np.allclose(Gf[-2], se3.trans(0.0, 0.0, 0.065) @ O2) and np.allclose(Gf[-1], O2)
-    c_fixed = seat_clearance(fixed, static, size, params)
+    c_fixed = seat_clearance(fixed, static, size)
     assert c_fixed is not None and c_fixed[0] >= 0.0035, c_fixed  # 4 mm gap, straight down
     # a centred descent is left alone
     centred = PlanTask(0, np.eye(4), O1, O2, np.stack([O1, se3.trans(0.0, 0.0, 0.065) @ O2, O2]))

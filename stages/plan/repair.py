@@ -29,7 +29,7 @@ the set-down direction (world z).
 
 Its counterpart for tiles (:func:`seat_from_above`): the transferred descent into the cell
 is the demonstration's, whose last pose above the webs is a few millimetres and a degree or two
-off the cell centre (random ceilings: 2.9 mm and 1.5 degrees), so the tile corrects that on
+off the cell centre (tile demo 1: 3.7 mm and 1.5 degrees), so the tile corrects that on
 its way down between the webs (4 mm each side) and in PyBullet touched a web at 150-280 N.
 When the full-size tile on the descent comes closer than ``setdown_clearance_m`` to a web, the
 guiding poses after the last one from which the tile is above the web tops are replaced by
@@ -198,8 +198,7 @@ def _top_z(body: Body) -> float:
     return float(T[2, 3] + np.abs(T[2, :3]) @ np.asarray(body.size_m, dtype=float) / 2.0)
 
 
-def seat_clearance(task, static: Sequence[Body], size_m, params
-                   ) -> tuple[float, str, int] | None:
+def seat_clearance(task, static: Sequence[Body], size_m) -> tuple[float, str, int] | None:
     """Smallest distance [m] from the full-size carried tile to a web of the frame on the
     descent (from the last guiding pose with the tile's bottom above every web top to the
     goal), the web's name and that guiding pose's index; None without webs near the goal or
@@ -220,15 +219,14 @@ def seat_clearance(task, static: Sequence[Body], size_m, params
     if not len(above):
         return None
     j = int(above[-1])
-    S = _samples(G[j:], O2)
+    tf_tile = [coal.Transform3s(A[:3, :3].copy(), A[:3, 3].copy()) for A in _samples(G[j:], O2)]
     box = coal.Box(*size)
     req, best = coal.DistanceRequest(), None
     for b in webs:
         T = np.asarray(b.T_world_body, dtype=float)
         tf_b, shape_b = coal.Transform3s(T[:3, :3].copy(), T[:3, 3].copy()), coal.Box(*b.size_m)
-        for A in S:
-            d = coal.distance(box, coal.Transform3s(A[:3, :3].copy(), A[:3, 3].copy()), shape_b,
-                              tf_b, req, coal.DistanceResult())
+        for tf_a in tf_tile:
+            d = coal.distance(box, tf_a, shape_b, tf_b, req, coal.DistanceResult())
             if best is None or d < best[0]:
                 best = (float(d), b.name.split()[-1], j)
     return best
@@ -242,7 +240,7 @@ def seat_from_above(task, static: Sequence[Body], size_m, params):
 
     from stages.common import se3
 
-    c = seat_clearance(task, static, size_m, params)
+    c = seat_clearance(task, static, size_m)
     if c is None or c[0] >= params.setdown_clearance_m:
         return task, None
     G = np.asarray(task.T_world_G, dtype=float)
@@ -324,5 +322,4 @@ def repair_motion(task, objs, kind: str, size_m, T_obj_tcp: Array, params):
 
 
 __all__ = ["lift_off_vertically", "liftoff_hit", "reorder_for_clearance", "repair_motion",
-           "seat_clearance",
-           "seat_from_above", "set_down_from_above", "setdown_clearance"]
+           "seat_clearance", "seat_from_above", "set_down_from_above", "setdown_clearance"]
