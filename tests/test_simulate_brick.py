@@ -168,3 +168,45 @@ def test_grasp_presses_with_the_hands_rated_force(grip, monkeypatch):
         assert run.results[0].status == "success", run.results[0].reason
     else:
         assert max(seen) < 0.5 * params.finger_force_n
+
+
+@pytest.mark.parametrize("anchored", [False, True])
+def test_grasp_contacts_keep_normals_on_the_pad_faces_through_a_wrist_turn(anchored,
+                                                                          monkeypatch):
+    # A friction-anchored contact point keeps the world normal it was made with while its
+    # friction stays in the cone: through a wrist turn the grasp's points kept normals up to
+    # 60 deg off the pads, and when they lapsed together the torque-driven fingers met
+    # nothing for a tick, closed 81 mm in it and dropped the brick ("grasp lost"). The
+    # grasp's contacts are not anchored (grasp_friction_anchor = False): the pads press
+    # along their own normals (force-weighted angle 2.6 deg here, 18 deg anchored).
+    from stages.simulate import world as world_mod
+
+    inst = _instances()[0]
+    goal = se3.trans(0.50, 0.25, H / 2) @ se3.rot_z(math.pi / 2)  # a quarter turn of the wrist
+    t, q, g = brick_pick_place(T_BASE, inst.T_world_O1, goal)
+    params = Params(grasp_friction_anchor=anchored)
+    t_from, t_to = g[0][0] + 1.0, g[1][0] - 0.05  # from the lift to the release
+    seen: list[tuple[float, float]] = []  # (angle off the pad normal [deg], normal force [N])
+    step = world_mod.SimWorld.step
+
+    def probe(self):
+        step(self)
+        if t_from < self.time_s < t_to:
+            y_pad = self.T_world_link(self.hand_link)[:3, 1]  # the fingers' sliding axis
+            pts = self.pb.getContactPoints(bodyA=self.robot, bodyB=self.bodies["brick_000"],
+                                           physicsClientId=self.cid)
+            seen.extend((math.degrees(math.acos(min(1.0, abs(float(np.dot(p[7], y_pad)))))),
+                         p[9]) for p in pts if p[3] in self.finger_joints)
+
+    monkeypatch.setattr(world_mod.SimWorld, "step", probe)
+    inst0 = TaskInstance(0, 1, 1, 1, inst.T_world_O1, goal, T_BASE, BRICK_SIZE_M, "p")
+    run = simulate_activity("brick", [inst0], [], {0: PlannedMotion(0, t, q, None, tuple(g))},
+                            {}, params)
+    a = np.array(seen)
+    assert len(a), "no grasp contacts seen during the carry"
+    off_deg = float((a[:, 0] * a[:, 1]).sum() / a[:, 1].sum())  # force-weighted
+    if anchored:
+        assert off_deg > 10.0  # the stale normals this default avoids
+    else:
+        assert off_deg < 5.0
+        assert run.results[0].status == "success", run.results[0].reason
