@@ -351,12 +351,6 @@ class _Hand:
         self.grip_n = float(p.finger_force_n)
         if hold == "fingers" and p.finger_grip == "force" and world.fingers_gripping:
             self.gripping, self.force_tick = True, 0  # still gripping from an earlier trajectory
-        # the grasp's contacts without friction anchors (params.grasp_friction_anchor):
-        # the handled brick's own anchors are off from its pick until it has settled
-        self.unanchored = (hold == "fingers" and handled is not None
-                           and not p.grasp_friction_anchor)
-        if self.unanchored:
-            world.set_friction_anchor(handled, False)
 
     def fire(self, k: int, t_now: float) -> None:
         """The gripper events due at tick ``k`` (sim time ``t_now`` at its end)."""
@@ -435,8 +429,6 @@ class _Hand:
             self.pb.setCollisionFilterPair(self.world.pad, self.held_body, -1, -1, 1,
                                            physicsClientId=self.c)
         self.world.fingers_gripping = bool(self.gripping)
-        if self.unanchored and not self.gripping:
-            self.world.set_friction_anchor(self.handled, True)
 
 
 class _Recorder:

@@ -68,18 +68,9 @@ class Params:
         static_friction: lateral friction of ground, pile, frame boxes.
         spinning_friction: torsional friction (PyBullet ``spinningFriction``) of all objects;
             holds a brick against turning about the finger axis.
-        friction_anchor: Bullet friction anchors on objects (positional friction correction
-            of their contacts with the ground, the pile and each other).
-        grasp_friction_anchor: friction anchors on the fingers' contacts with the held brick
-            too (Bullet anchors a contact when either body has them, so when False the held
-            brick's own anchors are off from the grasp until its placement has settled).
-            An anchored contact point is kept, with the world-frame normal it was made with,
-            as long as its friction stays inside the cone: through a wrist turn the grasp's
-            points kept normals up to 45 degrees off the pads' faces, and when they lapsed
-            all at once the torque-driven fingers met nothing for a tick and closed 81 mm in
-            it (a 70 N force on a 15 g finger): the brick fell out ("grasp lost", 54 of the
-            97 failed placements of the paper suite's K = 5 run; docs/DECISIONS.md, "Grasp
-            contacts without friction anchors").
+        friction_anchor: Bullet friction anchors on fingers and objects (positional friction
+            correction: without it a held brick creeps about its long axis, ~2 deg per
+            placement; with it, see README).
         rolling_friction: PyBullet ``rollingFriction`` of all objects.
         restitution: restitution of all objects (0 = no bounce).
         vacuum_attach_distance_m: the pad attaches only if the tool point lies within this
@@ -178,7 +169,6 @@ class Params:
     spinning_friction: float = 0.01
     rolling_friction: float = 0.0
     friction_anchor: bool = True
-    grasp_friction_anchor: bool = False
     restitution: float = 0.0
     vacuum_attach_distance_m: float = 0.005
     vacuum_attach_angle_rad: float = 0.175

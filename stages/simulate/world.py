@@ -188,7 +188,7 @@ class SimWorld:
         for j in self.finger_joints:
             pb.changeDynamics(self.robot, j, lateralFriction=float(params.finger_friction),
                               spinningFriction=float(params.finger_spinning_friction),
-                              frictionAnchor=int(bool(params.grasp_friction_anchor)),
+                              frictionAnchor=int(bool(params.friction_anchor)),
                               physicsClientId=c)
         # The Franka Hand's fingers are coupled mechanically (the URDF's <mimic>, which
         # PyBullet ignores): a gear constraint keeps them symmetric.
@@ -383,13 +383,6 @@ class SimWorld:
                     and w[0] * w[0] + w[1] * w[1] + w[2] * w[2] < w_tol2):
                 out.append(oid)
         return out
-
-    def set_friction_anchor(self, obj_id: str, on: bool) -> None:
-        """Friction anchors on this object's contacts made from now on (``on`` and the
-        ``friction_anchor`` parameter), or off (params.grasp_friction_anchor)."""
-        self.pb.changeDynamics(self.bodies[obj_id], -1,
-                               frictionAnchor=int(bool(on and self.params.friction_anchor)),
-                               physicsClientId=self.cid)
 
     def sleep_objects(self, ids: Iterable[str]) -> None:
         """Put these objects to sleep now (Bullet wakes them when something touches them)."""
