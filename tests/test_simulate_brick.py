@@ -168,3 +168,38 @@ def test_grasp_presses_with_the_hands_rated_force(grip, monkeypatch):
         assert run.results[0].status == "success", run.results[0].reason
     else:
         assert max(seen) < 0.5 * params.finger_force_n
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_a_finger_with_nothing_to_press_closes_at_the_drive_speed(guard, monkeypatch):
+    # When a grasp's contact points lapsed for one tick, the force-controlled fingers (70 N on
+    # 15 g) met nothing and closed 81 mm in that tick: the brick fell out of the hand. With
+    # the touch guard (the default) a finger that touches nothing closes at the Franka
+    # Hand's 0.05 m/s. Here the carried brick is taken out of the hand mid-carry.
+    from stages.simulate import world as world_mod
+
+    insts = _instances()[:1]
+    t, q, g = brick_pick_place(T_BASE, insts[0].T_world_O1, insts[0].T_world_O2)
+    params = Params(finger_touch_guard=guard)
+    t_take = g[0][0] + 1.5  # in the middle of the lift (trajectory time = sim time here)
+    speeds: list[float] = []
+    step = world_mod.SimWorld.step
+
+    def probe(self):
+        step(self)
+        pb, c = self.pb, self.cid
+        if abs(self.time_s - t_take) < 0.5 * params.dt_s:
+            pb.resetBasePositionAndOrientation(self.bodies["brick_000"], [2.0, 2.0, 0.1],
+                                               [0, 0, 0, 1], physicsClientId=c)
+        elif t_take < self.time_s < t_take + 0.2:
+            speeds.extend(abs(pb.getJointState(self.robot, j, physicsClientId=c)[1])
+                          for j in self.finger_joints)
+
+    monkeypatch.setattr(world_mod.SimWorld, "step", probe)
+    simulate_activity("brick", insts, [], {0: PlannedMotion(0, t, q, None, tuple(g))}, {},
+                      params)
+    assert speeds
+    if guard:
+        assert max(speeds) < 1.5 * params.finger_speed_mps, max(speeds)
+    else:
+        assert max(speeds) > 1.0  # what the guard prevents

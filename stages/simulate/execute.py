@@ -405,7 +405,20 @@ class _Hand:
         elif self.force_tick < 0:
             self.gripping = False
         if self.gripping:
+            guard = bool(self.p.finger_touch_guard)
+            if guard:  # this tick's contacts, as the solver will see them (see Params)
+                pb.performCollisionDetection(physicsClientId=c)
             for j in self.world.finger_joints:
+                if guard and not pb.getContactPoints(bodyA=robot, linkIndexA=j,
+                                                     physicsClientId=c):
+                    # touching nothing: the drive closes at its speed, not at 4700 m/s^2
+                    pb.setJointMotorControl2(robot, j, pb.VELOCITY_CONTROL,
+                                             targetVelocity=-float(self.p.finger_speed_mps),
+                                             force=self.grip_n, physicsClientId=c)
+                    continue
+                if guard:
+                    pb.setJointMotorControl2(robot, j, pb.VELOCITY_CONTROL, force=0.0,
+                                             physicsClientId=c)
                 pb.setJointMotorControl2(robot, j, pb.TORQUE_CONTROL, force=-self.grip_n,
                                          physicsClientId=c)
 

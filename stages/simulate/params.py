@@ -49,6 +49,17 @@ class Params:
             closing as a position motor for ``finger_force_after_s``, then each finger
             pressed with exactly ``finger_force_n`` (torque control) until the release.
         finger_force_after_s: see ``finger_grip`` [s].
+        finger_touch_guard: in the force grasp, each tick's contacts are found before the
+            step (PyBullet ``performCollisionDetection``: the points the solver will use),
+            and a finger that touches nothing is driven closed at ``finger_speed_mps``
+            (a velocity motor limited to ``finger_force_n``) instead of pressed with
+            ``finger_force_n``, as the Franka Hand's speed-limited drive would. Without it,
+            when a grasp's contact points lapsed for one tick (rigid box-box contacts are
+            made only where the boxes overlap; the pads rest on persistent points at a
+            0.02-0.08 mm gap, whose world normals go stale through wrist turns), a 70 N
+            force on a 15 g finger closed it 81 mm in that tick and the brick fell out of
+            the hand ("grasp lost": 54 of the 97 failed placements of the paper suite's
+            K = 5 run; docs/DECISIONS.md, "Speed-limited fingers").
         finger_coupling_erp: error reduction of that coupling (how fast an asymmetry of the
             two fingers is corrected, per tick).
         finger_friction: lateral friction coefficient of the finger pads (rubber).
@@ -158,6 +169,7 @@ class Params:
     finger_coupling_force_n: float = 1000.0
     finger_grip: str = "force"
     finger_force_after_s: float = 0.1
+    finger_touch_guard: bool = True
     finger_coupling_erp: float = 0.8
     finger_friction: float = 1.2
     finger_spinning_friction: float = 1.0
