@@ -139,29 +139,39 @@ def test_knocking_a_placed_brick_is_a_failure_at_the_first_contact():
     assert all(t >= r1.t_event_s for t in hits)
 
 
-@pytest.mark.parametrize("grip", ["force", "position"])
-def test_grasp_presses_with_the_hands_rated_force(grip, monkeypatch):
-    # the Franka Hand grasp: each finger presses a carried brick with finger_force_n (70 N);
-    # the former position motors under the same 70 N limit delivered well under half of it
+def _carry_one_brick(params: Params, monkeypatch, after_step):
+    """Simulate brick 0's pick and place with ``after_step(world, t_carry)`` called after
+    every physics step; ``t_carry`` is the middle of the lift (trajectory time = sim time)."""
     from stages.simulate import world as world_mod
 
     insts = _instances()[:1]
     t, q, g = brick_pick_place(T_BASE, insts[0].T_world_O1, insts[0].T_world_O2)
-    params = Params(finger_grip=grip)
-    t_carry = g[0][0] + 1.5  # in the middle of the lift (trajectory time = sim time here)
-    seen: list[float] = []
+    t_carry = g[0][0] + 1.5
     step = world_mod.SimWorld.step
 
     def probe(self):
         step(self)
-        if abs(self.time_s - t_carry) < 0.5 * params.dt_s:
-            pts = self.pb.getContactPoints(bodyA=self.robot, bodyB=self.bodies["brick_000"],
-                                           physicsClientId=self.cid)
-            seen.extend(sum(p[9] for p in pts if p[3] == j) for j in self.finger_joints)
+        after_step(self, t_carry)
 
     monkeypatch.setattr(world_mod.SimWorld, "step", probe)
-    run = simulate_activity("brick", insts, [], {0: PlannedMotion(0, t, q, None, tuple(g))},
-                            {}, params)
+    return simulate_activity("brick", insts, [], {0: PlannedMotion(0, t, q, None, tuple(g))},
+                             {}, params)
+
+
+@pytest.mark.parametrize("grip", ["force", "position"])
+def test_grasp_presses_with_the_hands_rated_force(grip, monkeypatch):
+    # the Franka Hand grasp: each finger presses a carried brick with finger_force_n (70 N);
+    # the former position motors under the same 70 N limit delivered well under half of it
+    params = Params(finger_grip=grip)
+    seen: list[float] = []
+
+    def probe(w, t_carry):
+        if abs(w.time_s - t_carry) < 0.5 * params.dt_s:
+            pts = w.pb.getContactPoints(bodyA=w.robot, bodyB=w.bodies["brick_000"],
+                                        physicsClientId=w.cid)
+            seen.extend(sum(p[9] for p in pts if p[3] == j) for j in w.finger_joints)
+
+    run = _carry_one_brick(params, monkeypatch, probe)
     assert len(seen) == 2
     if grip == "force":
         assert seen == pytest.approx([params.finger_force_n] * 2, rel=0.05)
@@ -176,28 +186,19 @@ def test_a_finger_with_nothing_to_press_closes_at_the_drive_speed(guard, monkeyp
     # 15 g) met nothing and closed 81 mm in that tick: the brick fell out of the hand. With
     # the touch guard (the default) a finger that touches nothing closes at the Franka
     # Hand's 0.05 m/s. Here the carried brick is taken out of the hand mid-carry.
-    from stages.simulate import world as world_mod
-
-    insts = _instances()[:1]
-    t, q, g = brick_pick_place(T_BASE, insts[0].T_world_O1, insts[0].T_world_O2)
     params = Params(finger_touch_guard=guard)
-    t_take = g[0][0] + 1.5  # in the middle of the lift (trajectory time = sim time here)
     speeds: list[float] = []
-    step = world_mod.SimWorld.step
 
-    def probe(self):
-        step(self)
-        pb, c = self.pb, self.cid
-        if abs(self.time_s - t_take) < 0.5 * params.dt_s:
-            pb.resetBasePositionAndOrientation(self.bodies["brick_000"], [2.0, 2.0, 0.1],
+    def probe(w, t_take):
+        pb, c = w.pb, w.cid
+        if abs(w.time_s - t_take) < 0.5 * params.dt_s:
+            pb.resetBasePositionAndOrientation(w.bodies["brick_000"], [2.0, 2.0, 0.1],
                                                [0, 0, 0, 1], physicsClientId=c)
-        elif t_take < self.time_s < t_take + 0.2:
-            speeds.extend(abs(pb.getJointState(self.robot, j, physicsClientId=c)[1])
-                          for j in self.finger_joints)
+        elif t_take < w.time_s < t_take + 0.2:
+            speeds.extend(abs(pb.getJointState(w.robot, j, physicsClientId=c)[1])
+                          for j in w.finger_joints)
 
-    monkeypatch.setattr(world_mod.SimWorld, "step", probe)
-    simulate_activity("brick", insts, [], {0: PlannedMotion(0, t, q, None, tuple(g))}, {},
-                      params)
+    _carry_one_brick(params, monkeypatch, probe)
     assert speeds
     if guard:
         assert max(speeds) < 1.5 * params.finger_speed_mps, max(speeds)
