@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -139,19 +140,21 @@ def test_knocking_a_placed_brick_is_a_failure_at_the_first_contact():
     assert all(t >= r1.t_event_s for t in hits)
 
 
-def _carry_one_brick(params: Params, monkeypatch, after_step):
-    """Simulate brick 0's pick and place with ``after_step(world, t_carry)`` called after
-    every physics step; ``t_carry`` is the middle of the lift (trajectory time = sim time)."""
+def _carry_one_brick(params: Params, monkeypatch, after_step, turn_rad: float = 0.0):
+    """Simulate brick 0's pick and place (its goal turned by ``turn_rad`` more about z) with
+    ``after_step(world, t_carry, t_open)`` called after every physics step; ``t_carry`` is
+    the middle of the lift, ``t_open`` the release (trajectory time = sim time)."""
     from stages.simulate import world as world_mod
 
     insts = _instances()[:1]
+    insts[0] = dataclasses.replace(insts[0], T_world_O2=insts[0].T_world_O2 @ se3.rot_z(turn_rad))
     t, q, g = brick_pick_place(T_BASE, insts[0].T_world_O1, insts[0].T_world_O2)
-    t_carry = g[0][0] + 1.5
+    t_carry, t_open = g[0][0] + 1.5, g[1][0]
     step = world_mod.SimWorld.step
 
     def probe(self):
         step(self)
-        after_step(self, t_carry)
+        after_step(self, t_carry, t_open)
 
     monkeypatch.setattr(world_mod.SimWorld, "step", probe)
     return simulate_activity("brick", insts, [], {0: PlannedMotion(0, t, q, None, tuple(g))},
@@ -165,7 +168,7 @@ def test_grasp_presses_with_the_hands_rated_force(grip, monkeypatch):
     params = Params(finger_grip=grip)
     seen: list[float] = []
 
-    def probe(w, t_carry):
+    def probe(w, t_carry, _t_open):
         if abs(w.time_s - t_carry) < 0.5 * params.dt_s:
             pts = w.pb.getContactPoints(bodyA=w.robot, bodyB=w.bodies["brick_000"],
                                         physicsClientId=w.cid)
@@ -189,7 +192,7 @@ def test_a_finger_with_nothing_to_press_closes_at_the_drive_speed(guard, monkeyp
     params = Params(finger_touch_guard=guard)
     speeds: list[float] = []
 
-    def probe(w, t_take):
+    def probe(w, t_take, _t_open):
         pb, c = w.pb, w.cid
         if abs(w.time_s - t_take) < 0.5 * params.dt_s:
             pb.resetBasePositionAndOrientation(w.bodies["brick_000"], [2.0, 2.0, 0.1],
@@ -204,3 +207,52 @@ def test_a_finger_with_nothing_to_press_closes_at_the_drive_speed(guard, monkeyp
         assert max(speeds) < 1.5 * params.finger_speed_mps, max(speeds)
     else:
         assert max(speeds) > 1.0  # what the guard prevents
+
+
+@pytest.mark.parametrize("fresh", [True, False])
+def test_the_release_is_solved_on_contacts_made_afresh(fresh, monkeypatch):
+    # Bullet keeps a grasp's contact points with the world normal they were made with; after
+    # a wrist turn they are tens of degrees off the pad face, and an opening finger pushed
+    # along such a normal pulled the released brick with it (9 mm / 3.7 degrees on the paper
+    # suite). With release_fresh_contacts (the default) the release starts from contacts
+    # made from the geometry: every finger contact's normal is the pad face's.
+    params = Params(release_fresh_contacts=fresh, finger_speed_mps=0.05,
+                    finger_force_after_s=0.25)  # the project's slow fingers: contact in the release
+    off_deg: list[float] = []
+
+    def probe(w, _t_carry, t_open):
+        if t_open < w.time_s < t_open + 3 * params.dt_s:
+            R_world_brick = w.T_world_obj("brick_000")[:3, :3]
+            for cp in w.pb.getContactPoints(bodyA=w.bodies["brick_000"], bodyB=w.robot,
+                                            physicsClientId=w.cid):
+                n_brick = R_world_brick.T @ np.asarray(cp[7])  # pads press the brick's y faces
+                off_deg.append(math.degrees(math.acos(min(1.0, abs(float(n_brick[1]))))))
+
+    run = _carry_one_brick(params, monkeypatch, probe, turn_rad=2.7)
+    assert run.results[0].status == "success", run.results[0].reason
+    assert off_deg  # the opening fingers still touch the brick for a few ticks
+    if fresh:
+        assert max(off_deg) < 1.0, off_deg
+    else:
+        assert max(off_deg) > 10.0, off_deg  # what the fresh contacts prevent
+
+
+def test_a_pick_that_closes_beside_a_moved_brick_is_a_missed_grasp(monkeypatch):
+    # the brick pushed 120 mm off its pile pose before its pick (as an earlier placement can):
+    # the fingers close on nothing, and the result says so instead of "grasp lost"
+    from stages.simulate import world as world_mod
+
+    spawn = world_mod.SimWorld.spawn
+
+    def spawn_moved(self, obj_id):
+        body = spawn(self, obj_id)
+        self.move_box(obj_id, self.source_pose(obj_id) @ se3.trans(0.0, 0.12, 0.0))
+        return body
+
+    monkeypatch.setattr(world_mod.SimWorld, "spawn", spawn_moved)
+    run = _carry_one_brick(Params(), monkeypatch, lambda *_: None)
+    r = run.results[0]
+    assert r.status == "failure"
+    assert r.reason.startswith("grasp missed: 0 of 2 fingers on the brick"), r.reason
+    assert "moved 0.1200 m on the pile" in r.reason, r.reason
+    assert r.metrics["grip_fingers_on_brick"] == 0

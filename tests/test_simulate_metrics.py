@@ -110,3 +110,23 @@ def test_placement_record_round_trips_and_rejects_unknown_status():
     assert PlacementResult.from_dict(r.to_dict()) == r
     with pytest.raises(ValueError, match="status"):
         PlacementResult(0, "brick", "", "maybe", "", 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("fingers_on, head", [(2, "grasp lost"), (1, "grasp missed"),
+                                              (0, "grasp missed")])
+def test_a_slipped_brick_the_fingers_never_held_is_a_missed_grasp(fingers_on, head):
+    # a brick left behind 50 mm below a rising hand: "grasp lost" if both fingers were on it
+    # when the grasp closed, else "grasp missed" (with how far it had moved on the pile)
+    import dataclasses
+    t = np.array([0.1, 0.2, 0.3])
+    held = np.stack([np.eye(4), se3.trans(0, 0, -0.02), se3.trans(0, 0, -0.05)])
+    tr = dataclasses.replace(_trace(np.stack([np.eye(4)] * 3), t, held=held, ref=np.eye(4)),
+                             object_ids=("brick_000",), grip_fingers_on_object=fingers_on)
+    source, start = se3.trans(0.4, 0.0, 0.0), se3.trans(0.4, 0.011, 0.0)
+    r = metrics.brick_result(0, "brick_000", np.eye(4), np.eye(4), tr, [], np.zeros((0, 4, 4)),
+                             np.zeros((0, 4, 4)), Params(), 0.0, T_world_source=source,
+                             T_world_start=start)
+    assert r.status == "failure" and r.reason.startswith(head), r.reason
+    assert r.metrics["grip_fingers_on_brick"] == fingers_on
+    assert r.metrics["source_shift_m"] == pytest.approx(0.011)
+    assert ("moved 0.0110 m on the pile" in r.reason) == (fingers_on < 2)

@@ -227,6 +227,7 @@ def _place(world: SimWorld, tk: TaskKind, i: int, oid: str, T_goal: Array, m: Pl
     disturbed; a tile held under the frame until it must stay by itself)."""
     world.spawn(oid)
     t_start = world.time_s
+    T_start = world.T_world_obj(oid)
     T_prev_before = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
         np.zeros((0, 4, 4))
     trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid, hold=tk.hold,
@@ -236,7 +237,8 @@ def _place(world: SimWorld, tk: TaskKind, i: int, oid: str, T_goal: Array, m: Pl
         T_prev_after = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
             np.zeros((0, 4, 4))
         res = metrics.brick_result(i, oid, T_goal, T_final, trace, prev, T_prev_before,
-                                   T_prev_after, params, t_start)
+                                   T_prev_after, params, t_start,
+                                   T_world_source=world.source_pose(oid), T_world_start=T_start)
         out = [trace]
     else:
         q_hold = trace.q_target[-1] if len(trace.q_target) else m.q[-1]

@@ -345,6 +345,7 @@ class _Hand:
         self.T_tcp_ref = np.full((4, 4), np.nan)
         self.holding = False
         self.grip_ref_tick = -1
+        self.fingers_on = -1
         self.ev_i = 0
         self.force_tick = -1
         self.gripping = False
@@ -381,6 +382,9 @@ class _Hand:
         else:
             self.holding = False
             self.t_release = t
+            if p.release_fresh_contacts and self.held_body is not None:
+                self.world.forget_contacts(self.world.robot, self.world.finger_joints,
+                                           self.held_body)
 
     def _vacuum(self, k: int, t: float, action: str, detail: str) -> None:
         assert self.vacuum is not None
@@ -434,6 +438,11 @@ class _Hand:
             self.T_tcp_ref = se3.inv(w.T_world_tcp()) @ w.T_world_obj(self.handled)
             self.t_grip_ref = t_now
             self.holding = True
+            if self.hold == "fingers":
+                self.fingers_on = sum(
+                    bool(self.pb.getContactPoints(bodyA=w.robot, bodyB=self.held_body,
+                                                  linkIndexA=j, physicsClientId=self.c))
+                    for j in w.finger_joints)
 
     def finish(self) -> None:
         """After the last tick: the pad collides with the object again; the force grasp
@@ -624,4 +633,5 @@ def execute(
         t_release_s=hand.t_release, t_grip_ref_s=hand.t_grip_ref, t_end_s=world.time_s,
         reset_jump_rad=jump, wall_time_s=time.perf_counter() - wall0,
         cpu_time_s=time.process_time() - cpu0, n_steps=sched.n_ticks,
+        grip_fingers_on_object=hand.fingers_on,
     )

@@ -202,6 +202,8 @@ def brick_result(
     T_prev_after: Array,
     params: Params,
     t_start_s: float,
+    T_world_source: Array | None = None,
+    T_world_start: Array | None = None,
 ) -> PlacementResult:
     """Judge one brick placement.
 
@@ -216,6 +218,9 @@ def brick_result(
         T_prev_after: (n, 4, 4) their poses when it was measured.
         params: tolerances.
         t_start_s: sim time the placement started.
+        T_world_source: (4, 4) the brick's source pose O1 (on the pile), if known.
+        T_world_start: (4, 4) where it was when this placement started, if known: how far
+            earlier placements moved it on the pile (``source_shift_m`` / ``_rad``).
 
     Returns:
         The :class:`PlacementResult` (``metrics`` holds every number).
@@ -230,10 +235,20 @@ def brick_result(
     arm_wall = [c for c in arm if c.body_b in prev_set]
     arm_pile = [c for c in arm if c.role_b in PILE_ROLES or (c.role_b in KINDS
                                                             and c.body_b not in prev_set)]
+    shift_m, shift_rad = (displacements(T_world_source, T_world_start)
+                          if T_world_source is not None and T_world_start is not None
+                          else (np.zeros(1), np.zeros(1)))
     reasons: list[str] = []
     moments: list[float] = []  # when each problem began; the record keeps the earliest
+    n_on = int(trace.grip_fingers_on_object)
     if math.isnan(trace.t_grip_ref_s):
         reasons.append("no grasp: the gripper never closed on the brick")
+    elif slip_pos > params.grasp_lost_m and 0 <= n_on < 2:
+        moved = (f" (it had been moved {float(shift_m[0]):.4f} m on the pile before its pick)"
+                 if float(shift_m[0]) > params.disturb_pos_tol_m else "")
+        reasons.append(f"grasp missed: {n_on} of 2 fingers on the brick when the grasp "
+                       f"closed{moved}; it slipped {slip_pos:.3f} m")
+        moments.append(first_slip_time(trace, params.grasp_lost_m))
     elif slip_pos > params.grasp_lost_m:
         reasons.append(f"grasp lost: the brick slipped {slip_pos:.3f} m in the gripper")
         moments.append(first_slip_time(trace, params.grasp_lost_m))
@@ -256,6 +271,8 @@ def brick_result(
         **e,
         "yaw_err_deg": math.degrees(e["yaw_err_rad"]),
         "slip_pos_m": slip_pos, "slip_rot_rad": slip_rot,
+        "grip_fingers_on_brick": n_on,
+        "source_shift_m": float(shift_m[0]), "source_shift_rad": float(shift_rad[0]),
         **yaw_budget(trace, object_id, T_world_goal, T_world_final, params.brick_yaw_symmetric),
         "max_prev_disp_m": float(d_prev.max()) if len(d_prev) else 0.0,
         "max_prev_rot_rad": float(r_prev.max()) if len(r_prev) else 0.0,

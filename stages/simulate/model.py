@@ -149,6 +149,8 @@ class ExecutionTrace:
         wall_time_s: wall-clock time spent stepping [s].
         cpu_time_s: CPU time of this process spent stepping [s] (robust to a busy machine).
         n_steps: control ticks simulated.
+        grip_fingers_on_object: fingers touching the handled object when the grasp reference
+            was taken (0-2; -1: no finger grasp).
     """
 
     t_s: Array
@@ -167,6 +169,7 @@ class ExecutionTrace:
     wall_time_s: float
     cpu_time_s: float
     n_steps: int
+    grip_fingers_on_object: int = -1
 
 
 @dataclass(frozen=True)

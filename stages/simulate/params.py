@@ -60,6 +60,15 @@ class Params:
             force on a 15 g finger closed it 81 mm in that tick and the brick fell out of
             the hand ("grasp lost": 54 of the 97 failed placements of the paper suite's
             K = 5 run; docs/DECISIONS.md, "Speed-limited fingers").
+        release_fresh_contacts: when the fingers open, drop the finger-object contact points
+            Bullet keeps from the grasp (the pair's persistent manifold; PyBullet
+            ``setCollisionFilterPair`` off and on again), so the release is solved on
+            contacts made from the bodies' geometry at that tick. The grasp's points keep
+            the world normal they were made with: after a wrist turn some were 30-60 degrees
+            off the pad face or reversed (a 180-degree turn), and an opening finger pulled
+            the released brick with it (layout 2 demo 2's first brick, 9.0 mm / 3.7 degrees;
+            docs/DECISIONS.md, "Fresh contacts at the release"). A real contact has no
+            memory.
         finger_coupling_erp: error reduction of that coupling (how fast an asymmetry of the
             two fingers is corrected, per tick).
         finger_friction: lateral friction coefficient of the finger pads (rubber).
@@ -170,6 +179,7 @@ class Params:
     finger_grip: str = "force"
     finger_force_after_s: float = 0.1
     finger_touch_guard: bool = True
+    release_fresh_contacts: bool = True
     finger_coupling_erp: float = 0.8
     finger_friction: float = 1.2
     finger_spinning_friction: float = 1.0

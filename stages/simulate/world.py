@@ -292,6 +292,10 @@ class SimWorld:
         self.kinds[obj_id] = o.kind
         return self._add_box(o.id, o.kind, o.size_m, o.T_world_obj, o.mass_kg, o.friction)
 
+    def source_pose(self, obj_id: str) -> Array:
+        """(4, 4) the pose a movable object was created at (its source, O1)."""
+        return np.array(self._objects[obj_id].T_world_obj, dtype=float)
+
     def move_box(self, obj_id: str, T_world: Array) -> None:
         """Put a box of the world (e.g. a tile station carried with the base) at ``T_world``."""
         pos, quat = pq_from_pose(se3.check_pose(np.asarray(T_world, dtype=float), obj_id))
@@ -355,6 +359,20 @@ class SimWorld:
         pos, quat = self.pb.getBasePositionAndOrientation(self.bodies[obj_id],
                                                           physicsClientId=self.cid)
         return pose_from_pq(pos, quat)
+
+    def forget_contacts(self, body_a: int, links_a: Iterable[int], body_b: int) -> None:
+        """Drop the contact points Bullet keeps between these links of ``body_a`` and
+        ``body_b`` (their persistent manifolds); the next collision pass makes them afresh.
+
+        A collision filter pair switched off removes the pair's manifold; switched on again,
+        it collides as before (PyBullet has no direct call for this).
+        """
+        pb, c = self.pb, self.cid
+        links = list(links_a)
+        for link in links:
+            pb.setCollisionFilterPair(body_a, body_b, int(link), -1, 0, physicsClientId=c)
+        for link in links:
+            pb.setCollisionFilterPair(body_a, body_b, int(link), -1, 1, physicsClientId=c)
 
     def object_ids(self) -> list[str]:
         """Ids of the movable objects that exist now, in spawn order."""
