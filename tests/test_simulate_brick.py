@@ -256,3 +256,33 @@ def test_a_pick_that_closes_beside_a_moved_brick_is_a_missed_grasp(monkeypatch):
     assert r.reason.startswith("grasp missed: 0 of 2 fingers on the brick"), r.reason
     assert "moved 0.1200 m on the pile" in r.reason, r.reason
     assert r.metrics["grip_fingers_on_brick"] == 0
+
+
+def test_a_pile_brick_moved_by_an_earlier_placement_is_named_at_its_missed_pick(monkeypatch):
+    # what brick demo 3's carries do on the paper suite, staged: during placement 0 the next
+    # brick is pushed 120 mm along the pile; placement 0's record lists it, and the missed pick
+    # of that brick names placement 0
+    from stages.simulate import world as world_mod
+
+    insts = _instances()[:2]
+    motions = {}
+    for inst in insts:
+        t, q, g = brick_pick_place(T_BASE, inst.T_world_O1, inst.T_world_O2)
+        motions[inst.index] = PlannedMotion(inst.index, t, q, None, tuple(g))
+    step = world_mod.SimWorld.step
+    done: list[bool] = []
+
+    def probe(self):
+        step(self)
+        if not done and self.time_s > 1.0 and "brick_001" in self.bodies:
+            self.move_box("brick_001", self.T_world_obj("brick_001") @ se3.trans(0.0, 0.12, 0.0))
+            done.append(True)
+
+    monkeypatch.setattr(world_mod.SimWorld, "step", probe)
+    run = simulate_activity("brick", insts, [], motions, {}, Params())
+    r0, r1 = run.results
+    assert done
+    assert [oid for oid, _d in r0.metrics["pile_moved"]] == ["brick_001"]
+    assert r0.metrics["pile_moved"][0][1] == pytest.approx(0.12, abs=0.005)
+    assert r1.reason.startswith("grasp missed: 0 of 2 fingers"), r1.reason
+    assert "first by instance 0's placement" in r1.reason, r1.reason

@@ -156,6 +156,7 @@ def simulate_activity(
     traces: dict[int, list[ExecutionTrace]] = {}
     bases: dict[int, Array] = {}
     placed: list[str] = []
+    moved_by: dict[str, int] = {}  # waiting object -> the first instance whose placement moved it
     wall = 0.0
     if T_tcp_pad is None:
         T_tcp_pad = grasp.T_tcp_pad()
@@ -177,8 +178,10 @@ def simulate_activity(
                 bases[i] = T_base
                 w0 = time.perf_counter()
                 res, traces[i] = _place(world, tk, i, ids[i], goals[ids[i]], motions[i],
-                                        list(placed), params, T_tcp_pad)
+                                        list(placed), params, T_tcp_pad, moved_by.get(ids[i]))
                 wall += time.perf_counter() - w0
+                for oid, _d in (res.metrics or {}).get("pile_moved", []):
+                    moved_by.setdefault(oid, i)
                 placed.append(ids[i])
             results.append(res)
             if on_result is not None:
@@ -221,15 +224,18 @@ def _world_spec(tk: TaskKind, instances: Sequence[Any], static_boxes: Sequence[A
 
 
 def _place(world: SimWorld, tk: TaskKind, i: int, oid: str, T_goal: Array, m: PlannedMotion,
-           prev: list[str], params: Params, T_tcp_pad: Array
+           prev: list[str], params: Params, T_tcp_pad: Array, moved_by: int | None = None
            ) -> tuple[PlacementResult, list[ExecutionTrace]]:
     """One placement: spawn the object, execute its motion, judge it (a wall's neighbours
-    disturbed; a tile held under the frame until it must stay by itself)."""
+    disturbed; a tile held under the frame until it must stay by itself). ``moved_by``: the
+    instance whose placement first moved this object at its source, if any."""
     world.spawn(oid)
     t_start = world.time_s
     T_start = world.T_world_obj(oid)
     T_prev_before = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
         np.zeros((0, 4, 4))
+    waiting = [o for o in world.object_ids() if o != oid and o not in set(prev)]
+    T_wait_before = [world.T_world_obj(o) for o in waiting]
     trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid, hold=tk.hold,
                     settle_after_release_s=params.settle_s, T_tcp_pad=T_tcp_pad)
     T_final = world.T_world_obj(oid)
@@ -238,7 +244,10 @@ def _place(world: SimWorld, tk: TaskKind, i: int, oid: str, T_goal: Array, m: Pl
             np.zeros((0, 4, 4))
         res = metrics.brick_result(i, oid, T_goal, T_final, trace, prev, T_prev_before,
                                    T_prev_after, params, t_start,
-                                   T_world_source=world.source_pose(oid), T_world_start=T_start)
+                                   T_world_source=world.source_pose(oid), T_world_start=T_start,
+                                   moved_by=moved_by)
+        res = metrics.with_source_moves(res, waiting, T_wait_before,
+                                        [world.T_world_obj(o) for o in waiting], params)
         out = [trace]
     else:
         q_hold = trace.q_target[-1] if len(trace.q_target) else m.q[-1]

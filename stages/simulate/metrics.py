@@ -17,6 +17,7 @@ supported: after settling the tile is within ``tile_pos_tol_m`` of the seat, lev
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -204,6 +205,7 @@ def brick_result(
     t_start_s: float,
     T_world_source: Array | None = None,
     T_world_start: Array | None = None,
+    moved_by: int | None = None,
 ) -> PlacementResult:
     """Judge one brick placement.
 
@@ -221,6 +223,7 @@ def brick_result(
         T_world_source: (4, 4) the brick's source pose O1 (on the pile), if known.
         T_world_start: (4, 4) where it was when this placement started, if known: how far
             earlier placements moved it on the pile (``source_shift_m`` / ``_rad``).
+        moved_by: the instance whose placement first moved it there, if known.
 
     Returns:
         The :class:`PlacementResult` (``metrics`` holds every number).
@@ -244,7 +247,8 @@ def brick_result(
     if math.isnan(trace.t_grip_ref_s):
         reasons.append("no grasp: the gripper never closed on the brick")
     elif slip_pos > params.grasp_lost_m and 0 <= n_on < 2:
-        moved = (f" (it had been moved {float(shift_m[0]):.4f} m on the pile before its pick)"
+        by = f", first by instance {moved_by}'s placement" if moved_by is not None else ""
+        moved = (f" (it had been moved {float(shift_m[0]):.4f} m on the pile before its pick{by})"
                  if float(shift_m[0]) > params.disturb_pos_tol_m else "")
         reasons.append(f"grasp missed: {n_on} of 2 fingers on the brick when the grasp "
                        f"closed{moved}; it slipped {slip_pos:.3f} m")
@@ -292,6 +296,18 @@ def brick_result(
         t_start_s=float(t_start_s), t_end_s=float(trace.t_end_s), t_event_s=t_event,
         metrics=metrics,
     )
+
+
+def with_source_moves(res: PlacementResult, ids: Sequence[str], T_before: Sequence[Array],
+                      T_after: Sequence[Array], params: Params) -> PlacementResult:
+    """``res`` with ``pile_moved``: ``[[id, displacement m], ...]`` of the objects still at
+    their sources (a pile's other bricks) that this placement moved more than
+    ``source_move_tol_m``. Not a failure of this placement; the later pick of such an object
+    names it when it misses."""
+    d, _r = displacements(np.asarray(T_before).reshape(-1, 4, 4),
+                          np.asarray(T_after).reshape(-1, 4, 4))
+    moved = [[ids[k], float(d[k])] for k in range(len(ids)) if d[k] > params.source_move_tol_m]
+    return dataclasses.replace(res, metrics={**res.metrics, "pile_moved": moved})
 
 
 def _in_seat_zone(trace: ExecutionTrace, obj_col: int, t_s: float, T_world_seat: Array,

@@ -118,6 +118,9 @@ class Params:
         pos_tol_m: brick success: position error below this (paper: 0.0075 m).
         yaw_tol_rad: brick success: yaw error below this (paper: 2 degrees).
         disturb_pos_tol_m: a previously placed brick moved more than this = disturbed.
+        source_move_tol_m: a brick still on the pile that a placement moved more than this is
+            listed on that placement's record (``pile_moved``), and a later missed grasp of it
+            names that placement [m]. Not a failure criterion.
         disturb_rot_tol_rad: ... or turned more than this.
         brick_yaw_symmetric: a brick turned by 180 degrees about z occupies the same space;
             when True the yaw error is taken modulo pi.
@@ -209,6 +212,7 @@ class Params:
     pos_tol_m: float = 0.0075
     yaw_tol_rad: float = 0.03490658503988659
     disturb_pos_tol_m: float = 0.0075
+    source_move_tol_m: float = 0.001
     disturb_rot_tol_rad: float = 0.03490658503988659
     brick_yaw_symmetric: bool = True
     tile_pos_tol_m: float = 0.01
