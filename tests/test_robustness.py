@@ -192,3 +192,23 @@ def test_activity_outside_table_i_is_named_not_nan() -> None:
     assert "| long | sclerp_sew |" in md and "| Demo 1 / Layout 1 | sclerp_sew |" in md
     assert "nan /" not in md
 
+
+
+def test_cells_outside_their_interval_say_what_ended_each_run() -> None:
+    """A deterministic run that got further than every copy: the report lists what ended each
+    run (planner or simulation), so a reader sees whether noise or a knife edge did it."""
+    rows = _rows({"w": (21, 21), "w~r1": (21, 0), "w~r2": (21, 0), "w~r3": (21, 3)})
+    for r in rows:
+        if r["planner"] == "sclerp" and r["activity"] != "w":
+            r["first_failure_cause"] = ("plan joint_limit (joint 4) in leg guide_3: joint(s) [4] "
+                                        "at their limits" if r["placed_before_first_failure"] == 0
+                                        else "sim: grasp missed: 0 of 2 fingers")
+    rt = robustness_table(pd.DataFrame(rows), _acts(3))
+    base = rt[rt["planner"] == "sclerp"].iloc[0]
+    assert not base["det_inside"]
+    assert base["ends"] == ["complete", "plan joint_limit (joint #) in leg guide_#",
+                            "plan joint_limit (joint #) in leg guide_#", "sim grasp missed"]
+    md = robustness_markdown(rt)
+    assert ("- Demo 1 / Layout 1, sclerp: deterministic complete; copies plan joint_limit "
+            "(joint #) in leg guide_# x 2, sim grasp missed x 1") in md
+    assert "Layout 1, sclerp_sew:" not in md  # inside: not listed

@@ -37,11 +37,13 @@ import pandas as pd
 
 from stages.common.task import KINDS, task_kind
 from stages.report import paper
+from stages.report.audit import cause_group
 
 #: z of the two-sided 95 % interval.
 Z95 = 1.959963984540054
 COLUMNS = ("row", "column", "planner", "kind", "activity", "instances", "deterministic",
-           "k", "values", "runs", "rate", "lo", "hi", "lo_count", "hi_count", "det_inside")
+           "k", "values", "runs", "rate", "lo", "hi", "lo_count", "hi_count", "det_inside",
+           "ends")
 
 
 def wilson(successes: float, n: int, z: float = Z95) -> tuple[float, float]:
@@ -90,6 +92,15 @@ def _value(s: pd.Series) -> float:
                                                       s["all_succeeded"]))
 
 
+def _end(r: Mapping[str, Any]) -> str:
+    """What ended one run of a cell: its first failure's cause group, or "complete"."""
+    cause = r.get("first_failure_cause")
+    if cause is None or (isinstance(cause, float) and math.isnan(cause)):
+        return "complete"
+    text = str(cause)
+    return ("sim " + cause_group(text[5:]) if text.startswith("sim: ") else cause_group(text))
+
+
 def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, Any]]
                      ) -> pd.DataFrame:
     """One row per (Table I cell, planner) that has robustness copies (see module docstring).
@@ -136,6 +147,7 @@ def robustness_table(summary: pd.DataFrame, activities: Sequence[Mapping[str, An
                 "rate": sum(vals) / (len(vals) * n_inst) if vals else float("nan"),
                 "lo": lo, "hi": hi, "lo_count": lo_c, "hi_count": hi_c,
                 "det_inside": bool(lo - 1e-12 <= d / n_inst <= hi + 1e-12),
+                "ends": [_end(det), *(_end(r) for r in runs)],
             })
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
@@ -231,6 +243,15 @@ def robustness_markdown(rt: pd.DataFrame) -> str:
             ci = f"{r['lo']:.2f} - {r['hi']:.2f}"
         lines.append(f"| {name} | {r['planner']} | {det} | {runs} | {r['rate']:.2f} | {ci} | "
                      f"{'yes' if r['det_inside'] else '**no**'} |")
+    out = rt[~rt["det_inside"].astype(bool)]
+    if len(out):
+        lines += ["", "Cells whose deterministic count is outside its interval, and what ended "
+                  "each run (the first failure's cause; the deterministic run first):", ""]
+        for _, r in out.sort_values(["kind", "column", "row", "planner"]).iterrows():
+            ends = list(r["ends"])
+            copies = ", ".join(f"{c} x {ends[1:].count(c)}" for c in dict.fromkeys(ends[1:]))
+            lines.append(f"- {_cell_label(r) or r['activity']}, {r['planner']}: deterministic "
+                         f"{ends[0]}; copies {copies}")
     tot = robustness_totals(rt)
     lines += ["", "| total | planner | deterministic | mean over runs | 95 % interval | inside |",
               "|---|---|---|---|---|---|"]
