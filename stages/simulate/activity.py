@@ -234,7 +234,8 @@ def _place(world: SimWorld, tk: TaskKind, i: int, oid: str, T_goal: Array, m: Pl
     T_start = world.T_world_obj(oid)
     T_prev_before = np.stack([world.T_world_obj(o) for o in prev]) if prev else \
         np.zeros((0, 4, 4))
-    waiting = [o for o in world.object_ids() if o != oid and o not in set(prev)]
+    done = set(prev)
+    waiting = [o for o in world.object_ids() if o != oid and o not in done]
     T_wait_before = [world.T_world_obj(o) for o in waiting]
     trace = execute(world, m.t_s, m.q, m.gripper, qd=m.qd, handled=oid, hold=tk.hold,
                     settle_after_release_s=params.settle_s, T_tcp_pad=T_tcp_pad)
