@@ -45,7 +45,7 @@ def ceiling_4x4():
     seg = recording_segmentation("tile_demo_1")
     near = goal_tool_poses(seg, "tile", Params().tile_size_m, plan_table)
     acts = build_from_tables("c44", "c44", TABLE_4X4, BASE_AUTO, Params(),
-                             carry_direction(seg), None, near)
+                             carry_dir_obj=carry_direction(seg), T_goal_tcp=near)
     return acts, near
 
 
@@ -93,8 +93,8 @@ def test_a_stop_reused_by_a_later_cell_keeps_within_the_span():
     seg = recording_segmentation("tile_demo_1")
     near = goal_tool_poses(seg, "tile", Params().tile_size_m)
     table = {**TABLE_4X4, "n": 3, "m": 3, "frame_pose": {**TABLE_4X4["frame_pose"], "x": 0.714}}
-    acts = build_from_tables("c33", "c33", table, BASE_AUTO, Params(), carry_direction(seg),
-                             None, near)
+    acts = build_from_tables("c33", "c33", table, BASE_AUTO, Params(),
+                             carry_dir_obj=carry_direction(seg), T_goal_tcp=near)
     assert acts.unreachable == []
     stops = np.array([_stop_of(acts, i) for i in acts.instances])
     goals = np.stack([i.T_world_O2[:3, 3] for i in acts.instances])

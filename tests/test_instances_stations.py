@@ -98,7 +98,8 @@ def test_an_auto_station_gives_a_collision_free_feasible_1x2_ceiling(panda):
     pp = build_params(PlanParams, cfg["stages"]["plan"], "[stages.plan]")
     spec = parse_layout("auto_1x2", table, ip)
     assert spec.stack.auto and spec.stack.frame == "base"
-    acts = build_from_tables("a", "auto_1x2", table, None, ip, carry_direction(seg))
+    acts = build_from_tables("a", "auto_1x2", table, None, ip,
+                             carry_dir_obj=carry_direction(seg))
     opts = FeasibilityOptions()
     acts = place_stations(acts, spec.stack, StationSearch(), ip.overlap_tol_m,
                           subset_evaluator(panda, seg, pp, opts))

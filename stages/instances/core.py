@@ -25,6 +25,8 @@ from stages.instances import checks, layouts, sources
 from stages.instances.params import CONFIG_FILE, BaseSpec, LayoutSpec, Params
 
 Array = NDArray[np.float64]
+#: ``(T_world_O1, T_world_O2) -> (N, 4, 4)``: the object's poses along a transferred carry.
+CarryPath = Callable[[Array, Array], Array]
 
 
 def goals_of(spec: LayoutSpec, warnings: list[str] | None = None) -> layouts.Goals:
@@ -128,12 +130,14 @@ def auto_pile_spec(spec: LayoutSpec, params: Params, finger_open_m: float | None
 
 def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, params: Params,
              T_goal: Array | None = None, carry_dir_obj: Array | None = None,
-             site: list[dict] | None = None, finger_open_m: float | None = None
+             site: list[dict] | None = None, finger_open_m: float | None = None,
+             carry_path: CarryPath | None = None
              ) -> tuple[Array, list[str], list[Box], Array, NDArray[np.int64]]:
     """O1' per instance, source labels, the source's static boxes, the distinct source
     objects (for the overlap check: a magazine's coinciding tiles count once) and the base
     stop each travels with (-1: fixed). Automatic piles (:mod:`stages.instances.site`) are
-    recorded in ``site``."""
+    recorded in ``site``. With ``carry_path`` a pile's picks in each layer are ordered so
+    each carry clears the bricks still in it (:func:`sources.clear_pick_slots`)."""
     n = len(stops)
     T_O1 = np.zeros((n, 4, 4))
     labels = [""] * n
@@ -187,7 +191,12 @@ def _sources(spec: LayoutSpec, stops: NDArray[np.int64], T_world_stop: Array, pa
         name = f"{task_kind(spec.kind).source}{g}"
         if task_kind(spec.kind).stacked:
             pile = pile_specs[g] if pile_specs else spec.pile
-            T_src_obj, lab = sources.pile_poses(pile, len(idx), spec.object_size_m)
+            slots = None
+            if carry_path is not None and T_goal is not None:
+                slots = sources.clear_pick_slots(
+                    pile, len(idx), spec.object_size_m, T_world_src, T_goal[idx], carry_path,
+                    params.pile_carry_clear_m + 2.0 * params.pile_noise_pos_m)
+            T_src_obj, lab = sources.pile_poses(pile, len(idx), spec.object_size_m, slots)
             T = np.einsum("ij,njk->nik", T_world_src, T_src_obj)
             boxes += sources.pile_pallet(pile, T_world_src, spec.object_size_m,
                                          f"{name}_pallet", params.plinth_min_height_m)
@@ -264,6 +273,7 @@ def build_instances(
     finger_open_m: float | None = None,
     T_goal_tcp: Array | None = None,
     base_box: tuple[Array, tuple[float, float, float]] | None = None,
+    carry_path: CarryPath | None = None,
 ) -> ActivityInstances:
     """All task instances of an activity, checked.
 
@@ -284,6 +294,10 @@ def build_instances(
         base_box: ``(T_base_box, size_m)``, the robot's base link as a box in the base frame
             (:func:`stages.common.collision.base_link_box`): ``auto`` stops keep it
             ``params.base_clearance_m`` clear of every goal; None: not checked.
+        carry_path: ``(T_world_O1, T_world_O2) -> (N, 4, 4)`` the object's poses along the
+            demonstration's carry transferred to that pick and goal: a pile's picks in each
+            layer are then ordered so each carry keeps clear of the bricks still in it
+            (:func:`stages.instances.sources.clear_pick_slots`); None: by slot index.
 
     Returns:
         The instances in build order with their base poses, sources and the static scene.
@@ -302,7 +316,8 @@ def build_instances(
     site: list[dict] = []
     T_O1, labels, src_boxes, src_objects, src_stops = _sources(spec, assignment.stop,
                                                     assignment.base_poses, params, T_O2,
-                                                    carry_dir_obj, site, finger_open_m)
+                                                    carry_dir_obj, site, finger_open_m,
+                                                    carry_path)
     unreachable = _with_unreachable_picks(spec, base, reach, assignment, T_O1)
     boxes, frame = _static_scene(spec, goals, params, src_boxes)
     auto_stations = task_kind(spec.kind).in_frame and spec.stack.auto

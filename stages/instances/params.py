@@ -92,6 +92,10 @@ class Params:
         pile_noise_yaw_deg: ... and in yaw (default: the robustness runs' bound) [deg].
         pile_finger_clear_m: what the open fingers keep from a neighbouring pile brick
             once both lie off their slots by the noise above, in the worst case [m].
+        pile_carry_clear_m: the transferred carry keeps this from every brick still in
+            the pile, once both lie off their slots by the noise above (so the pick order
+            asks ``pile_carry_clear_m + 2 pile_noise_pos_m``), else another slot of the
+            layer is picked first (:func:`stages.instances.sources.clear_pick_slots`) [m].
         base_clearance_m: ``auto`` base stops keep the robot's base link this far from
             every goal (a stop in the wall's footprint knocks over the bricks placed from
             another stop) [m].
@@ -114,6 +118,7 @@ class Params:
     pile_noise_pos_m: float = ROBUSTNESS_DEFAULTS["pile_pos_m"]
     pile_noise_yaw_deg: float = ROBUSTNESS_DEFAULTS["pile_yaw_deg"]
     pile_finger_clear_m: float = 0.005
+    pile_carry_clear_m: float = 0.005
     base_clearance_m: float = 0.02
     support_centre_margin_m: float = 0.005
 

@@ -29,6 +29,19 @@ def carry_direction(segmentation: Any) -> Any:
     return (se3.inv(np.asarray(T["O1"])) @ np.asarray(T["O2"]))[:2, 3]
 
 
+def carry_path(segmentation: Any) -> Any:
+    """``(T_world_O1, T_world_O2) -> (N, 4, 4)``: the object's poses along the
+    demonstration's carry transferred to that pick and goal (the pile's pick order,
+    :func:`stages.instances.sources.clear_pick_slots`)."""
+    from stages.segment.transfer import carried_poses, transfer
+
+    def path(T_world_O1: Any, T_world_O2: Any) -> Any:
+        G = transfer(segmentation.groups, {"O1": T_world_O1, "O2": T_world_O2}).T_world_G
+        return carried_poses(G, T_world_O2)
+
+    return path
+
+
 def joint_margin_rad(plan_table: Mapping[str, Any] | None = None) -> float:
     """The joint margin reachability is judged with: the planner's inner bound eps_in,
     ``[stages.plan.rmrc] eps_in_rad`` (``plan_table``: the ``[stages.plan]`` table; None: the
@@ -78,13 +91,15 @@ def goal_tool_poses(segmentation: Any, kind: str, object_size_m: Any,
 
 
 def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any],
-                      base: Mapping[str, Any] | None, params: Params,
+                      base: Mapping[str, Any] | None, params: Params, *,
                       carry_dir_obj: Any = None, margin_rad: float | None = None,
-                      finger_m: float | None = None, T_goal_tcp: Any = None) -> Any:
+                      finger_m: float | None = None, T_goal_tcp: Any = None,
+                      path: Any = None) -> Any:
     """Parse the tables and build the activity's instances (the robot is loaded for ``auto``,
     its reach judged with ``margin_rad``, default :func:`joint_margin_rad` of the defaults,
     at the grasp at each goal and at ``T_goal_tcp``, tool poses in the goal's frame;
-    automatic piles leave room for fingers open by ``finger_m``, default the hand's)."""
+    automatic piles leave room for fingers open by ``finger_m``, default the hand's; a
+    pile's pick order keeps the carry ``path`` clear of its bricks, :func:`carry_path`)."""
     from stages.instances.base import panda_reach
     from stages.instances.core import build_instances
 
@@ -106,7 +121,8 @@ def build_from_tables(activity: str, layout_name: str, layout: Mapping[str, Any]
 
         base_box = base_link_box()
     return build_instances(spec, base_spec, params, reach, carry_dir_obj,
-                           finger_open_m=finger_m, T_goal_tcp=T_goal_tcp, base_box=base_box)
+                           finger_open_m=finger_m, T_goal_tcp=T_goal_tcp, base_box=base_box,
+                           carry_path=path)
 
 
 def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: UnitIO) -> Any:
@@ -197,8 +213,9 @@ class InstancesStage(Stage):
                                    spec.get("plan_params"))
         acts = build_from_tables(spec["activity"], spec["layout_name"], spec["layout"],
                                  spec["base"], params,
-                                 None if seg is None else carry_direction(seg),
-                                 spec["joint_margin_rad"], near)
+                                 carry_dir_obj=None if seg is None else carry_direction(seg),
+                                 margin_rad=spec["joint_margin_rad"], T_goal_tcp=near,
+                                 path=None if seg is None else carry_path(seg))
         for w in acts.warnings:
             io.log.warning("%s: %s", spec["activity"], w)
         for rec in acts.site:

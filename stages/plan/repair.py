@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 from stages.common.collision import Body, CollisionChecker, held_part, robot_geometry
 from stages.common.scene import FINGER_OPEN_M
 from stages.common.task import task_kind
+from stages.segment.transfer import carried_poses
 
 Array = NDArray[np.float64]
 
@@ -129,17 +130,6 @@ def reorder_for_clearance(tasks: Sequence, kind: str, size_m, T_obj_tcp: Array, 
     return order, repairs
 
 
-def _samples(T_world_G: Array, T_world_O2: Array, per_leg: int = 24) -> Array:
-    """Object poses along the carried path (each leg a constant screw, as planned)."""
-    from stages.common import se3
-
-    P = [np.asarray(T) for T in T_world_G] + [np.asarray(T_world_O2)]
-    out = [P[0][None]]
-    for a, b in zip(P[:-1], P[1:], strict=True):
-        out.append(se3.sclerp(a, b, np.linspace(0.0, 1.0, per_leg)[1:]))
-    return np.concatenate(out)
-
-
 def setdown_clearance(task, placed: Sequence[tuple[int, Array]], size_m, params
                       ) -> tuple[float, int] | None:
     """Smallest distance [m] from the carried object, while it is less than
@@ -152,7 +142,7 @@ def setdown_clearance(task, placed: Sequence[tuple[int, Array]], size_m, params
     near = [(i, np.asarray(T)) for i, T in placed if abs(float(T[2, 3]) - z_goal) < size[2] / 2]
     if not near or len(task.T_world_G) == 0:
         return None
-    S = _samples(task.T_world_G, task.T_world_O2)
+    S = carried_poses(task.T_world_G, task.T_world_O2)
     S = S[(S[:, 2, 3] - z_goal) < params.setdown_height_m]
     box = coal.Box(*size)
     req, best = coal.DistanceRequest(), None
@@ -219,7 +209,8 @@ def seat_clearance(task, static: Sequence[Body], size_m) -> tuple[float, str, in
     if not len(above):
         return None
     j = int(above[-1])
-    tf_tile = [coal.Transform3s(A[:3, :3].copy(), A[:3, 3].copy()) for A in _samples(G[j:], O2)]
+    tf_tile = [coal.Transform3s(A[:3, :3].copy(), A[:3, 3].copy())
+               for A in carried_poses(G[j:], O2)]
     box = coal.Box(*size)
     req, best = coal.DistanceRequest(), None
     for b in webs:
@@ -266,7 +257,7 @@ def liftoff_hit(task, waiting: Sequence[tuple[int, Array]], size_m, T_obj_tcp: A
     near = [(i, np.asarray(T)) for i, T in waiting if abs(float(T[2, 3]) - z1) < size[2] / 2]
     if not near or len(task.T_world_G) == 0:
         return None
-    S = _samples(np.concatenate([O1[None], np.asarray(task.T_world_G, dtype=float)]),
+    S = carried_poses(np.concatenate([O1[None], np.asarray(task.T_world_G, dtype=float)]),
                  task.T_world_O2)
     low = np.flatnonzero(S[:, 2, 3] - z1 >= params.setdown_height_m)
     S = S[: int(low[0]) if len(low) else len(S)]

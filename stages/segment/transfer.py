@@ -55,3 +55,19 @@ def transfer(groups: Sequence[GuidingGroup], T_world_objects: Mapping[str, Array
         ids.extend([g.object_id] * g.T_obj_G.shape[0])
     T = np.concatenate(parts) if parts else np.zeros((0, 4, 4))
     return GuidingPoses(T_world_G=T, object_id=tuple(ids))
+
+
+def carried_poses(T_world_G: Array, T_world_O2: Array, per_leg: int = 24) -> Array:
+    """Object poses along the carried path: the guiding poses, then the goal, each leg one
+    constant screw (ScLERP, as the planner moves it), ``per_leg`` poses per leg.
+
+    Example:
+        >>> S = carried_poses(np.stack([np.eye(4)]), se3.trans(0.0, 0.0, 0.1), per_leg=3)
+        >>> S[:, 2, 3].round(3).tolist()
+        [0.0, 0.05, 0.1]
+    """
+    P = [np.asarray(T) for T in T_world_G] + [np.asarray(T_world_O2)]
+    out = [P[0][None]]
+    for a, b in zip(P[:-1], P[1:], strict=True):
+        out.append(se3.sclerp(a, b, np.linspace(0.0, 1.0, per_leg)[1:]))
+    return np.concatenate(out)
