@@ -161,8 +161,10 @@ class PileSpec:
     Slot ``s = r * cols + c`` of a layer: row ``r`` along the pile's x (pitch ``l + gap_l_m``),
     column ``c`` along its y (pitch ``b + gap_b_m``: room for the fingers), centred on the pile
     origin; layer ``q`` at ``z + q h``. The pile holds exactly the bricks it serves: the top
-    layer may be partial (slots ``0..``). Picks take the top layer's slots in order, then the
-    next layer down. ``frame = "world"``: one pile at ``pose``; ``"base"``: one pile per
+    layer may be partial (slots ``0..``). Picks take the top layer's slots, then the next
+    layer down; within a layer by slot index, or, when the instances stage has the
+    demonstration, in the order that keeps each carry clear of the bricks still in the pile
+    (:func:`stages.instances.sources.clear_pick_slots`). ``frame = "world"``: one pile at ``pose``; ``"base"``: one pile per
     distinct robot base pose, at ``T_world_base @ pose``, holding the bricks placed from there.
 
     Attributes:
