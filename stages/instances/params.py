@@ -165,7 +165,8 @@ class PileSpec:
     layer down; within a layer by slot index, or, when the instances stage has the
     demonstration, in the order that keeps each carry clear of the bricks still in the pile
     (:func:`stages.instances.sources.clear_pick_slots`). ``frame = "world"``: one pile at
-    ``pose``; ``"base"``: one pile per distinct robot base pose, at ``T_world_base @ pose``, holding the bricks placed from there.
+    ``pose``; ``"base"``: one pile per distinct robot base pose, at ``T_world_base @ pose``,
+    holding the bricks placed from there.
 
     Attributes:
         pose: pile origin; ``z`` is the bottom layer's brick centre height.
