@@ -187,3 +187,42 @@ def test_an_infeasible_brick_leaves_its_pile_slot_to_the_next(panda, seg):
     assert [i.source for i in out.instances] == [acts.instances[k].source for k in (2, 0, 1)]
     assert out.verdicts[1].source_drawn == acts.instances[1].source
     assert out.verdicts[1].to_dict()["source_drawn"] == acts.instances[1].source
+
+
+def _margin_plan(margin_rad, lower, upper, status="success", leg="guide_1"):
+    """A plan record whose joint path comes ``margin_rad`` close to joint 4's upper limit."""
+    from types import SimpleNamespace
+
+    q = (lower + upper) / 2.0
+    q_near = q.copy()
+    q_near[3] = upper[3] - margin_rad
+    failure = None if status == "success" else SimpleNamespace(leg=leg)
+    return SimpleNamespace(status=status, failure=failure,
+                           legs=[SimpleNamespace(name=leg, q=np.stack([q, q_near]))])
+
+
+def test_a_candidate_that_only_just_plans_loses_to_the_turn_with_margin(panda):
+    """Issue 14: the smallest carry rotation that plans only ``eps_out`` inside a joint limit is
+    what a few millimetres of pile noise turn into a failure; the other turn, planned with
+    margin, wins, while a comfortable small rotation still beats a larger one."""
+    from stages.instances.feasibility import Candidate, _first_feasible
+
+    lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
+    eye = np.eye(4)
+    drawn, turned = Candidate(0.0, 0.0, eye, eye, 0.01), Candidate(0.0, np.pi, eye, eye, 3.13)
+
+    def choose(margins, comfort, statuses=("success", "success")):
+        plans = {id(drawn): _margin_plan(margins[0], lower, upper, statuses[0]),
+                 id(turned): _margin_plan(margins[1], lower, upper, statuses[1])}
+        chosen, _, tried = _first_feasible([drawn, turned], FeasibilityOptions(),
+                                           lambda c, pre: (plans[id(c)], pre), lower, upper,
+                                           comfort)
+        return (None if chosen is None else chosen[0]), tried
+
+    eps_in = PlanParams().rmrc.eps_in_rad
+    assert choose((0.012, 0.17), eps_in) == (turned, 2)  # only just plans: the margin wins
+    assert choose((0.012, 0.17), 0.0) == (drawn, 1)  # the old rule: smallest rotation
+    assert choose((0.25, 0.6), eps_in) == (drawn, 1)  # comfortable: smallest rotation
+    assert choose((0.012, 0.005), eps_in) == (drawn, 2)  # neither: the larger margin
+    assert choose((0.012, 0.3), eps_in, ("success", "joint_limit")) == (drawn, 2)
+    assert choose((0.3, 0.3), eps_in, ("joint_limit", "success")) == (turned, 2)

@@ -20,10 +20,15 @@ relative to the object, towards the pile's other bricks: on development seed 0, 
 bricks picked turned 180 degrees from a pile's lower layer slipped out of the fingers;
 turning the goal gives the same carry rotations, as only O1'^-1 O2' matters for them).
 They are tried in order of carry rotation (the angle between the object at the pick and at
-the place); among the feasible candidates of the smallest rotation the
-one with the largest smallest joint margin along the whole motion wins, but the pose as
-drawn is kept unless another gains more than ``prefer_margin_gain_rad`` (so layouts whose
-poses were chosen by hand keep them). The choice is recorded per instance.
+the place); the smallest rotation with a candidate whose plan keeps ``eps_in`` (the margin
+the reachability checks ask) from every joint limit along the whole motion wins, and among
+its candidates the one with the largest smallest joint margin, but the pose as drawn is
+kept unless another gains more than ``prefer_margin_gain_rad`` (so layouts whose poses were
+chosen by hand keep them). When no candidate keeps ``eps_in``, the one with the largest
+margin of all that plan wins: a plan that stays only ``eps_out`` inside a limit is the one
+a few millimetres of pile or setting-out noise turn into a failure (issue 14: every failure
+of the baseline's outlying robustness copies was at such an instance, the other turn never
+tried). The choice is recorded per instance.
 
 A brick that rests on an infeasible brick is infeasible too (its support would be missing).
 
@@ -96,6 +101,9 @@ class FeasibilityOptions:
         prefer_margin_gain_rad: keep the pose as drawn unless a symmetric candidate with the
             same carry rotation has this much more joint margin [rad].
         rotation_tie_rad: carry rotations closer than this count as equal [rad].
+        comfort_margin_rad: a candidate whose plan keeps this joint margin all the way is
+            preferred by carry rotation; below it the larger margin wins (None: the
+            planner's ``eps_in_rad``, the margin the reachability checks ask) [rad].
         support_centre_margin_m: a brick on a course below must have its centre of mass at
             least this far inside the support polygon its feasible supports give it, else
             it tips off (``support_centre_margin_m`` of ``[stages.instances]``) [m].
@@ -104,6 +112,7 @@ class FeasibilityOptions:
     symmetry: bool = True
     prefer_margin_gain_rad: float = 0.05
     rotation_tie_rad: float = 1e-3
+    comfort_margin_rad: float | None = None
     support_centre_margin_m: float = 0.005
 
 
@@ -298,6 +307,7 @@ def check_activity(
     leg_planner = make_leg_planner(panda, ORACLE_PLANNER, plan_params)
     lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
     eps_in = float(plan_params.rmrc.eps_in_rad)
+    comfort = eps_in if options.comfort_margin_rad is None else float(options.comfort_margin_rad)
     q = np.asarray(q_start if q_start is not None else plan_params.q_start
                    if plan_params.q_start is not None else ready_pose(kind), dtype=float)
     n = len(T_world_O2)
@@ -365,7 +375,7 @@ def check_activity(
                                  pre_ik=pre_ik), pre_ik
 
         chosen, first_fail, tried = _first_feasible(cands, options, plan_candidate,
-                                                    lower, upper)
+                                                    lower, upper, comfort)
         if chosen is not None:
             c, p, m = chosen
             v = _feasible_verdict(idx, c, p, m, tried, lower, upper)
@@ -439,13 +449,16 @@ def _tips_off(kind: str, idx: int, c: Candidate, below: Sequence[int],
 
 def _first_feasible(cands: Sequence[Candidate], options: FeasibilityOptions,
                     plan_candidate: Callable[[Candidate, Any], tuple[Any, Any]],
-                    lower: Array, upper: Array
+                    lower: Array, upper: Array, comfort_rad: float
                     ) -> tuple[tuple[Candidate, Any, float] | None,
                                tuple[Candidate, Any, float], int]:
-    """Plan the symmetric candidates by carry rotation, smallest first; among those of the
-    first rotation that plans, the one with the largest joint margin (the pose as drawn
-    kept unless another gains ``prefer_margin_gain_rad``). A failed pick ends the search
-    (it does not depend on the goal's turn).
+    """Plan the symmetric candidates by carry rotation, smallest first; the first rotation
+    with a candidate that plans keeping ``comfort_rad`` from every joint limit wins, and
+    within it the one with the largest joint margin (the pose as drawn kept unless another
+    gains ``prefer_margin_gain_rad``). When no candidate keeps ``comfort_rad``, the one with
+    the largest joint margin of all that plan wins (a plan that only just stays inside the
+    limits is the one a few millimetres of noise turn into a failure). A failed pick ends
+    the search (it does not depend on the goal's turn).
 
     Returns:
         (candidate, plan, margin) chosen or None; the first failure (candidate, plan, margin);
@@ -454,6 +467,16 @@ def _first_feasible(cands: Sequence[Candidate], options: FeasibilityOptions,
     tie = max(options.rotation_tie_rad, 1e-12)
     tried, pre_ik = 0, None
     first_fail: tuple[Candidate, Any, float] | None = None
+    close: list[tuple[Candidate, Any, float]] = []  # planned, but within comfort_rad
+
+    def best_of(ok: list[tuple[Candidate, Any, float]]) -> tuple[Candidate, Any, float]:
+        best = ok[0]
+        for cand in ok[1:]:
+            gain = options.prefer_margin_gain_rad if best[0] is cands[0] else 0.0
+            if cand[2] > best[2] + gain:
+                best = cand
+        return best
+
     for r in sorted({round(c.rotation_rad / tie) for c in cands}):
         ok: list[tuple[Candidate, Any, float]] = []
         for c in (c for c in cands if round(c.rotation_rad / tie) == r):
@@ -466,14 +489,13 @@ def _first_feasible(cands: Sequence[Candidate], options: FeasibilityOptions,
             if first_fail is None:
                 first_fail = (c, p, m)
             if p.failure.leg in PICK_LEGS:
-                return None, first_fail, tried
-        if ok:
-            best = ok[0]
-            for cand in ok[1:]:
-                gain = options.prefer_margin_gain_rad if best[0] is cands[0] else 0.0
-                if cand[2] > best[2] + gain:
-                    best = cand
-            return best, first_fail, tried  # type: ignore[return-value]
+                chosen = best_of(close) if close else None
+                return chosen, first_fail, tried  # type: ignore[return-value]
+        if any(m >= comfort_rad for _, _, m in ok):
+            return best_of(ok), first_fail, tried  # type: ignore[return-value]
+        close.extend(ok)
+    if close:
+        return best_of(close), first_fail, tried  # type: ignore[return-value]
     assert first_fail is not None
     return None, first_fail, tried
 
