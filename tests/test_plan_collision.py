@@ -56,6 +56,26 @@ def test_checker_names_both_bodies_and_allows_what_it_is_told():
     assert raised.first_hit(Q_NEUTRAL)[1] == GROUND
 
 
+def test_a_held_object_swung_into_the_arm_is_a_collision_the_hand_holding_it_is_not():
+    """Issue 14: a plan carried a tile 72 mm deep through panda_link4 (the held object was
+    never checked against the robot); in simulation the elbow pushed the arm off its path."""
+    from stages.common.collision import Part, held_part
+
+    geo = robot_geometry()
+    panda = load_panda()
+    T_base_tcp = panda.fk(Q_NEUTRAL)
+    T_base_link4 = panda.fk_frame(Q_NEUTRAL, "panda_link4")
+    T_tcp_link4 = se3.inv(T_base_tcp) @ T_base_link4
+    slab = Part("held tile 3", T_tcp_link4, (0.05, 0.05, 0.014))
+    hit = CollisionChecker(geo, np.eye(4), [], [slab], finger_m=0.0,
+                           ground_z_m=None).first_hit(Q_NEUTRAL)
+    assert hit is not None and hit[0] == "held tile 3" and hit[1] in ("panda_link3", "panda_link4")
+    # a brick in the closed fingers touches the fingers and the hand, never checked
+    brick = held_part("held brick 0", T_obj_tcp("brick", BRICK), BRICK, 0.0)
+    assert CollisionChecker(geo, np.eye(4), [], [brick], finger_m=BRICK[1] / 2,
+                            ground_z_m=None).first_hit(Q_NEUTRAL) is None
+
+
 def test_a_refilled_magazine_holds_one_tile_even_with_placement_noise():
     """Magazine tiles share the station; a robustness copy moves each by its own few mm. The
     tile being picked is the only one there (no 'pad rod hits tile 1 (at its source)'), while

@@ -13,8 +13,11 @@ The scene: the ground (a half-space ``z <= ground_z_m``) and boxes (pile or stac
 bricks or tiles already placed, ceiling-frame flanges and webs, stations), all in the world
 frame; :class:`CollisionChecker` brings them into the robot base frame once.
 
-Allowed contacts (the task needs them): the robot and what it carries are never checked
-against each other (fingers on the held brick, rod on the tile); the held object is shrunk by
+Allowed contacts (the task needs them): the hand and the fingers are never checked against
+what the robot carries (fingers on the held brick, rod on the tile), but the arm's links
+(:data:`ARM_LINKS`) are (issue 14: a held tile swung 72 mm deep into ``panda_link4`` in a
+plan that passed, and in simulation the elbow pushed the arm 45 mm off its path and the tile
+into a flange); the held object is shrunk by
 ``clearance_m`` so that setting it on its supporting course, beside its neighbours (2 mm
 joints) or on the ceiling flanges is not a collision; pairs named in ``allowed`` (e.g. the
 fingers and the brick being picked, before the gripper closes) are skipped.
@@ -48,6 +51,8 @@ Array = NDArray[np.float64]
 
 #: Name of the ground half-space in contact reports.
 GROUND = "ground"
+#: Robot links a carried part is checked against (the hand and the fingers hold it).
+ARM_LINKS = tuple(f"panda_link{i}" for i in range(1, 8))
 #: Cross-section [m] of the tile tool's pad rod (the simulator's ``PAD_EXTENSION_SECTION_M``).
 PAD_ROD_SECTION_M = 0.03
 
@@ -302,6 +307,12 @@ class CollisionChecker:
             self.part_joint.append(j7)
             self.part_c.append(M[:3, 3])
             self.part_r.append(float(np.linalg.norm(h)))
+        # what the robot carries against its own arm links (not the hand or the fingers,
+        # which hold it): a held tile swung into the elbow pushes the arm off its path
+        carried = range(len(geo.names), len(self.part_names))
+        arm = [i for i, nm in enumerate(geo.names) if nm in ARM_LINKS]
+        self.self_pairs = np.array([(a, b) for a in carried for b in arm],
+                                   dtype=np.int64).reshape(-1, 2)
         self.part_c_arr = np.asarray(self.part_c)
         self.part_r_arr = np.asarray(self.part_r)
         self.part_joint_arr = np.asarray(self.part_joint)
@@ -388,6 +399,14 @@ class CollisionChecker:
                 near &= mask[As]
                 for m, b in zip(*np.nonzero(near), strict=True):
                     rows.setdefault(int(ks[m]), []).append((int(As[m]), int(b)))
+        if len(self.self_pairs):
+            pos = {int(q): i for i, q in enumerate(parts)}
+            pairs = [(pos[a], pos[b]) for a, b in self.self_pairs if a in pos and b in pos]
+            if pairs:
+                ia, ib = np.asarray(pairs).T
+                gap = np.linalg.norm(centres[:, ia] - centres[:, ib], axis=-1)
+                for k, m in zip(*np.nonzero(gap < (r[ia] + r[ib])[None]), strict=True):
+                    rows.setdefault(int(k), []).append((int(ia[m]), -2 - int(ib[m])))
         for k in sorted(rows):
             for a, b in rows[k]:
                 pa = int(parts[a])
@@ -395,6 +414,17 @@ class CollisionChecker:
                 tf = coal.Transform3s(M[:3, :3].copy(), M[:3, 3].copy())
                 self.res.clear()
                 self.stats.pairs += 1
+                if b <= -2:  # a carried part against an arm link of the robot
+                    a2 = -2 - b
+                    pb = int(parts[a2])
+                    Mb = Tj[k, a2] @ self.part_M[pb]
+                    coal.collide(self.part_shapes[pa], tf, self.part_shapes[pb],
+                                 coal.Transform3s(Mb[:3, :3].copy(), Mb[:3, 3].copy()),
+                                 self.req, self.res)
+                    if self.res.isCollision():
+                        return Hit(self.part_names[pa], self.part_names[pb], float(k),
+                                   k / max(n - 1, 1))
+                    continue
                 if b < 0:
                     coal.collide(self.part_shapes[pa], tf, self.ground_shape, self.ground_tf,
                                  self.req_ground, self.res)
