@@ -298,8 +298,10 @@ class CollisionChecker:
             self.part_joint.append(int(jp))
             self.part_c.append(c)
         self.part_r = list(geo.sphere_r)
+        self.part_half: dict[int, Array] = {}  # carried boxes' half extents
         for p in parts:
             h = np.asarray(p.size_m, dtype=float) / 2.0
+            self.part_half[len(self.part_names)] = h
             self.part_names.append(p.name)
             self.part_shapes.append(coal.Box(*(2.0 * h)))
             M = geo.T_j7_tcp @ np.asarray(p.T_tcp_part, dtype=float)
@@ -313,6 +315,10 @@ class CollisionChecker:
         arm = [i for i, nm in enumerate(geo.names) if nm in ARM_LINKS]
         self.self_pairs = np.array([(a, b) for a in carried for b in arm],
                                    dtype=np.int64).reshape(-1, 2)
+        self.part_M_arr = np.stack(self.part_M)
+        self.part_half_arr = np.zeros((len(self.part_names), 3))
+        for i, h in self.part_half.items():
+            self.part_half_arr[i] = h
         self.part_c_arr = np.asarray(self.part_c)
         self.part_r_arr = np.asarray(self.part_r)
         self.part_joint_arr = np.asarray(self.part_joint)
@@ -402,10 +408,14 @@ class CollisionChecker:
         if len(self.self_pairs):
             pos = {int(q): i for i, q in enumerate(parts)}
             pairs = [(pos[a], pos[b]) for a, b in self.self_pairs if a in pos and b in pos]
-            if pairs:
+            if pairs:  # the link's bounding sphere against the carried box itself
                 ia, ib = np.asarray(pairs).T
-                gap = np.linalg.norm(centres[:, ia] - centres[:, ib], axis=-1)
-                for k, m in zip(*np.nonzero(gap < (r[ia] + r[ib])[None]), strict=True):
+                M = Tj[:, ia] @ self.part_M_arr[parts[ia]]
+                local = np.einsum("nmji,nmj->nmi", M[..., :3, :3],
+                                  centres[:, ib] - M[..., :3, 3])
+                out = np.maximum(np.abs(local) - self.part_half_arr[parts[ia]][None], 0.0)
+                near = (out * out).sum(axis=-1) < (r[ib] ** 2)[None]
+                for k, m in zip(*np.nonzero(near), strict=True):
                     rows.setdefault(int(k), []).append((int(ia[m]), -2 - int(ib[m])))
         for k in sorted(rows):
             for a, b in rows[k]:
