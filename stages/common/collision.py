@@ -298,10 +298,10 @@ class CollisionChecker:
             self.part_joint.append(int(jp))
             self.part_c.append(c)
         self.part_r = list(geo.sphere_r)
-        self.part_half: dict[int, Array] = {}  # carried boxes' half extents
+        self.part_half_arr = np.zeros((len(self.part_names) + len(parts), 3))  # carried boxes
         for p in parts:
             h = np.asarray(p.size_m, dtype=float) / 2.0
-            self.part_half[len(self.part_names)] = h
+            self.part_half_arr[len(self.part_names)] = h
             self.part_names.append(p.name)
             self.part_shapes.append(coal.Box(*(2.0 * h)))
             M = geo.T_j7_tcp @ np.asarray(p.T_tcp_part, dtype=float)
@@ -316,9 +316,6 @@ class CollisionChecker:
         self.self_pairs = np.array([(a, b) for a in carried for b in arm],
                                    dtype=np.int64).reshape(-1, 2)
         self.part_M_arr = np.stack(self.part_M)
-        self.part_half_arr = np.zeros((len(self.part_names), 3))
-        for i, h in self.part_half.items():
-            self.part_half_arr[i] = h
         self.part_c_arr = np.asarray(self.part_c)
         self.part_r_arr = np.asarray(self.part_r)
         self.part_joint_arr = np.asarray(self.part_joint)
@@ -406,10 +403,12 @@ class CollisionChecker:
                 for m, b in zip(*np.nonzero(near), strict=True):
                     rows.setdefault(int(ks[m]), []).append((int(As[m]), int(b)))
         if len(self.self_pairs):
-            pos = {int(q): i for i, q in enumerate(parts)}
-            pairs = [(pos[a], pos[b]) for a, b in self.self_pairs if a in pos and b in pos]
-            if pairs:  # the link's bounding sphere against the carried box itself
-                ia, ib = np.asarray(pairs).T
+            at = np.full(len(self.part_names), -1)  # part index -> position in ``parts``
+            at[parts] = np.arange(len(parts))
+            ia, ib = at[self.self_pairs].T
+            keep = (ia >= 0) & (ib >= 0)
+            ia, ib = ia[keep], ib[keep]
+            if len(ia):  # the link's bounding sphere against the carried box itself
                 M = Tj[:, ia] @ self.part_M_arr[parts[ia]]
                 local = np.einsum("nmji,nmj->nmi", M[..., :3, :3],
                                   centres[:, ib] - M[..., :3, 3])
