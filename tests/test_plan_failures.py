@@ -74,3 +74,59 @@ def test_the_joint4_mode2_message_says_what_is_true(panda):
                 assert change < 1e-12, j
             elif abs(q[4]) > 0.1:
                 assert change > 1e-4, j
+
+
+def test_a_wrist_turn_blocked_from_the_nearest_pick_configuration_plans_from_another(panda):
+    """The pick is where the arm stands, with joint 7 at 2.6 rad (0.3 from its limit), and the
+    carry turns the brick 1.5 rad about its vertical the way joint 7 is short of: from the
+    nearest pre-grasp solution SEW self-motion cannot free joint 7 (Mode 2 blocked), so the
+    SEW planner tries other arm configurations at the same pre-grasp and plans from one; with
+    ``pick_restarts = 0`` it fails as before; the baseline never restarts."""
+    import dataclasses
+
+    from stages.plan.planner import pre_grasp_alternatives
+
+    params = Params()
+    T_obj_tcp = grasp.T_obj_tcp("brick", BRICK)
+    q0 = np.array(panda.q_neutral)
+    q0[6] = 2.6
+    T_pre = panda.fk(q0)
+    O1 = T_pre @ se3.trans(0, 0, params.approach_distance_m) @ se3.inv(T_obj_tcp)
+    O2 = se3.trans(0.0, 0.15, 0.0) @ O1 @ se3.rot_z(-1.5)
+    G = np.stack([O1, O1 @ se3.trans(0, 0, 0.1), O2 @ se3.trans(0, 0, 0.1), O2])
+    task = PlanTask(0, np.eye(4), O1, O2, G)
+
+    def plan(planner, p):
+        return plan_instance(panda, make_leg_planner(panda, planner, p), task, T_obj_tcp, q0,
+                             p, timed=False)
+
+    off = plan("sclerp_sew", dataclasses.replace(params, pick_restarts=0))
+    assert off.status == "failed" and off.failure.kind == "joint_limits_mode2"
+    assert 7 in off.failure.joints and "other arm configuration" not in off.failure.message
+    np.testing.assert_allclose(off.legs[0].q[-1], q0, atol=1e-6)  # the nearest: where it is
+
+    on = plan("sclerp_sew", params)
+    assert on.status == "success", on.failure
+    q_pick = on.legs[0].q[-1]
+    assert np.max(np.abs(q_pick - q0)) > 0.25  # another arm configuration ...
+    np.testing.assert_allclose(panda.fk(q_pick), T_pre, atol=1e-5)  # ... at the same pre-grasp
+    release = [g for g in on.legs if g.name.startswith(("guide_", "place"))][-1]
+    T_goal = O2 @ T_obj_tcp
+    assert se3.position_distance(panda.fk(release.q[-1]), T_goal) < params.rmrc.pos_tol_m
+    lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
+    for g in on.legs:
+        assert np.all(g.q >= lower - 1e-9) and np.all(g.q <= upper + 1e-9), g.name
+
+    alts = pre_grasp_alternatives(panda, T_pre, q0, params)
+    assert 0 < len(alts) <= params.pick_restarts
+    margins = [float(np.min(np.minimum(a.q - lower, upper - a.q))) for a in alts]
+    assert margins == sorted(margins, reverse=True)
+    for i, a in enumerate(alts):
+        np.testing.assert_allclose(panda.fk(a.q), T_pre, atol=1e-5)
+        for b in [q0] + [x.q for x in alts[:i]]:
+            assert np.max(np.abs(a.q - b)) > 0.25
+
+    base = plan("sclerp", params)
+    assert base.status == "failed" and base.failure.kind == "joint_limit"
+    assert "other arm configuration" not in base.failure.message
+    np.testing.assert_allclose(base.legs[0].q[-1], q0, atol=1e-6)

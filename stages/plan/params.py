@@ -137,6 +137,13 @@ class Params:
             is below this is near a singularity (the approach leaving it would be damped and
             leave its screw): the local solution is then not taken, and among the restarts the
             well-conditioned ones win. Twice the RMRC damping onset (0.02).
+        pick_restarts: the SEW planner (``rmrc.use_sew``) only: when a ScLERP leg fails at a
+            joint limit, a singularity or the iteration cap from the pre-grasp solution
+            nearest the current configuration, up to this many other arm configurations at
+            the pre-grasp (distinct well-conditioned IK solutions, largest joint margin
+            first, :func:`stages.plan.planner.pre_grasp_alternatives`) are tried and the
+            first whose legs all plan is taken (the tool's path is the same; the SEW angle
+            and branch the joints start from are not). 0: off. The baseline never restarts.
         free_step_rad: joint-space interpolation step of free motions [rad].
         velocity_scale: fraction of the URDF velocity limits used by time scaling.
         accel_scale: fraction of the datasheet acceleration limits used by time scaling.
@@ -192,6 +199,7 @@ class Params:
     ik_rot_tol_rad: float = 1e-5
     ik_restarts: int = 32
     ik_min_sigma: float = 0.04
+    pick_restarts: int = 8
     free_step_rad: float = 0.05
     velocity_scale: float = 0.9
     accel_scale: float = 0.9
@@ -236,6 +244,9 @@ class Params:
                              "or 'cross'")
         if int(self.ik_restarts) != self.ik_restarts or self.ik_restarts < 0:
             raise ValueError(f"ik_restarts must be a whole number >= 0, got {self.ik_restarts}")
+        if int(self.pick_restarts) != self.pick_restarts or self.pick_restarts < 0:
+            raise ValueError(
+                f"pick_restarts must be a whole number >= 0, got {self.pick_restarts}")
         if not (self.collision_step_m > 0 and self.collision_step_rad > 0):
             raise ValueError("collision_step_m and collision_step_rad must be > 0")
         if self.q_start is not None and len(self.q_start) != 7:

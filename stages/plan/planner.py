@@ -349,11 +349,10 @@ def plan_instance(
     """
     q_start = np.asarray(q_start, dtype=float)
     T_start = panda.fk(q_start) if np.all(np.isfinite(q_start)) else np.full((4, 4), np.nan)
-    legs: list[LegPlan] = []
 
-    def failed(f: Failure) -> InstancePlan:
-        return InstancePlan(task.index, "failed", legs, None, f, np.asarray(task.T_world_base),
-                            q_start)
+    def failed(f: Failure, legs: list[LegPlan] | None = None) -> InstancePlan:
+        return InstancePlan(task.index, "failed", legs or [], None, f,
+                            np.asarray(task.T_world_base), q_start)
 
     G = np.asarray(task.T_world_G, dtype=float)
     bad = [name for name, T in (("T_world_base", task.T_world_base), ("T_world_O1",
@@ -373,6 +372,89 @@ def plan_instance(
     T_pre = pre_grasp(task, T_obj_tcp, params)
     t0 = time.perf_counter()
     ik = pre_ik if pre_ik is not None else pre_grasp_ik(panda, T_pre, q_start, params)
+    legs, fail, q = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start, T_start, params,
+                               checks, contact_time, ik, T_pre, t0)
+    if fail is not None and _restartable(fail, leg_planner, params):
+        alts = pre_grasp_alternatives(panda, T_pre, ik.q, params)
+        for alt in alts:
+            legs_b, fail_b, q_b = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start,
+                                             T_start, params, checks, contact_time, alt, T_pre,
+                                             time.perf_counter())
+            if fail_b is None:
+                legs, fail, q = legs_b, None, q_b
+                break
+        if fail is not None and alts:  # the first attempt's failure, the others named
+            fail = dataclasses.replace(fail, message=f"{fail.message}; the same from "
+                                       f"{len(alts)} other arm configuration(s) at the pick")
+    if fail is not None:
+        return failed(fail, legs)
+
+    if not timed:
+        return InstancePlan(task.index, "success", legs, None, None,
+                            np.asarray(task.T_world_base), q_start)
+    # time scaling: rest-to-rest pieces (legs split where Mode 2 starts or ends), dwell holds
+    try:
+        traj = timed_trajectory(legs, panda, params)
+    except TimeScalingError as exc:
+        f = _failure(task.index, "time_scaling", "time_scaling", q, panda.fk(q), str(exc))
+        return failed(f, legs)
+    return InstancePlan(task.index, "success", legs, traj, None, np.asarray(task.T_world_base),
+                        q_start)
+
+
+#: failure kinds of a ScLERP leg that another arm configuration at the pick can avoid (the
+#: tool's path is the same; where the joints run along it is not)
+RESTART_KINDS = frozenset({"joint_limit", "joint_limits_mode2", "singular", "iteration_cap"})
+
+
+def _restartable(fail: Failure, leg_planner: RmrcPlanner, params: Params) -> bool:
+    """A kinematic failure of a ScLERP leg of the SEW planner, with pick restarts on."""
+    return (int(params.pick_restarts) > 0 and bool(leg_planner.params.use_sew)
+            and fail.kind in RESTART_KINDS and fail.leg not in ("transit", "setup", "base"))
+
+
+def pre_grasp_alternatives(panda, T_base_tcp: Array, q_first: Array, params: Params) -> list:
+    """Up to ``params.pick_restarts`` other IK solutions of the pre-grasp, best first.
+
+    Seeded random starts (``params.ik_restarts`` of them, at least 4 per wanted solution);
+    a converged, well-conditioned solution (``params.ik_min_sigma``) counts when it differs
+    from ``q_first`` and from every one kept by more than ``PICK_RESTART_MIN_RAD`` in some
+    joint; they come ordered by their smallest joint margin, largest first. Deterministic
+    (a fixed seed): the plan stage meets the same alternatives the feasibility analysis did.
+    """
+    n = int(params.pick_restarts)
+    if n <= 0:
+        return []
+    tol = dict(pos_tol_m=params.ik_pos_tol_m, rot_tol_rad=params.ik_rot_tol_rad)
+    rng = np.random.default_rng(PICK_RESTART_SEED)
+    lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
+    kept: list[tuple[float, object]] = []
+    seen = [np.asarray(q_first, dtype=float)]
+    for _ in range(max(int(params.ik_restarts), 4 * n)):
+        r = panda.ik(T_base_tcp, rng.uniform(lower, upper), restarts=0, **tol)
+        if not r.ok or any(np.max(np.abs(r.q - s)) <= PICK_RESTART_MIN_RAD for s in seen):
+            continue
+        if np.linalg.svd(panda.jacobian_spatial(r.q), compute_uv=False)[-1] < params.ik_min_sigma:
+            continue
+        seen.append(r.q)
+        kept.append((float(np.min(np.minimum(r.q - lower, upper - r.q))), r))
+    kept.sort(key=lambda t: -t[0])
+    return [r for _, r in kept[:n]]
+
+
+#: the seed of :func:`pre_grasp_alternatives` (not the IK fallback's 0: other starts)
+PICK_RESTART_SEED = 1
+#: two pre-grasp solutions closer than this in every joint are the same arm configuration
+PICK_RESTART_MIN_RAD = 0.25
+
+
+def _legs_from(panda, leg_planner: RmrcPlanner, task: PlanTask, T_obj_tcp: Array,
+               q_start: Array, T_start: Array, params: Params, checks: LegChecks | None,
+               contact_time: bool, ik, T_pre: Array, t0: float
+               ) -> tuple[list[LegPlan], Failure | None, Array]:
+    """The transit from ``q_start`` (tool at ``T_start``) to the pre-grasp solution ``ik``
+    and the ScLERP legs from it: ``(legs, failure or None, the last configuration)``."""
+    legs: list[LegPlan] = []
     if not ik.ok:
         p = T_pre[:3, 3]
         f = _failure(task.index, "transit", "unreachable", q_start, T_start,
@@ -380,7 +462,7 @@ def plan_instance(
                      f"m in the base frame (best: {ik.pos_err_m:.3g} m, {ik.rot_err_rad:.3g} rad)")
         legs.append(LegPlan("transit", "joint", q_start[None], "unreachable", f, ik.iterations,
                             time.perf_counter() - t0, T_pre))
-        return failed(f)
+        return legs, f, q_start
     c0 = checks.snapshot() if checks is not None else (0, 0.0)
     method = ""
     if checks is None:
@@ -401,7 +483,7 @@ def plan_instance(
             legs.append(LegPlan("transit", "joint", q_start[None], "collision", f,
                                 tr.iterations, time.perf_counter() - t0, T_pre,
                                 method=tr.method, check_configs=n, check_time_s=dt))
-            return failed(f)
+            return legs, f, q_start
         method = tr.method
         Q = np.concatenate([joint_interpolation(a, b, params.free_step_rad)[:-1]
                             for a, b in zip(tr.q[:-1], tr.q[1:], strict=True)] + [tr.q[-1:]])
@@ -452,20 +534,10 @@ def plan_instance(
                             r.pos_err_m, r.rot_err_chordal, dev_m, dev_rad,
                             check_configs=n, check_time_s=dt))
         if fail is not None:
-            return failed(fail)
+            return legs, fail, q
         q = r.q[-1]
 
-    if not timed:
-        return InstancePlan(task.index, "success", legs, None, None,
-                            np.asarray(task.T_world_base), q_start)
-    # time scaling: rest-to-rest pieces (legs split where Mode 2 starts or ends), dwell holds
-    try:
-        traj = timed_trajectory(legs, panda, params)
-    except TimeScalingError as exc:
-        f = _failure(task.index, "time_scaling", "time_scaling", q, panda.fk(q), str(exc))
-        return failed(f)
-    return InstancePlan(task.index, "success", legs, traj, None, np.asarray(task.T_world_base),
-                        q_start)
+    return legs, None, q
 
 
 def collision_failure(index: int, leg: str, hit: Hit, legs: Sequence[LegPlan], Q_leg: Array,
