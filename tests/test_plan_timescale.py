@@ -127,3 +127,27 @@ def test_pieces_share_the_joint_constraints_with_the_same_result(panda):
     assert np.array_equal(shared.piece[-n:], np.ones(n))
     for a, b in ((fresh.q, shared.q), (fresh.qd, shared.qd), (fresh.qdd, shared.qdd)):
         assert np.array_equal(a[1:], b[-n:])
+
+
+def test_a_retreat_one_toppra_grid_finds_uncontrollable_is_scaled_on_another(panda):
+    """A real retreat (ScLERP + SEW, its steps shrinking to 1e-6 rad as RMRC converges) on
+    which toppra's 200-point grid found the path uncontrollable on the CI machine kind (AMD
+    EPYC): the instance failed with "no feasible parameterisation" in a robustness copy
+    of the paper suite, while 100 and 400 points scale it. The piece is tried on the grids
+    of :func:`grid_sizes` in turn; the samples keep the limits and the path."""
+    from pathlib import Path
+
+    from stages.plan.params import Params
+    from stages.plan.timescale import grid_sizes
+
+    Q = np.loadtxt(Path(__file__).parent / "data" / "retreat_toppra_grid.csv", delimiter=",")
+    p = Params()
+    vlim = np.asarray(panda.velocity_limit) * p.velocity_scale
+    alim = np.asarray(panda.accel_limit) * p.accel_scale
+    assert grid_sizes(p.toppra_gridpoints)[0] == 200
+    tr = time_scale([Q], vlim, alim, sample_dt_s=p.sample_dt_s, gridpoints=p.toppra_gridpoints)
+    v, a = limit_violation(tr.qd, tr.qdd, vlim, alim)
+    assert v <= 1.0 and a <= 1.0
+    np.testing.assert_allclose(tr.q[0], Q[0], atol=1e-12)
+    np.testing.assert_allclose(tr.q[-1], Q[-1], atol=1e-12)
+    assert grid_sizes(30) == (30, 60)  # no grid repeated, none below 30 points

@@ -196,6 +196,20 @@ def _joint_constraints(vlim: tuple[float, ...], alim: tuple[float, ...]) -> tupl
             constraint.JointAccelerationConstraint(np.c_[-a, a]))
 
 
+def grid_sizes(n_grid: int) -> tuple[int, ...]:
+    """The toppra grids a piece is tried on, in order: ``n_grid`` points, then twice and half
+    as many (at least 30). A grid point that lands in the crowded tail of a converging RMRC
+    leg (steps shrinking to 1e-6 rad) can make toppra's controllable sets empty on one grid
+    and not on its neighbours (a paper-suite retreat: 200 points failed, 100 and 400
+    did): the grid is a numerical choice, the limits it enforces are the same.
+
+    Example:
+        >>> grid_sizes(200)
+        (200, 400, 100)
+    """
+    return tuple(dict.fromkeys((n_grid, 2 * n_grid, max(30, n_grid // 2))))
+
+
 def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int,
                  tool: ToolLimits | None = None, tool_jacobian=None):
     """Samples (t from 0, q, qd, qdd) of one rest-to-rest piece."""
@@ -205,14 +219,19 @@ def _scale_piece(Q: Array, vlim: Array, alim: Array, dt: float, gridpoints: int,
     toppra.setup_logging("WARNING")
     path, ss = _pchip_path(Q)
     n_grid = int(min(gridpoints, max(30, 2 * len(Q))))
-    grid = np.linspace(0.0, ss[-1], n_grid)
     cons = list(_joint_constraints(tuple(vlim.tolist()), tuple(alim.tolist())))
     if tool is not None and tool.active() and tool_jacobian is not None:
         cons.append(_tool_constraint(tool, tool_jacobian))
-    inst = algo.TOPPRA(cons, path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
-    traj = inst.compute_trajectory(0.0, 0.0)
+    traj = None
+    for n in grid_sizes(n_grid):
+        inst = algo.TOPPRA(cons, path, gridpoints=np.linspace(0.0, ss[-1], n),
+                           parametrizer="ParametrizeConstAccel")
+        traj = inst.compute_trajectory(0.0, 0.0)
+        if traj is not None:
+            break
     if traj is None:
-        raise TimeScalingError("toppra found no feasible parameterisation")
+        raise TimeScalingError("toppra found no feasible parameterisation (grids of "
+                               f"{', '.join(str(n) for n in grid_sizes(n_grid))} points)")
     T0 = float(traj.duration)
     fine = np.linspace(0.0, T0, max(8, int(np.ceil(T0 / (dt / 4.0))) + 1))
     qd = traj(fine, 1)
