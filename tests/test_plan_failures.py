@@ -130,3 +130,40 @@ def test_a_wrist_turn_blocked_from_the_nearest_pick_configuration_plans_from_ano
     assert base.status == "failed" and base.failure.kind == "joint_limit"
     assert "other arm configuration" not in base.failure.message
     np.testing.assert_allclose(base.legs[0].q[-1], q0, atol=1e-6)
+
+
+def test_only_failures_that_depend_on_the_arm_configuration_restart(panda):
+    """A contact of the hand, the fingers or the held object with the scene goes wherever the
+    tool goes (no other arm configuration avoids it); one of an arm link does not; the
+    baseline and ``pick_restarts = 0`` never restart, nor does a transit."""
+    import dataclasses
+
+    from stages.common.collision import Hit
+    from stages.plan.model import Failure
+    from stages.plan.planner import _restartable
+
+    params = Params()
+    sew = make_leg_planner(panda, "sclerp_sew", params)
+    base = make_leg_planner(panda, "sclerp", params)
+
+    def fail(kind, leg="guide_2"):
+        return Failure(0, leg, kind, (), np.zeros(7), np.eye(4), "")
+
+    def hit(a, b):
+        return Hit(a, b, 3.0, 0.3, np.zeros(7))
+
+    col = fail("collision")
+    assert _restartable(col, hit("panda_link6", "tile_stack rail_a"), sew, params)
+    assert _restartable(col, hit("held tile 1", "panda_link4"), sew, params)
+    assert not _restartable(col, hit("panda_hand", "brick 14 (placed)"), sew, params)
+    assert not _restartable(col, hit("panda_rightfinger", "brick 14 (placed)"), sew, params)
+    assert not _restartable(col, hit("held brick 3", "brick 2 (placed)"), sew, params)
+    assert not _restartable(col, None, sew, params)
+    for kind in ("joint_limit", "joint_limits_mode2", "singular", "iteration_cap"):
+        assert _restartable(fail(kind), None, sew, params)
+        assert not _restartable(fail(kind), None, base, params)
+        assert not _restartable(fail(kind), None, sew,
+                                dataclasses.replace(params, pick_restarts=0))
+    assert not _restartable(fail("unreachable", "transit"), None, sew, params)
+    assert not _restartable(fail("collision", "transit"), hit("panda_link3", "pile"), sew,
+                            params)

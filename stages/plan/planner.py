@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from stages.common import se3
 from stages.common.collision import (
+    ARM_LINKS,
     BASE_LINK,
     Body,
     CheckStats,
@@ -372,14 +373,14 @@ def plan_instance(
     T_pre = pre_grasp(task, T_obj_tcp, params)
     t0 = time.perf_counter()
     ik = pre_ik if pre_ik is not None else pre_grasp_ik(panda, T_pre, q_start, params)
-    legs, fail, q = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start, T_start, params,
-                               checks, contact_time, ik, T_pre, t0)
-    if fail is not None and _restartable(fail, leg_planner, params):
+    legs, fail, q, hit = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start, T_start,
+                                    params, checks, contact_time, ik, T_pre, t0)
+    if fail is not None and _restartable(fail, hit, leg_planner, params):
         alts = pre_grasp_alternatives(panda, T_pre, ik.q, params)
         for alt in alts:
-            legs_b, fail_b, q_b = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start,
-                                             T_start, params, checks, contact_time, alt, T_pre,
-                                             time.perf_counter())
+            legs_b, fail_b, q_b, _ = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start,
+                                                T_start, params, checks, contact_time, alt,
+                                                T_pre, time.perf_counter())
             if fail_b is None:
                 legs, fail, q = legs_b, None, q_b
                 break
@@ -407,10 +408,18 @@ def plan_instance(
 RESTART_KINDS = frozenset({"joint_limit", "joint_limits_mode2", "singular", "iteration_cap"})
 
 
-def _restartable(fail: Failure, leg_planner: RmrcPlanner, params: Params) -> bool:
-    """A kinematic failure of a ScLERP leg of the SEW planner, with pick restarts on."""
-    return (int(params.pick_restarts) > 0 and bool(leg_planner.params.use_sew)
-            and fail.kind in RESTART_KINDS and fail.leg not in ("transit", "setup", "base"))
+def _restartable(fail: Failure, hit: Hit | None, leg_planner: RmrcPlanner,
+                 params: Params) -> bool:
+    """A failure of a ScLERP leg of the SEW planner (pick restarts on) that depends on the
+    arm's configuration, not on the tool's path: a kinematic one (:data:`RESTART_KINDS`) or a
+    contact of an arm link (``panda_link1..7``, with the scene or the carried object; the
+    hand, the fingers and the held object go where the tool goes)."""
+    if int(params.pick_restarts) <= 0 or not bool(leg_planner.params.use_sew) \
+            or fail.leg in ("transit", "setup", "base"):
+        return False
+    if fail.kind == "collision":
+        return hit is not None and bool({hit.robot_body, hit.scene_body} & set(ARM_LINKS))
+    return fail.kind in RESTART_KINDS
 
 
 def pre_grasp_alternatives(panda, T_base_tcp: Array, q_first: Array, params: Params) -> list:
@@ -451,9 +460,10 @@ PICK_RESTART_MIN_RAD = 0.25
 def _legs_from(panda, leg_planner: RmrcPlanner, task: PlanTask, T_obj_tcp: Array,
                q_start: Array, T_start: Array, params: Params, checks: LegChecks | None,
                contact_time: bool, ik, T_pre: Array, t0: float
-               ) -> tuple[list[LegPlan], Failure | None, Array]:
+               ) -> tuple[list[LegPlan], Failure | None, Array, Hit | None]:
     """The transit from ``q_start`` (tool at ``T_start``) to the pre-grasp solution ``ik``
-    and the ScLERP legs from it: ``(legs, failure or None, the last configuration)``."""
+    and the ScLERP legs from it: ``(legs, failure or None, the last configuration, the
+    contact of a ScLERP leg's collision failure or None)``."""
     legs: list[LegPlan] = []
     if not ik.ok:
         p = T_pre[:3, 3]
@@ -462,7 +472,7 @@ def _legs_from(panda, leg_planner: RmrcPlanner, task: PlanTask, T_obj_tcp: Array
                      f"m in the base frame (best: {ik.pos_err_m:.3g} m, {ik.rot_err_rad:.3g} rad)")
         legs.append(LegPlan("transit", "joint", q_start[None], "unreachable", f, ik.iterations,
                             time.perf_counter() - t0, T_pre))
-        return legs, f, q_start
+        return legs, f, q_start, None
     c0 = checks.snapshot() if checks is not None else (0, 0.0)
     method = ""
     if checks is None:
@@ -483,7 +493,7 @@ def _legs_from(panda, leg_planner: RmrcPlanner, task: PlanTask, T_obj_tcp: Array
             legs.append(LegPlan("transit", "joint", q_start[None], "collision", f,
                                 tr.iterations, time.perf_counter() - t0, T_pre,
                                 method=tr.method, check_configs=n, check_time_s=dt))
-            return legs, f, q_start
+            return legs, f, q_start, None
         method = tr.method
         Q = np.concatenate([joint_interpolation(a, b, params.free_step_rad)[:-1]
                             for a, b in zip(tr.q[:-1], tr.q[1:], strict=True)] + [tr.q[-1:]])
@@ -521,7 +531,7 @@ def _legs_from(panda, leg_planner: RmrcPlanner, task: PlanTask, T_obj_tcp: Array
             fail = _failure(task.index, name, kind, r.q[-1], T_stop,
                             f"{msg} (left {r.pos_err_m:.3g} m, {r.rot_err_chordal:.3g} chordal)",
                             joints)
-        n, dt = 0, float("nan")
+        n, dt, hit = 0, float("nan"), None
         if fail is None and checks is not None:
             c0 = checks.snapshot()
             hit = checks.check(name, r.q)
@@ -534,10 +544,10 @@ def _legs_from(panda, leg_planner: RmrcPlanner, task: PlanTask, T_obj_tcp: Array
                             r.pos_err_m, r.rot_err_chordal, dev_m, dev_rad,
                             check_configs=n, check_time_s=dt))
         if fail is not None:
-            return legs, fail, q
+            return legs, fail, q, hit
         q = r.q[-1]
 
-    return legs, None, q
+    return legs, None, q, None
 
 
 def collision_failure(index: int, leg: str, hit: Hit, legs: Sequence[LegPlan], Q_leg: Array,
