@@ -8,6 +8,7 @@ written, and the runner only renames outputs into place when ``run`` returns.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -143,8 +144,11 @@ def _assess(acts: Any, seg: Any, spec: Mapping[str, Any], params: Params, io: Un
         from stages.instances.feasibility import subset_evaluator
         from stages.instances.stations import StationSearch, place_stations
 
+        # the search screens many stations: without pick restarts (8 more plans per refused
+        # carry), so it takes a station whose carries plan from the nearest configuration
+        screen = dataclasses.replace(plan_params, pick_restarts=0)
         acts = place_stations(acts, layout.stack, StationSearch(), params.overlap_tol_m,
-                              subset_evaluator(panda, seg, plan_params, options))
+                              subset_evaluator(panda, seg, screen, options))
         for rec in acts.site:
             if rec.get("what") == "station":
                 io.log.info("%s: station placed automatically: %s", spec["activity"],
