@@ -4,7 +4,9 @@ For one instance (all poses brought into the robot base frame, ``T_base_x = inv(
 @ T_world_x``, and from object to tool with the grasp, ``T_tcp = T_obj @ T_obj_tcp``):
 
 1. ``transit``: joint-space interpolation from the current configuration to an IK solution of
-   the pre-grasp (the grasp backed off by ``approach_distance_m`` along the tool's -z);
+   the pre-grasp (the grasp backed off by ``approach_distance_m`` along the tool's -z): the
+   nearest one; when a later leg of ``sclerp_sew`` fails for a reason of the arm, not of the
+   tool's path, other solutions are tried (``pick_restarts``, :func:`pre_grasp_alternatives`);
 2. ``approach``: ScLERP + RMRC from the pre-grasp to the grasp at O1'; the gripper closes;
 3. ``guide_i``: ScLERP + RMRC between consecutive transferred guiding poses (the demonstrated
    constant-screw legs; legs shorter than ``min_leg_length_m`` and ``min_leg_angle_rad`` are
@@ -378,9 +380,10 @@ def plan_instance(
     if fail is not None and _restartable(fail, hit, leg_planner, params):
         alts = pre_grasp_alternatives(panda, T_pre, ik.q, params)
         for alt in alts:
+            # contact_time off: a failed alternative's message is not kept
             legs_b, fail_b, q_b, _ = _legs_from(panda, leg_planner, task, T_obj_tcp, q_start,
-                                                T_start, params, checks, contact_time, alt,
-                                                T_pre, time.perf_counter())
+                                                T_start, params, checks, False, alt, T_pre,
+                                                time.perf_counter())
             if fail_b is None:
                 legs, fail, q = legs_b, None, q_b
                 break
