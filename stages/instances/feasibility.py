@@ -28,7 +28,11 @@ chosen by hand keep them). When no candidate keeps ``eps_in``, the one with the 
 margin of all that plan wins: a plan that stays only ``eps_out`` inside a limit is the one
 a few millimetres of pile or setting-out noise turn into a failure (issue 14: every failure
 of the baseline's outlying robustness copies was at such an instance, the other turn never
-tried). The choice is recorded per instance.
+tried). The choice is recorded per instance. All candidates are planned from the pre-grasp
+configuration nearest the robot first; only when none plans are they planned again with the
+planner's pick restarts (``[stages.plan] pick_restarts``: other arm configurations at the
+pre-grasp when a carry fails for a reason of the arm, :func:`stages.plan.planner.
+pre_grasp_alternatives`), which the plan stage, failing from the nearest one, repeats.
 
 A brick that rests on an infeasible brick is infeasible too (its support would be missing).
 
@@ -58,6 +62,8 @@ it would cost a time scaling per candidate).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -305,6 +311,8 @@ def check_activity(
     )
 
     leg_planner = make_leg_planner(panda, ORACLE_PLANNER, plan_params)
+    restarts = int(getattr(plan_params, "pick_restarts", 0)) > 0
+    nearest = dataclasses.replace(plan_params, pick_restarts=0) if restarts else plan_params
     lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
     eps_in = float(plan_params.rmrc.eps_in_rad)
     comfort = eps_in if options.comfort_margin_rad is None else float(options.comfort_margin_rad)
@@ -364,18 +372,26 @@ def check_activity(
             continue
 
         def plan_candidate(c: Candidate, pre_ik: Any, idx: int = idx, q: Array = q,
-                           checks_for: Any = checks_for) -> tuple[Any, Any]:
+                           checks_for: Any = checks_for, params: Any = nearest
+                           ) -> tuple[Any, Any]:
             task, chk = checks_for(PlanTask(idx, np.asarray(T_world_base[idx]), c.T_O1, c.T_O2,
                                             guides(c.T_O1, c.T_O2)))
             if pre_ik is None:  # one pick for every candidate: one IK
-                pre_ik = pre_grasp_ik(panda, pre_grasp(task, T_obj_tcp, plan_params), q,
-                                      plan_params)
-            return plan_instance(panda, leg_planner, task, T_obj_tcp, q, plan_params,
+                pre_ik = pre_grasp_ik(panda, pre_grasp(task, T_obj_tcp, params), q, params)
+            return plan_instance(panda, leg_planner, task, T_obj_tcp, q, params,
                                  checks=chk, timed=False, contact_time=False,
                                  pre_ik=pre_ik), pre_ik
 
+        # every candidate from the pick configuration nearest the robot first; only when
+        # none plans, again with the planner's pick restarts (the plan stage, planning the
+        # chosen candidate, fails from the nearest and meets the same alternatives)
         chosen, first_fail, tried = _first_feasible(cands, options, plan_candidate,
                                                     lower, upper, comfort)
+        if chosen is None and restarts:
+            chosen, first_fail, again = _first_feasible(
+                cands, options, functools.partial(plan_candidate, params=plan_params),
+                lower, upper, comfort)
+            tried += again
         if chosen is not None:
             c, p, m = chosen
             v = _feasible_verdict(idx, c, p, m, tried, lower, upper)
