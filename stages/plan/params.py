@@ -138,7 +138,8 @@ class Params:
             leave its screw): the local solution is then not taken, and among the restarts the
             well-conditioned ones win. Twice the RMRC damping onset (0.02).
         pick_restarts: the SEW planner (``rmrc.use_sew``) only: when a ScLERP leg fails at a
-            joint limit, a singularity or the iteration cap from the pre-grasp solution
+            joint limit, a singularity or the iteration cap, or an arm link (``panda_link1..7``)
+            touches the scene or the carried object, from the pre-grasp solution
             nearest the current configuration, up to this many other arm configurations at
             the pre-grasp (distinct well-conditioned IK solutions, largest joint margin
             first, :func:`stages.plan.planner.pre_grasp_alternatives`) are tried and the

@@ -201,7 +201,7 @@ def grid_sizes(n_grid: int) -> tuple[int, ...]:
     as many (at least 30). A grid point that lands in the crowded tail of a converging RMRC
     leg (steps shrinking to 1e-6 rad) can make toppra's controllable sets empty on one grid
     and not on its neighbours (a paper-suite retreat: 200 points failed, 100 and 400
-    did): the grid is a numerical choice, the limits it enforces are the same.
+    scaled it): the grid is a numerical choice, the limits it enforces are the same.
 
     Example:
         >>> grid_sizes(200)
