@@ -260,6 +260,16 @@ def ready_pose(kind: str) -> Array:
     return (Q_TILE_READY if task_kind(kind).in_frame else Q_NEUTRAL).copy()
 
 
+def _sigma(panda, q: Array) -> float:
+    """Smallest singular value of the tool Jacobian at ``q``."""
+    return float(np.linalg.svd(panda.jacobian_spatial(q), compute_uv=False)[-1])
+
+
+def _joint_margin(panda, q: Array) -> float:
+    """Smallest distance of ``q`` to a joint limit [rad]."""
+    return float(np.min(np.minimum(q - np.asarray(panda.lower), np.asarray(panda.upper) - q)))
+
+
 def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
     """IK of the pre-grasp: from ``q_start`` if that converges to a well-conditioned
     configuration, else the best of the restarts.
@@ -274,17 +284,13 @@ def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
     """
     tol = dict(pos_tol_m=params.ik_pos_tol_m, rot_tol_rad=params.ik_rot_tol_rad)
 
-    def sigma(q: Array) -> float:
-        return float(np.linalg.svd(panda.jacobian_spatial(q), compute_uv=False)[-1])
-
     local = panda.ik(T_base_tcp, q_start, restarts=0, **tol)
-    if params.ik_restarts == 0 or (local.ok and sigma(local.q) >= params.ik_min_sigma):
+    if params.ik_restarts == 0 or (local.ok and _sigma(panda, local.q) >= params.ik_min_sigma):
         return local
     rng = np.random.default_rng(0)
     best, best_key, iterations = local, (-np.inf, -np.inf), local.iterations
     if local.ok:  # converged but ill-conditioned: a fallback, beaten by any conditioned one
-        best_key = (0.0, float(np.min(np.minimum(local.q - panda.lower,
-                                                  panda.upper - local.q))))
+        best_key = (0.0, _joint_margin(panda, local.q))
     for _ in range(int(params.ik_restarts)):
         r = panda.ik(T_base_tcp, rng.uniform(panda.lower, panda.upper), restarts=0, **tol)
         iterations += r.iterations
@@ -292,8 +298,8 @@ def pre_grasp_ik(panda, T_base_tcp: Array, q_start: Array, params: Params):
             if not best.ok and r.pos_err_m + r.rot_err_rad < best.pos_err_m + best.rot_err_rad:
                 best = r
             continue
-        margin = float(np.min(np.minimum(r.q - panda.lower, panda.upper - r.q)))
-        key = (1.0 if sigma(r.q) >= params.ik_min_sigma else 0.0, margin)
+        margin = _joint_margin(panda, r.q)
+        key = (1.0 if _sigma(panda, r.q) >= params.ik_min_sigma else 0.0, margin)
         if key > best_key:
             best, best_key = r, key
     return dataclasses.replace(best, iterations=iterations)
@@ -446,10 +452,10 @@ def pre_grasp_alternatives(panda, T_base_tcp: Array, q_first: Array, params: Par
         r = panda.ik(T_base_tcp, rng.uniform(lower, upper), restarts=0, **tol)
         if not r.ok or any(np.max(np.abs(r.q - s)) <= PICK_RESTART_MIN_RAD for s in seen):
             continue
-        if np.linalg.svd(panda.jacobian_spatial(r.q), compute_uv=False)[-1] < params.ik_min_sigma:
+        if _sigma(panda, r.q) < params.ik_min_sigma:
             continue
         seen.append(r.q)
-        kept.append((float(np.min(np.minimum(r.q - lower, upper - r.q))), r))
+        kept.append((_joint_margin(panda, r.q), r))
     kept.sort(key=lambda t: -t[0])
     return [r for _, r in kept[:n]]
 
